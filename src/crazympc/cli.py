@@ -169,6 +169,64 @@ def bench_cmd(
     console.print(f"results: {paths['json']}  {paths['md']}")
 
 
+@app.command("study")
+def study_cmd(
+    quick: Annotated[bool, typer.Option("--quick", help="The reduced grid (under 2 minutes; what CI runs).")] = False,
+    out: OutOpt = Path("results/study"),
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Keep the finished experiments in --out, run the rest.")
+    ] = False,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Discard the experiments in --out and start again.")
+    ] = False,
+) -> None:
+    """The report's study: open-loop sweeps, closed-loop runs, figures, tables, a fair comparison."""
+    from rich.progress import TimeRemainingColumn
+
+    from crazympc.experiments.study import StudyPlan, run_study
+
+    plan = StudyPlan.quick_plan() if quick else StudyPlan.full()
+    units = plan.units()
+    total = sum(u.cost() for u in units)
+    cols = (
+        TextColumn("{task.description:<52}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("experiments"),
+        TimeElapsedColumn(),
+        TextColumn("left ~"),
+        TimeRemainingColumn(),
+    )
+    done = {"n": 0}
+    try:
+        with Progress(*cols, console=console, transient=True) as progress:
+            bar = progress.add_task("study", total=total)
+            count = progress.add_task("", total=len(units), visible=False)
+
+            def started(unit, cost):
+                progress.update(bar, description=unit.label)
+
+            def finished(unit, cost, skipped):
+                done["n"] += 1
+                progress.update(bar, advance=cost)
+                progress.update(count, advance=1)
+
+            outcome = run_study(plan, out, resume=resume, overwrite=overwrite, on_start=started, on_done=finished)
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        err_console.print(
+            f"interrupted: {done['n']} experiments are saved in {out}; run again with --resume to finish the study"
+        )
+        raise typer.Exit(130) from None
+    console.print(
+        f"study: {len(outcome.ran)} experiments run, {len(outcome.skipped)} resumed, {len(outcome.errors)} failed"
+    )
+    for uid, err in outcome.errors.items():
+        console.print(f"  failed: {uid}: {err}", highlight=False)
+    console.print(f"report: {outcome.files['report_html']}  {outcome.files['report_md']}")
+
+
 @app.command("fly")
 def fly_cmd(
     uri: Annotated[

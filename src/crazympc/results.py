@@ -81,7 +81,8 @@ def cpu_name() -> str:
 
 
 def trajectory_csv(run) -> str:
-    """One row per plant state: time, state, applied input, planned input, deviation, solver record."""
+    """One row per plant state: time, state, applied input, planned input, deviation, solver record
+    (solver-internal, wall-clock latency and real-time-iteration preparation times in ms)."""
     lp = run.loop
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -106,6 +107,7 @@ def trajectory_csv(run) -> str:
             "success",
             "source",
             "status",
+            "prepare_ms",
         ]
     )
     for k in range(len(lp.x)):
@@ -121,9 +123,10 @@ def trajectory_csv(run) -> str:
                 int(lp.success[k]),
                 lp.source[k],
                 lp.status[k],
+                f"{1e3 * lp.t_prepare[k]:.6g}",
             ]
         else:
-            row += [""] * 8 + [f"{lp.deviation[k]:.10g}"] + [""] * 7
+            row += [""] * 8 + [f"{lp.deviation[k]:.10g}"] + [""] * 8
         w.writerow(row)
     return buf.getvalue()
 

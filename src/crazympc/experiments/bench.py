@@ -69,16 +69,23 @@ def _stats(values: list[float]) -> dict[str, float | None]:
     return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "max": float(np.max(a))}
 
 
-def _config(case: BenchCase, backend: str, cache: Path):
-    over = [*case.overrides, f"solver.cache_dir='{cache}'"]
-    if backend != "baseline":
-        over.append(f"solver.backend={backend}")
-    if backend in ("sqp", "rti") and case.method is Method.DC:
+def backend_overrides(method: Method, backend: str) -> list[str]:
+    """The ``--set`` overrides that select ``backend`` (``baseline``: the report's method, which
+    keeps the IPOPT settings); sqp and rti take collocation in its condensed form."""
+    over = [] if backend == "baseline" else [f"solver.backend={backend}"]
+    if backend in ("sqp", "rti") and method is Method.DC:
         over.append("transcription.condensed=true")
+    return over
+
+
+def _config(case: BenchCase, backend: str, cache: Path):
+    over = [*case.overrides, f"solver.cache_dir='{cache}'", *backend_overrides(case.method, backend)]
     return load_config(case.method, "setpoint", case.preset, overrides=over)
 
 
-def _build(cfg, backend: str):
+def build_for_backend(cfg, backend: str):
+    """The NLP of ``cfg`` and its controller: the report's Opti/MX/IPOPT method for ``baseline``,
+    else the configured backend in an :class:`~crazympc.controller.NmpcController`."""
     dyn = runner.build_dynamics(cfg)
     ocp = runner.build_ocp(cfg, dyn)
     nlp = runner.build_transcription(cfg).transcribe(ocp)
@@ -116,10 +123,10 @@ def _measure(case: BenchCase, backend: str, quick: bool, repeats: int) -> dict[s
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            nlp, ctrl = _build(cfg, backend)
+            nlp, ctrl = build_for_backend(cfg, backend)
         cold_build = time.perf_counter() - t0
         t0 = time.perf_counter()
-        nlp, ctrl = _build(cfg, backend)  # the same problem again: served from the cache
+        nlp, ctrl = build_for_backend(cfg, backend)  # the same problem again: served from the cache
         cached_build = time.perf_counter() - t0
         x0, x_ref = runner.task_states(cfg)
         open_loop = []

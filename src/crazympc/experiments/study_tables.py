@@ -1,0 +1,451 @@
+"""The study's raw-data tables (CSV) and the report tables made from them.
+
+``collect`` reads the experiment records of a study folder; ``write_csvs`` flattens them into
+``data/open_loop.csv``, ``data/open_loop_deviation.csv`` and ``data/closed_loop.csv``. Every
+table, figure and conclusion of the report is computed from those CSV files (and the per-run
+trajectory CSVs) only, so a reader can regenerate any number from the raw data.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crazympc.experiments.study import REPORT_CLOSED_LOOP, REPORT_TABLE_II, units_dir
+from crazympc.results import write_atomic
+
+OPEN_LOOP_COLUMNS = (
+    "method",
+    "N",
+    "h_s",
+    "backend",
+    "solve_kind",
+    "repeats",
+    "successes",
+    "median_ms",
+    "p25_ms",
+    "p75_ms",
+    "min_ms",
+    "max_ms",
+    "solver_median_ms",
+    "iterations_median",
+    "final_deviation_m",
+    "min_deviation_m",
+    "build_s",
+    "status",
+    "error",
+    "config_hash",
+)
+DEVIATION_COLUMNS = ("method", "N", "h_s", "backend", "node", "t_s", "deviation_m")
+CLOSED_LOOP_COLUMNS = (
+    "preset",
+    "task",
+    "method",
+    "backend",
+    "grid",
+    "steps",
+    "steps_to_converge",
+    "time_to_converge_s",
+    "step_ms_mean",
+    "step_ms_median",
+    "step_ms_p95",
+    "step_ms_max",
+    "solver_ms_median",
+    "iterations_median",
+    "failures",
+    "inside_box",
+    "held",
+    "final_deviation_m",
+    "max_violation_applied",
+    "stopped",
+    "build_s",
+    "trajectory",
+    "setpoints",
+    "error",
+    "config_hash",
+)
+
+
+def collect(out: Path) -> list[dict[str, Any]]:
+    """Every experiment record in a study folder, sorted by id (unreadable files are skipped)."""
+    records = []
+    for path in sorted(units_dir(out).glob("*.json")):
+        try:
+            records.append(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, ValueError):
+            continue
+    return records
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else f"{v:.6g}"
+    return str(v)
+
+
+def _csv(columns: tuple[str, ...], rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: _fmt(r.get(c)) for c in columns})
+    return buf.getvalue()
+
+
+def open_loop_rows(records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    rows, dev_rows = [], []
+    for rec in records:
+        if rec.get("kind") != "open_loop":
+            continue
+        spec, res = rec["spec"], rec.get("result") or {}
+        ms = np.asarray(res.get("wall_ms", []), dtype=float)
+        dev = np.asarray(res.get("deviation_m", []), dtype=float)
+        finite = dev[np.isfinite(dev)]
+        row = {
+            "method": spec["method"],
+            "N": spec["N"],
+            "h_s": spec["h"],
+            "backend": spec["backend"],
+            "solve_kind": res.get("solve_kind"),
+            "repeats": spec["repeats"],
+            "successes": int(sum(res.get("success", []))),
+            "solver_median_ms": float(np.median(res["solver_ms"])) if res.get("solver_ms") else None,
+            "iterations_median": float(np.median(res["iterations"])) if res.get("iterations") else None,
+            "final_deviation_m": float(finite[-1]) if len(finite) == len(dev) and len(dev) else None,
+            "min_deviation_m": float(finite.min()) if len(finite) else None,
+            "build_s": res.get("build_s"),
+            "status": res.get("status"),
+            "error": rec.get("error"),
+            "config_hash": rec.get("config_hash"),
+        }
+        if len(ms):
+            row.update(
+                {
+                    "median_ms": float(np.median(ms)),
+                    "p25_ms": float(np.percentile(ms, 25)),
+                    "p75_ms": float(np.percentile(ms, 75)),
+                    "min_ms": float(ms.min()),
+                    "max_ms": float(ms.max()),
+                }
+            )
+        rows.append(row)
+        for k, (t, d) in enumerate(zip(res.get("node_t_s", []), res.get("deviation_m", []), strict=False)):
+            dev_rows.append(
+                {
+                    "method": spec["method"],
+                    "N": spec["N"],
+                    "h_s": spec["h"],
+                    "backend": spec["backend"],
+                    "node": k,
+                    "t_s": t,
+                    "deviation_m": d,
+                }
+            )
+    return rows, dev_rows
+
+
+def closed_loop_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    for rec in records:
+        if rec.get("kind") != "closed_loop":
+            continue
+        spec, res = rec["spec"], rec.get("result") or {}
+        s = res.get("summary", {})
+        files = res.get("files", {})
+        rows.append(
+            {
+                "preset": spec["preset"],
+                "task": spec["task"],
+                "method": spec["method"],
+                "backend": spec["backend"],
+                "grid": s.get("grid"),
+                "steps": s.get("steps"),
+                "steps_to_converge": s.get("steps_to_converge"),
+                "time_to_converge_s": s.get("time_to_converge_s"),
+                "step_ms_mean": s.get("step_ms_mean"),
+                "step_ms_median": s.get("step_ms_median"),
+                "step_ms_p95": s.get("step_ms_p95"),
+                "step_ms_max": s.get("step_ms_max"),
+                "solver_ms_median": s.get("solve_ms_median"),
+                "iterations_median": s.get("iterations_median"),
+                "failures": s.get("failures"),
+                "inside_box": s.get("inside_box"),
+                "held": s.get("held"),
+                "final_deviation_m": s.get("final_deviation_m"),
+                "max_violation_applied": s.get("max_violation_applied"),
+                "stopped": s.get("stopped"),
+                "build_s": s.get("build_time_s"),
+                "trajectory": files.get("trajectory"),
+                "setpoints": files.get("setpoints"),
+                "error": rec.get("error"),
+                "config_hash": rec.get("config_hash"),
+            }
+        )
+    return rows
+
+
+def write_csvs(out: Path) -> dict[str, Path]:
+    """Flatten the experiment records into the three study CSVs; returns their paths."""
+    records = collect(out)
+    ol, dev = open_loop_rows(records)
+    cl = closed_loop_rows(records)
+    paths = {
+        "open_loop": out / "data" / "open_loop.csv",
+        "open_loop_deviation": out / "data" / "open_loop_deviation.csv",
+        "closed_loop": out / "data" / "closed_loop.csv",
+    }
+    write_atomic(paths["open_loop"], _csv(OPEN_LOOP_COLUMNS, ol))
+    write_atomic(paths["open_loop_deviation"], _csv(DEVIATION_COLUMNS, dev))
+    write_atomic(paths["closed_loop"], _csv(CLOSED_LOOP_COLUMNS, cl))
+    return paths
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    """The rows of a study CSV as dicts of strings."""
+    with path.open(encoding="utf-8", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def num(v: str | None) -> float | None:
+    """A CSV cell as a float (None when empty)."""
+    if v is None or v == "":
+        return None
+    try:
+        return float(v)
+    except ValueError:
+        return None
+
+
+# ---- report tables ---------------------------------------------------------------------------------
+
+
+@dataclass
+class ReportTable:
+    """A table of the report, rendered to Markdown and HTML from the same cells."""
+
+    title: str
+    caption: str
+    header: list[str]
+    rows: list[list[str]] = field(default_factory=list)
+
+    def markdown(self) -> str:
+        lines = [
+            f"**{self.title}.** {self.caption}",
+            "",
+            "| " + " | ".join(self.header) + " |",
+            "|" + "|".join("---" for _ in self.header) + "|",
+        ]
+        lines += ["| " + " | ".join(r) + " |" for r in self.rows]
+        return "\n".join(lines)
+
+    def html(self) -> str:
+        head = "".join(f"<th>{html.escape(h)}</th>" for h in self.header)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in self.rows)
+        return (
+            f"<table><caption><b>{html.escape(self.title)}.</b> {html.escape(self.caption)}</caption>"
+            f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+        )
+
+
+def _ms(v: str | None) -> str:
+    x = num(v)
+    if x is None:
+        return "-"
+    return f"{x:.2f}" if x < 10 else f"{x:.1f}"
+
+
+def _int(v: str | None) -> str:
+    x = num(v)
+    return "-" if x is None else f"{x:.0f}"
+
+
+def _m(v: str | None) -> str:
+    x = num(v)
+    return "-" if x is None else f"{x:.3f}"
+
+
+def _yes(v: str | None) -> str:
+    return {"true": "yes", "false": "no"}.get(v or "", "-")
+
+
+def table_ii(open_loop: list[dict[str, str]], paper_h: dict[str, float], N: int = 20) -> ReportTable:
+    """Table II, the report's chosen settings, as printed and as measured here."""
+    t = ReportTable(
+        "Table II",
+        f"Settings of the methods. 'report' is the report's table as printed; 'this study' is the paper "
+        f"configuration run here, with the smallest position deviation from the reference along the "
+        f"open-loop IPOPT solution at N = {N} (the closed-loop tolerance is 0.05 m for both).",
+        ["method", "source", "timestep s", "min deviation m", "integrator", "order / degree"],
+    )
+    for method in ("dc", "dms"):
+        rep = REPORT_TABLE_II[method]
+        t.rows.append(
+            [
+                method.upper(),
+                "report",
+                f"{rep['timestep_s']:g}",
+                f"{rep['min_deviation_m']:g}",
+                rep["integrator"],
+                rep["degree"],
+            ]
+        )
+        h = paper_h[method]
+        row = next(
+            (
+                r
+                for r in open_loop
+                if r["method"] == method
+                and r["backend"] == "ipopt"
+                and int(r["N"]) == N
+                and abs(float(r["h_s"]) - h) < 1e-12
+            ),
+            None,
+        )
+        integ, deg = (
+            ("Gauss-Legendre collocation", "degree 2 (order 4)") if method == "dc" else ("explicit RK4", "order 4")
+        )
+        t.rows.append([method.upper(), "this study", f"{h:g}", _m(row["min_deviation_m"]) if row else "-", integ, deg])
+    return t
+
+
+def open_loop_table(open_loop: list[dict[str, str]]) -> ReportTable:
+    t = ReportTable(
+        "Table A",
+        "Open-loop solves of the first set-point problem (paper weights), per method, grid and backend: "
+        "wall time per solve in ms (median and interquartile range over the repeats, after one warm-up), "
+        "iterations, successful solves, and the position deviation from the reference at the end of the "
+        "horizon. rti: one real-time iteration (preparation + feedback) after a converged first step.",
+        ["method", "N", "h s", "backend", "median ms", "IQR ms", "iterations", "ok", "end deviation m"],
+    )
+    key = lambda r: (r["method"], float(r["h_s"]), int(r["N"]), _BACKEND_ORDER.get(r["backend"], 9))  # noqa: E731
+    for r in sorted(open_loop, key=key):
+        t.rows.append(
+            [
+                r["method"],
+                r["N"],
+                f"{float(r['h_s']):g}",
+                r["backend"],
+                _ms(r["median_ms"]) if not r["error"] else "error",
+                f"{_ms(r['p25_ms'])}-{_ms(r['p75_ms'])}" if r["median_ms"] else "-",
+                _int(r["iterations_median"]),
+                f"{r['successes']}/{r['repeats']}",
+                _m(r["final_deviation_m"]),
+            ]
+        )
+    return t
+
+
+_BACKEND_ORDER = {b: i for i, b in enumerate(("baseline", "ipopt", "fatrop", "sqp", "rti"))}
+
+
+def closed_loop_table(closed_loop: list[dict[str, str]]) -> ReportTable:
+    t = ReportTable(
+        "Table B",
+        "Closed-loop runs against the 1 ms RK4 plant. Step time: wall time per control step in Python "
+        "until the input is known, plus the real-time iteration's preparation for the next step "
+        "(mean, median, 95th percentile). 'report' columns: the report's average solve time and steps to "
+        "converge for its own configuration (set-point task).",
+        [
+            "preset",
+            "task",
+            "method",
+            "backend",
+            "grid",
+            "steps to 0.05 m",
+            "mean ms",
+            "median ms",
+            "p95 ms",
+            "failed solves",
+            "in box",
+            "stopped",
+            "report mean ms",
+            "report steps",
+        ],
+    )
+    key = lambda r: (r["preset"], r["task"], r["method"], _BACKEND_ORDER.get(r["backend"], 9))  # noqa: E731
+    for r in sorted(closed_loop, key=key):
+        rep = REPORT_CLOSED_LOOP[r["method"]] if r["preset"] == "paper" and r["task"] == "setpoint" else None
+        if r["error"]:
+            t.rows.append(
+                [r["preset"], r["task"], r["method"], r["backend"], "-", "error: " + r["error"][:60], *["-"] * 8]
+            )
+            continue
+        t.rows.append(
+            [
+                r["preset"],
+                r["task"],
+                r["method"],
+                r["backend"],
+                r["grid"],
+                _int(r["steps_to_converge"]) if r["steps_to_converge"] else "never",
+                _ms(r["step_ms_mean"]),
+                _ms(r["step_ms_median"]),
+                _ms(r["step_ms_p95"]),
+                r["failures"],
+                _yes(r["inside_box"]),
+                r["stopped"],
+                f"{rep['mean_ms']:.2f}" if rep else "",
+                str(rep["steps"]) if rep else "",
+            ]
+        )
+    return t
+
+
+def speedup_table(closed_loop: list[dict[str, str]]) -> ReportTable:
+    """Median step time of every backend on the set-point task against the report's method and IPOPT."""
+    t = ReportTable(
+        "Table C",
+        "Speed of every backend on the closed-loop set-point task: median step time and its ratio to the "
+        "report's method (Opti, MX, IPOPT defaults) and to the project's IPOPT, measured in the same run.",
+        [
+            "preset",
+            "method",
+            "backend",
+            "median ms",
+            "x report's method",
+            "x ipopt",
+            "steps to 0.05 m",
+            "failed solves",
+        ],
+    )
+    rows = [r for r in closed_loop if r["task"] == "setpoint" and not r["error"]]
+    for preset in sorted({r["preset"] for r in rows}):
+        for method in ("dms", "dc"):
+            group = {r["backend"]: r for r in rows if r["preset"] == preset and r["method"] == method}
+            base = num((group.get("baseline") or {}).get("step_ms_median"))
+            ip = num((group.get("ipopt") or {}).get("step_ms_median"))
+            for b in sorted(group, key=lambda b: _BACKEND_ORDER.get(b, 9)):
+                med = num(group[b]["step_ms_median"])
+                t.rows.append(
+                    [
+                        preset,
+                        method,
+                        b,
+                        _ms(group[b]["step_ms_median"]),
+                        f"{base / med:.1f}" if base and med else "-",
+                        f"{ip / med:.1f}" if ip and med else "-",
+                        _int(group[b]["steps_to_converge"]) if group[b]["steps_to_converge"] else "never",
+                        group[b]["failures"],
+                    ]
+                )
+    return t
+
+
+def write_table_csv(table: ReportTable, path: Path) -> None:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(table.header)
+    w.writerows(table.rows)
+    write_atomic(path, buf.getvalue())
