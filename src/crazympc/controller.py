@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Protocol
 
 import numpy as np
 
@@ -67,6 +68,24 @@ class ControlStep:
         return self.source is InputSource.SOLUTION
 
 
+class Controller(Protocol):
+    """What the closed loop drives: :class:`NmpcController`, and the baselines of
+    :mod:`crazympc.baselines` (a controller without ``h`` is read through ``nlp.h``)."""
+
+    @property
+    def h(self) -> float:
+        """Control period, s: each step's input is held this long."""
+        ...
+
+    def reset(self) -> None:
+        """Forget everything learnt from earlier steps (warm starts, plans, integrators)."""
+        ...
+
+    def step(self, x: np.ndarray, x_ref: np.ndarray) -> ControlStep:
+        """The input to apply now for the measured state ``x`` (13,) and the reference (13,)."""
+        ...
+
+
 class NmpcController:
     """Receding-horizon controller around one NLP and one solver backend."""
 
@@ -76,6 +95,11 @@ class NmpcController:
         self.options = options or ControllerOptions()
         self._u_hover = nlp.ocp.dynamics.hover_input()
         self.reset()
+
+    @property
+    def h(self) -> float:
+        """Control period, s (the NLP's interval length)."""
+        return self.nlp.h
 
     def reset(self) -> None:
         """Forget the warm start and the last plan."""

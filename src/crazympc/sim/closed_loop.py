@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from crazympc.controller import InputSource, NmpcController
+from crazympc.controller import Controller, InputSource
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError
 from crazympc.sim.plant import Plant, steps_per_period
@@ -124,7 +124,7 @@ class ClosedLoopResult:
 
 
 def run_closed_loop(
-    controller: NmpcController,
+    controller: Controller,
     plant: Plant,
     x0: np.ndarray,
     x_ref: np.ndarray,
@@ -136,7 +136,8 @@ def run_closed_loop(
     """Run Algorithm 1.
 
     Args:
-        controller: The NMPC controller (its NLP's h is the control period).
+        controller: The NMPC controller or a baseline; its ``h`` (or, without one, its NLP's ``h``)
+            is the control period.
         plant: The simulated vehicle; h must be an integer multiple of its dt.
         x0: Initial state (13,).
         x_ref: Reference state (13,).
@@ -149,7 +150,7 @@ def run_closed_loop(
         ConfigError: h not a multiple of the plant step, or a non-finite initial state/reference.
     """
     opts = options or LoopOptions()
-    h = controller.nlp.h
+    h = control_period(controller)
     steps_per_period(h, plant.config.dt)
     x = np.asarray(x0, dtype=float)
     x_ref = np.asarray(x_ref, dtype=float)
@@ -200,6 +201,12 @@ def run_closed_loop(
         reached = reached_at is not None and opts.stop_at_tolerance and res.steps - reached_at >= hold_steps
         res.stopped = ("reached" if hold_steps == 0 else "reached and held") if reached else "max time"
     return res
+
+
+def control_period(controller: Controller) -> float:
+    """A controller's period h, s: its ``h``, or for older duck-typed controllers ``nlp.h``."""
+    h = getattr(controller, "h", None)
+    return float(controller.nlp.h if h is None else h)  # type: ignore[attr-defined]
 
 
 def _deviation(x: np.ndarray, x_ref: np.ndarray) -> float:

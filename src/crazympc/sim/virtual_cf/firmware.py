@@ -15,7 +15,10 @@ order of the firmware's 1 kHz stabilizer loop, stepped here in 2 ms attitude per
 3. ``controller_pid.c`` + ``attitude_pid_controller.c`` + ``pid.c`` at 500 Hz: the yaw rate is
    integrated into a yaw-angle target, attitude PID -> rate PID (measured-value derivative, yaw
    error wrapped), rate outputs saturated to +/-32767, yaw output negated, everything reset while
-   the thrust is 0 or the setpoint mode changes.
+   the thrust is 0 or the setpoint mode changes. With position setpoints
+   (:meth:`Firmware.handle_position_setpoint`, the generic commander's position packet) a
+   pluggable :class:`PositionController` runs at 100 Hz and sets the roll/pitch target and the
+   base thrust, as ``positionController`` does inside ``controllerPid``.
 4. ``power_distribution_quadrotor.c``: the legacy mixer ``thrust -/+ roll/2 -/+ pitch/2 +/- yaw``
    and the cap (all motors lowered by the excess over 65535, then clamped at 0).
 5. The thrust mapping from motor command to rotor force in N (:class:`ThrustMap`, presets of
@@ -25,11 +28,14 @@ Angles inside the controller are in the firmware's legacy convention: roll and y
 pitch negated (positive = nose up). :meth:`Firmware.step` takes the right-handed attitude and the
 body rates (as :mod:`crazympc.dynamics` defines them) and converts.
 
-Not emulated: the position/velocity controllers (althold, poshold, generic position/velocity
-setpoints), the high-level commander, tumble detection, arming requests (CF2.1 auto-arms), the IMU
-low-pass filters and the PID D-term filters (the latter off by default in
-``attitude_pid_controller.c``), the state estimator (the controller sees the true state), and
-battery-voltage effects on thrust (the presets describe battery-compensated firmware).
+The position controller itself is not in this module (the PID one is
+:class:`crazympc.baselines.pid.PositionPid`); without one, position setpoints are refused.
+
+Not emulated: velocity, althold and poshold setpoints, the high-level commander, tumble
+detection, arming requests (CF2.1 auto-arms), the IMU low-pass filters and the PID D-term filters
+(the latter off by default in ``attitude_pid_controller.c``), the state estimator (the controller
+sees the true state), and battery-voltage effects on thrust (the presets describe
+battery-compensated firmware).
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
+from typing import Protocol
 
 import numpy as np
 
@@ -49,6 +56,10 @@ from crazympc.sim.virtual_cf import crtp
 ATTITUDE_RATE_HZ = 500
 #: Control period, s (``controller_pid.c`` ATTITUDE_UPDATE_DT = 1 / ATTITUDE_RATE).
 CONTROL_DT = 1.0 / ATTITUDE_RATE_HZ
+#: Position-controller rate, Hz (``stabilizer_types.h`` POSITION_RATE = RATE_100_HZ).
+POSITION_RATE_HZ = 100
+#: Attitude steps per position-controller update (``RATE_DO_EXECUTE(POSITION_RATE, tick)``).
+POSITION_EVERY = ATTITUDE_RATE_HZ // POSITION_RATE_HZ
 #: Supervisor rate, Hz (``stabilizer_types.h`` RATE_SUPERVISOR = RATE_25_HZ).
 SUPERVISOR_RATE_HZ = 25
 _SUPERVISOR_EVERY = ATTITUDE_RATE_HZ // SUPERVISOR_RATE_HZ  # control steps per supervisor update
@@ -284,6 +295,8 @@ class Setpoint:
         roll, pitch, yaw: Attitude, deg; pitch in the legacy sign.
         roll_rate, pitch_rate, yaw_rate: deg/s; pitch in the legacy sign.
         mode_roll, mode_pitch, mode_yaw: :class:`AxisMode` of each axis.
+        mode_x, mode_y, mode_z: :class:`AxisMode` of the position axes (ABS for position setpoints).
+        position: Position setpoint (x, y, z), m, world frame.
         timestamp: Firmware time at which the commander accepted it, s.
     """
 
@@ -297,11 +310,32 @@ class Setpoint:
     mode_roll: AxisMode = AxisMode.DISABLE
     mode_pitch: AxisMode = AxisMode.DISABLE
     mode_yaw: AxisMode = AxisMode.DISABLE
+    mode_x: AxisMode = AxisMode.DISABLE
+    mode_y: AxisMode = AxisMode.DISABLE
+    mode_z: AxisMode = AxisMode.DISABLE
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     timestamp: float = 0.0
 
     def copy(self) -> Setpoint:
         """A copy."""
         return Setpoint(**self.__dict__)
+
+    @property
+    def modes(self) -> tuple[int, int, int, int, int, int]:
+        """The setpoint mode (x, y, z, roll, pitch, yaw) that ``setpointModeChanged`` compares."""
+        return (
+            int(self.mode_x),
+            int(self.mode_y),
+            int(self.mode_z),
+            int(self.mode_roll),
+            int(self.mode_pitch),
+            int(self.mode_yaw),
+        )
+
+    @property
+    def uses_position(self) -> bool:
+        """Whether any position axis is controlled (the position controller's outputs are used)."""
+        return any(m is not AxisMode.DISABLE for m in (self.mode_x, self.mode_y, self.mode_z))
 
 
 def cap_angle(angle: float) -> float:
@@ -309,14 +343,34 @@ def cap_angle(angle: float) -> float:
     return (angle + 180.0) % 360.0 - 180.0
 
 
-class _Pid:
-    """``pid.c`` PidObject and pidUpdate (no D filter; derivative of the measurement)."""
+class Pid:
+    """``pid.c`` PidObject and pidUpdate (no D filter; derivative of the measurement).
 
-    __slots__ = ("deriv", "desired", "dt", "error", "i_limit", "integ", "kd", "kff", "ki", "kp", "prev_measured")
+    Args:
+        gains: (kp, ki, kd, kff, integral limit); an integral limit of 0 means none.
+        dt: Update period, s.
+        output_limit: Limit of the absolute output (``outputLimit``); 0 means none, as in pid.c.
+    """
 
-    def __init__(self, gains: tuple[float, float, float, float, float], dt: float):
+    __slots__ = (
+        "deriv",
+        "desired",
+        "dt",
+        "error",
+        "i_limit",
+        "integ",
+        "kd",
+        "kff",
+        "ki",
+        "kp",
+        "output_limit",
+        "prev_measured",
+    )
+
+    def __init__(self, gains: tuple[float, float, float, float, float], dt: float, output_limit: float = 0.0):
         self.kp, self.ki, self.kd, self.kff, self.i_limit = gains
         self.dt = dt
+        self.output_limit = output_limit
         self.desired = 0.0
         self.error = 0.0
         self.prev_measured = 0.0
@@ -345,6 +399,8 @@ class _Pid:
         if self.i_limit != 0:
             self.integ = min(self.i_limit, max(-self.i_limit, self.integ))
         out = self.kp * error + self.kd * self.deriv + self.ki * self.integ + self.kff * desired
+        if self.output_limit != 0:
+            out = min(self.output_limit, max(-self.output_limit, out))
         self.prev_measured = measured
         return out
 
@@ -369,6 +425,27 @@ def _saturate_int16(value: float) -> int:
     return int(value)
 
 
+class PositionController(Protocol):
+    """What ``controllerPid`` calls at :data:`POSITION_RATE_HZ` for position setpoints.
+
+    The firmware's is ``position_controller_pid.c`` (:class:`crazympc.baselines.pid.PositionPid`).
+    """
+
+    def reset(self, position: np.ndarray) -> None:
+        """``positionControllerResetAllPID(x, y, z)``: forget integrators, start from ``position`` (m)."""
+        ...
+
+    def update(
+        self, setpoint: Setpoint, position: np.ndarray, velocity: np.ndarray, yaw_deg: float
+    ) -> tuple[float, float, float]:
+        """One update from the state estimate (world position m, world velocity m/s, yaw deg).
+
+        Returns:
+            (roll deg, pitch deg in the legacy sign, base thrust command 0..65535).
+        """
+        ...
+
+
 @dataclass
 class FirmwareStats:
     """Counts of setpoints the firmware accepted or ignored."""
@@ -384,7 +461,7 @@ class _ControllerState:
     attitude_desired: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     rate_desired: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     output: tuple[int, int, int] = (0, 0, 0)  # roll, pitch, yaw after the yaw negation
-    prev_modes: tuple[int, int, int] = (0, 0, 0)
+    prev_modes: tuple[int, ...] = (0, 0, 0, 0, 0, 0)  # Setpoint.modes
     actuator_thrust: float = 0.0
 
 
@@ -392,20 +469,28 @@ class Firmware:
     """The emulated firmware: commander, supervisor, PID cascade, mixer, thrust map, motor lag.
 
     Drive it with the setpoint handlers (:meth:`handle_rpyt`, :meth:`handle_stop_setpoint`,
-    :meth:`handle_notify_setpoint_stop`, or :meth:`handle_packet` for raw CRTP) and call
-    :meth:`step` every :data:`CONTROL_DT` with the vehicle's attitude and body rates.
+    :meth:`handle_notify_setpoint_stop`, :meth:`handle_position_setpoint`, or :meth:`handle_packet`
+    for raw CRTP) and call :meth:`step` every :data:`CONTROL_DT` with the vehicle's attitude and
+    body rates (and, for position setpoints, its position and world velocity).
 
     Args:
         thrust_map: Motor command -> rotor force map (default: ``fw_2025_09``).
         motor_time_constant: First-order lag of each rotor force, s (0 = no lag).
+        position_controller: What runs at 100 Hz for position setpoints (None: they are refused).
     """
 
-    def __init__(self, thrust_map: ThrustMap | None = None, motor_time_constant: float = 0.07):
+    def __init__(
+        self,
+        thrust_map: ThrustMap | None = None,
+        motor_time_constant: float = 0.07,
+        position_controller: PositionController | None = None,
+    ):
         tau = motor_time_constant
         if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau < 0:
             raise ConfigError(f"motor_time_constant = {tau!r} s must be a finite number >= 0 (0 = no lag)")
         self.thrust_map = thrust_map or ThrustMap()
         self.motor_time_constant = float(tau)
+        self.position_controller = position_controller
         self._lag_alpha = 1.0 if tau == 0 else 1.0 - math.exp(-CONTROL_DT / tau)
         self.reboot()
 
@@ -425,7 +510,7 @@ class Firmware:
         self._latest_thrust_time: float | None = None
         self._effective = Setpoint()
         self._ctl = _ControllerState()
-        self._pids = {axis: _Pid(g, CONTROL_DT) for axis, g in DEFAULT_GAINS.items()}
+        self._pids = {axis: Pid(g, CONTROL_DT) for axis, g in DEFAULT_GAINS.items()}
         for name in self.params:
             self._apply_param(name)
         self.motor_commands = np.zeros(4, dtype=np.int64)
@@ -501,6 +586,30 @@ class Firmware:
             sp.mode_yaw, sp.yaw_rate = AxisMode.VELOCITY, -yawrate_wire  # "legacy rate input is inverted"
         else:
             sp.mode_yaw, sp.yaw = AxisMode.ABS, yawrate_wire
+        self._set_setpoint(sp)
+
+    def handle_position_setpoint(self, x: float, y: float, z: float, yaw_deg: float) -> None:
+        """A generic-commander position setpoint (``send_position_setpoint``, ``positionDecoder``).
+
+        Position (m, world) and yaw (deg, absolute) controlled; roll and pitch come from the
+        position controller.
+
+        Raises:
+            ConfigError: no position controller, or a non-finite value.
+        """
+        if self.position_controller is None:
+            raise ConfigError("position setpoints need a position controller (Firmware(position_controller=...))")
+        values = (x, y, z, yaw_deg)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            raise ConfigError(f"position setpoint (x, y, z, yaw_deg) must be finite numbers, got {values!r}")
+        sp = Setpoint(
+            mode_x=AxisMode.ABS,
+            mode_y=AxisMode.ABS,
+            mode_z=AxisMode.ABS,
+            position=(float(x), float(y), float(z)),
+            mode_yaw=AxisMode.ABS,
+            yaw=float(yaw_deg),
+        )
         self._set_setpoint(sp)
 
     def handle_stop_setpoint(self) -> None:
@@ -610,12 +719,23 @@ class Firmware:
 
     # ---- the 2 ms step -------------------------------------------------------------------------
 
-    def step(self, attitude_deg: tuple[float, float, float], gyro_deg: tuple[float, float, float]) -> np.ndarray:
+    def step(
+        self,
+        attitude_deg: tuple[float, float, float],
+        gyro_deg: tuple[float, float, float],
+        position: np.ndarray | None = None,
+        velocity: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Advance one control period and return the four rotor forces, N (after the motor lag).
 
         Args:
             attitude_deg: Right-handed ZYX (roll, pitch, yaw) of the vehicle, deg.
             gyro_deg: Body rates (x, y, z), deg/s.
+            position: Estimated position (3,), m, world frame (needed for position setpoints).
+            velocity: Estimated velocity (3,), m/s, WORLD frame (needed for position setpoints).
+
+        Raises:
+            ConfigError: a position setpoint is active and the position or velocity is missing.
         """
         self.steps += 1
         self.time = self.steps * CONTROL_DT
@@ -626,7 +746,7 @@ class Firmware:
         self._effective = sp
         roll, pitch_rh, yaw = attitude_deg
         state = (roll, -pitch_rh, yaw)  # legacy: pitch inverted (estimator -> state_t)
-        self._controller(sp, state, gyro_deg)
+        self._controller(sp, state, gyro_deg, position, velocity)
         if self.motors_allowed:
             self.motor_commands = self._mix()
         else:
@@ -697,14 +817,17 @@ class Firmware:
         if s in (S.READY_TO_FLY, S.LANDED, S.FLYING):
             return sp
         if s is S.WARNING_LEVEL_OUT:
+            sp.mode_x = sp.mode_y = AxisMode.DISABLE  # z kept as it is
             sp.mode_roll, sp.mode_pitch, sp.mode_yaw = AxisMode.ABS, AxisMode.ABS, AxisMode.VELOCITY
             sp.roll = sp.pitch = 0.0
             sp.yaw_rate = 0.0
             return sp  # thrust kept
         return Setpoint(timestamp=sp.timestamp)  # null setpoint: motors stop
 
-    def _reset_pids(self, state: tuple[float, float, float]) -> None:
-        """``controllerResetAllPids`` / ``attitudeControllerResetAllPID``."""
+    def _reset_pids(self, state: tuple[float, float, float], position: np.ndarray | None = None) -> None:
+        """``controllerPidReinitialize``: position (if any) and attitude PIDs."""
+        if self.position_controller is not None:
+            self.position_controller.reset(np.zeros(3) if position is None else np.asarray(position, dtype=float))
         roll, pitch, yaw = state
         self._pids["att_roll"].reset(roll)
         self._pids["att_pitch"].reset(pitch)
@@ -715,14 +838,19 @@ class Firmware:
         self._ctl.attitude_desired[1] = pitch
 
     def _controller(
-        self, sp: Setpoint, state: tuple[float, float, float], gyro_deg: tuple[float, float, float]
+        self,
+        sp: Setpoint,
+        state: tuple[float, float, float],
+        gyro_deg: tuple[float, float, float],
+        position: np.ndarray | None,
+        velocity: np.ndarray | None,
     ) -> None:
         """``controllerPid`` at the attitude rate (every call)."""
         ctl, pids = self._ctl, self._pids
-        modes = (int(sp.mode_roll), int(sp.mode_pitch), int(sp.mode_yaw))
+        modes = sp.modes
         if modes != ctl.prev_modes:
             ctl.prev_modes = modes
-            self._reset_pids(state)
+            self._reset_pids(state, position)
         att = ctl.attitude_desired
         if sp.mode_yaw is AxisMode.VELOCITY:
             att[2] = cap_angle(att[2] + sp.yaw_rate * CONTROL_DT)
@@ -736,8 +864,23 @@ class Firmware:
         elif sp.mode_yaw is AxisMode.ABS:
             att[2] = sp.yaw
         att[2] = cap_angle(att[2])
-        ctl.actuator_thrust = sp.thrust  # mode.z disabled: manual thrust
-        att[0], att[1] = sp.roll, sp.pitch  # mode.x / mode.y disabled
+        # RATE_DO_EXECUTE(POSITION_RATE): the first step is stabilizer tick 0. The firmware runs the
+        # position controller whatever the mode and overwrites its outputs below; it is called here
+        # only when they are used (the same outputs: a mode change resets its PIDs).
+        if sp.uses_position and (self.steps - 1) % POSITION_EVERY == 0:
+            pc = self.position_controller
+            if pc is None:
+                raise ConfigError("a position setpoint is active but the firmware has no position controller")
+            if position is None or velocity is None:
+                raise ConfigError("position setpoints need the position and world velocity in Firmware.step")
+            roll_pc, pitch_pc, thrust_pc = pc.update(
+                sp, np.asarray(position, dtype=float), np.asarray(velocity, dtype=float), state[2]
+            )
+            att[0], att[1], ctl.actuator_thrust = roll_pc, pitch_pc, thrust_pc
+        if sp.mode_z is AxisMode.DISABLE:
+            ctl.actuator_thrust = sp.thrust  # manual thrust
+        if sp.mode_x is AxisMode.DISABLE or sp.mode_y is AxisMode.DISABLE:
+            att[0], att[1] = sp.roll, sp.pitch
         rate = ctl.rate_desired
         rate[0] = pids["att_roll"].update(att[0], state[0])
         rate[1] = pids["att_pitch"].update(att[1], state[1])
@@ -753,7 +896,7 @@ class Firmware:
         ctl.output = (out_roll, out_pitch, -out_yaw)  # control->yaw = -control->yaw
         if ctl.actuator_thrust == 0:
             ctl.output = (0, 0, 0)
-            self._reset_pids(state)
+            self._reset_pids(state, position)
             att[2] = state[2]  # reset the yaw target for rate control
 
     def _mix(self) -> np.ndarray:
