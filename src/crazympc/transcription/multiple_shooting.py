@@ -42,44 +42,54 @@ class MultipleShooting:
     def transcribe(self, ocp: Ocp, symbolic: type = ca.SX) -> Nlp:
         """The NLP of ``ocp``; ``symbolic=casadi.MX`` keeps every stage function as a call (for code
         generation), ``casadi.SX`` (default) inlines and expands everything."""
-        N, h, nx, nu = self.N, self.h, ocp.nx, ocp.nu
-        F = rk4(ocp.dynamics.f, h, self.substeps)
-        l, E = ocp.stage_cost(), ocp.terminal_cost()
-        b = NlpBuilder(ocp, N, symbolic)
-        x0 = b.param("x0", 0, nx)
-        x_ref = [b.param("x_ref", k, nx) for k in range(N + 1)]
-        u_ref = [b.param("u_ref", k, nu) for k in range(N)]
-        hard = ocp.soft is None
-        n_soft = len(ocp.bounded_states)
-        inf = np.full(nx, np.inf)
-        x_lo, x_hi = (ocp.x_min, ocp.x_max) if hard else (-inf, inf)
+        F = rk4(ocp.dynamics.f, self.h, self.substeps)
+        desc = f"multiple shooting, RK4 x{self.substeps}, N={self.N}, h={self.h:g} s"
+        return shooting_nlp(ocp, self.N, self.h, F, "dms", desc, symbolic)
 
-        xk = b.var("x", 0, nx, -inf, inf)
-        for k in range(N):
-            uk = b.var("u", k, nu, ocp.u_min, ocp.u_max)
-            sk = b.var("s", k, n_soft, 0.0, np.inf) if not hard and k > 0 else None
-            x_next = b.var("x", k + 1, nx, x_lo, x_hi)
-            # Stage k's constraints, the gap first (the order structure-exploiting solvers read).
-            b.constraint("gap", k, x_next - F(xk, uk), 0.0, 0.0)
-            if k == 0:
-                b.constraint("init", 0, xk - x0, 0.0, 0.0)
-            if sk is not None:
-                b.soft_box(k, [xk], sk)
-                b.cost += ocp.slack_penalty(sk)
-            b.cost += ocp.interval_weight(h) * l(xk, uk, x_ref[k], u_ref[k])
-            xk = x_next
-        if not hard:
-            sN = b.var("s", N, n_soft, 0.0, np.inf)
-            b.soft_box(N, [xk], sN)
-            b.cost += ocp.slack_penalty(sN)
-        b.cost += E(xk, x_ref[N])
-        desc = f"multiple shooting, RK4 x{self.substeps}, N={N}, h={h:g} s"
-        return b.build("dms", desc, h, {"x": h * np.arange(N + 1)}, self._structure(ocp, F))
 
-    def _structure(self, ocp: Ocp, F: ca.Function) -> ShootingStructure:
-        nx, nu = ocp.nx, ocp.nu
-        x, u, pk = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", 2 * nx + nu)
-        r = ca.vertcat(x - pk[:nx], u - pk[2 * nx :])
-        residual = ca.Function("residual", [x, u, pk], [r], ["x", "u", "p"], ["r"])
-        wgt = ocp.interval_weight(self.h)
-        return ShootingStructure(F, residual, wgt * np.r_[ocp.Q, ocp.R], ocp.QN)
+def shooting_nlp(
+    ocp: Ocp, N: int, h: float, F: ca.Function, method: str, description: str, symbolic: type = ca.SX
+) -> Nlp:
+    """The multiple-shooting NLP of ``ocp`` on N intervals of length h with the discrete map
+    ``F(x, u) -> x_next`` (RK4 for :class:`MultipleShooting`; any other one-step map, e.g. the exact
+    discretisation of a linear model, gives the same problem layout and the same solvers)."""
+    nx, nu = ocp.nx, ocp.nu
+    l, E = ocp.stage_cost(), ocp.terminal_cost()
+    b = NlpBuilder(ocp, N, symbolic)
+    x0 = b.param("x0", 0, nx)
+    x_ref = [b.param("x_ref", k, nx) for k in range(N + 1)]
+    u_ref = [b.param("u_ref", k, nu) for k in range(N)]
+    hard = ocp.soft is None
+    n_soft = len(ocp.bounded_states)
+    inf = np.full(nx, np.inf)
+    x_lo, x_hi = (ocp.x_min, ocp.x_max) if hard else (-inf, inf)
+
+    xk = b.var("x", 0, nx, -inf, inf)
+    for k in range(N):
+        uk = b.var("u", k, nu, ocp.u_min, ocp.u_max)
+        sk = b.var("s", k, n_soft, 0.0, np.inf) if not hard and k > 0 else None
+        x_next = b.var("x", k + 1, nx, x_lo, x_hi)
+        # Stage k's constraints, the gap first (the order structure-exploiting solvers read).
+        b.constraint("gap", k, x_next - F(xk, uk), 0.0, 0.0)
+        if k == 0:
+            b.constraint("init", 0, xk - x0, 0.0, 0.0)
+        if sk is not None:
+            b.soft_box(k, [xk], sk)
+            b.cost += ocp.slack_penalty(sk)
+        b.cost += ocp.interval_weight(h) * l(xk, uk, x_ref[k], u_ref[k])
+        xk = x_next
+    if not hard:
+        sN = b.var("s", N, n_soft, 0.0, np.inf)
+        b.soft_box(N, [xk], sN)
+        b.cost += ocp.slack_penalty(sN)
+    b.cost += E(xk, x_ref[N])
+    return b.build(method, description, h, {"x": h * np.arange(N + 1)}, _structure(ocp, F, h))
+
+
+def _structure(ocp: Ocp, F: ca.Function, h: float) -> ShootingStructure:
+    nx, nu = ocp.nx, ocp.nu
+    x, u, pk = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", 2 * nx + nu)
+    r = ca.vertcat(x - pk[:nx], u - pk[2 * nx :])
+    residual = ca.Function("residual", [x, u, pk], [r], ["x", "u", "p"], ["r"])
+    wgt = ocp.interval_weight(h)
+    return ShootingStructure(F, residual, wgt * np.r_[ocp.Q, ocp.R], ocp.QN)

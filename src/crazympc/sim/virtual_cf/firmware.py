@@ -46,6 +46,7 @@ from enum import IntEnum, StrEnum
 from typing import Protocol
 
 import numpy as np
+from scipy.signal import butter, sosfilt
 
 from crazympc.errors import ConfigError
 from crazympc.sim.virtual_cf import crtp
@@ -63,6 +64,10 @@ POSITION_EVERY = ATTITUDE_RATE_HZ // POSITION_RATE_HZ
 #: Supervisor rate, Hz (``stabilizer_types.h`` RATE_SUPERVISOR = RATE_25_HZ).
 SUPERVISOR_RATE_HZ = 25
 _SUPERVISOR_EVERY = ATTITUDE_RATE_HZ // SUPERVISOR_RATE_HZ  # control steps per supervisor update
+
+#: Cutoff of the firmware's 2-pole gyro low-pass filter, Hz (``sensors_bmi088_bmp3xx.c``
+#: GYRO_LPF_CUTOFF_FREQ = 80, ``lpf2p`` at the 1 kHz IMU rate); optional here (:class:`Firmware`).
+GYRO_LPF_CUTOFF_HZ = 80.0
 
 #: Thrust below this is treated as 0 (crazyflie.md; ``crtp_commander_rpyt.c`` MIN_THRUST).
 MIN_THRUST = 1000
@@ -477,6 +482,11 @@ class Firmware:
         thrust_map: Motor command -> rotor force map (default: ``fw_2025_09``).
         motor_time_constant: First-order lag of each rotor force, s (0 = no lag).
         position_controller: What runs at 100 Hz for position setpoints (None: they are refused).
+        gyro_lpf_cutoff: Cutoff of a 2-pole Butterworth low-pass filter on the body rates the rate
+            PIDs read, Hz (the firmware's is :data:`GYRO_LPF_CUTOFF_HZ`; here sampled at the 2 ms
+            step, where the firmware filters at 1 kHz); 0 = off (the default, the true rates).
+            Without motor lag the rate PIDs' D term is unstable at 500 Hz unless the rates are
+            filtered.
     """
 
     def __init__(
@@ -484,10 +494,17 @@ class Firmware:
         thrust_map: ThrustMap | None = None,
         motor_time_constant: float = 0.07,
         position_controller: PositionController | None = None,
+        gyro_lpf_cutoff: float = 0.0,
     ):
         tau = motor_time_constant
         if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not math.isfinite(tau) or tau < 0:
             raise ConfigError(f"motor_time_constant = {tau!r} s must be a finite number >= 0 (0 = no lag)")
+        fc = gyro_lpf_cutoff
+        nyquist = ATTITUDE_RATE_HZ / 2
+        if isinstance(fc, bool) or not isinstance(fc, (int, float)) or not 0 <= fc < nyquist:
+            raise ConfigError(f"gyro_lpf_cutoff = {fc!r} Hz must be >= 0 (0 = off) and below {nyquist:g} Hz")
+        self.gyro_lpf_cutoff = float(fc)
+        self._gyro_sos = butter(2, fc, fs=ATTITUDE_RATE_HZ, output="sos") if fc > 0 else None
         self.thrust_map = thrust_map or ThrustMap()
         self.motor_time_constant = float(tau)
         self.position_controller = position_controller
@@ -516,6 +533,7 @@ class Firmware:
         self.motor_commands = np.zeros(4, dtype=np.int64)
         self.commanded_forces = np.zeros(4)
         self.motor_forces = np.zeros(4)
+        self._gyro_zi = np.zeros((1, 2, 3))  # lpf2pInit: the delay elements start at 0
 
     # ---- parameters ----------------------------------------------------------------------------
 
@@ -746,6 +764,11 @@ class Firmware:
         self._effective = sp
         roll, pitch_rh, yaw = attitude_deg
         state = (roll, -pitch_rh, yaw)  # legacy: pitch inverted (estimator -> state_t)
+        if self._gyro_sos is not None:
+            filtered, self._gyro_zi = sosfilt(
+                self._gyro_sos, np.asarray(gyro_deg, dtype=float)[None, :], 0, self._gyro_zi
+            )
+            gyro_deg = (float(filtered[0, 0]), float(filtered[0, 1]), float(filtered[0, 2]))
         self._controller(sp, state, gyro_deg, position, velocity)
         if self.motors_allowed:
             self.motor_commands = self._mix()
