@@ -10,23 +10,23 @@ generic commander's position packet) and the PID controller (``stabilizer.contro
 2. the attitude PID, rate PID, legacy mixer and thrust map at 500 Hz of
    :class:`~crazympc.sim.virtual_cf.firmware.Firmware` (the same emulation the virtual Crazyflie
    flies), which calls :class:`PositionPid` through its
-   :class:`~crazympc.sim.virtual_cf.firmware.PositionController` hook.
+   :class:`~crazympc.sim.virtual_cf.firmware.PositionController` hook; the rate PIDs read the
+   body rates through the firmware's 2-pole 80 Hz gyro low-pass filter.
 
 Every gain and limit is the firmware default (``platform_defaults_cf2.h``, ``pid.h``,
-``position_controller_pid.c`` of bitcraze/crazyflie-firmware; crazyflie.md lists only the
-attitude and rate gains): see
-:class:`PidOptions`.
+``position_controller_pid.c``, ``sensors_bmi088_bmp3xx.c`` of bitcraze/crazyflie-firmware;
+crazyflie.md lists only the attitude and rate gains): see :class:`PidOptions`.
 
 Closed loop: the firmware holds its motor commands between two 500 Hz updates, so the baseline's
 control period is that 2 ms (:data:`~crazympc.sim.virtual_cf.firmware.CONTROL_DT`):
 :class:`PidBaseline` has the step interface of :class:`~crazympc.controller.NmpcController`
 (``h``, ``reset()``, ``step(x, x_ref) -> ControlStep``) and :func:`run_closed_loop
-<crazympc.sim.closed_loop.run_closed_loop>` runs it unchanged, one firmware tick per step, the
-position loop on every fifth. Its steps are therefore 2 ms steps: compare times, not step counts,
-with the NMPC. The controller sees the true state (no estimator, as the virtual Crazyflie), and
-its motor forces are converted to the run's input model (motor speed in krpm through
-``f = Ct Omega^2`` of the controller's parameter set, or thrust in N), saturated at the input
-bounds. The rotor lag belongs to the plant (the firmware emulation's lag is off).
+<crazympc.sim.closed_loop.run_closed_loop>` runs it as any controller (it reads ``controller.h``),
+one firmware tick per step, the position loop on every fifth. Its steps are therefore 2 ms
+steps: compare times, not step counts, with the NMPC. The controller sees the true state (no
+estimator, as the virtual Crazyflie), and its motor forces are converted to the run's input
+model (motor speed in krpm through ``f = Ct Omega^2`` of the controller's parameter set, or
+thrust in N), saturated at the input bounds. The rotor lag belongs to the plant (the firmware emulation's lag is off).
 
 Not emulated: velocity setpoints and the D-term low-pass filter (20 Hz, ``PID_*_FILT_*``), which
 has no effect with the default kd = 0 on every position and velocity axis (a nonzero kd is refused).
