@@ -38,7 +38,9 @@ from crazympc.integrators import CollocationFamily
 from crazympc.ocp import CostScaling
 from crazympc.params import load_params
 from crazympc.sim.closed_loop import LoopOptions
+from crazympc.sim.onboard import check_plant_step
 from crazympc.sim.plant import PlantIntegrator, steps_per_period
+from crazympc.sim.realism import CommandPath, PlantRealism
 from crazympc.solvers import Backend
 from crazympc.solvers.sqp import HpipmMode
 from crazympc.transcription import DirectCollocation, MultipleShooting
@@ -139,12 +141,22 @@ class SolverSection:
 
 
 @dataclass(frozen=True)
-class PlantSection:
-    """The simulated vehicle. ``set``: its parameter set (default: the controller's)."""
+class PlantSection(PlantRealism):
+    """The simulated vehicle. ``set``: its parameter set (default: the controller's); ``dt``: its
+    integration step, s; ``integrator``: ``rk4`` or ``cvodes``. The other keys are the realism options
+    of :class:`crazympc.sim.realism.PlantRealism` (all off by default): ``motor_tau`` (s), ``drag``
+    (3, N/(m/s)), ``latency`` (s, a multiple of ``dt``), ``noise_std`` (4: m, m/s, rad, rad/s),
+    ``bias`` (12, same units), ``wind`` (3, m/s), ``gust_std`` (3, m/s), ``gust_tau`` (s),
+    ``mass_scale``, ``inertia_scale``, ``thrust_scale``, ``arm_scale``, ``command_path``
+    (``motors`` or ``setpoints``) and ``seed``."""
 
     set: str | None = None
     dt: float = 0.001
     integrator: PlantIntegrator = PlantIntegrator.RK4
+
+    def realism(self) -> PlantRealism:
+        """The realism options alone."""
+        return PlantRealism(**{f.name: getattr(self, f.name) for f in fields(PlantRealism)})
 
 
 @dataclass(frozen=True)
@@ -382,6 +394,9 @@ def _check(cfg: RunConfig) -> None:
         raise ConfigError(f"solver.tol must be > 0 and solver.max_iter >= 1, got {s.tol!r}, {s.max_iter!r}")
     if not cfg.plant.dt > 0:
         raise ConfigError(f"plant.dt must be positive, got {cfg.plant.dt!r}")
+    cfg.plant.realism().check(cfg.plant.dt, load_params(cfg.plant.set or cfg.params.set))
+    if cfg.plant.command_path is CommandPath.SETPOINTS:
+        check_plant_step(cfg.plant.dt)
     for i, axis in enumerate("xyz"):
         lo, hi = o.position_min[i], o.position_max[i]
         if not lo < hi:

@@ -85,8 +85,9 @@ def build_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController:
 
 
 def build_plant(cfg: RunConfig) -> Plant:
+    """The plant: its parameter set (default the controller's), step, integrator and realism options."""
     dyn = build_dynamics(cfg, cfg.plant.set)
-    return Plant(dyn, PlantConfig(dt=cfg.plant.dt, integrator=cfg.plant.integrator))
+    return Plant(dyn, PlantConfig(dt=cfg.plant.dt, integrator=cfg.plant.integrator), cfg.plant.realism())
 
 
 def task_states(cfg: RunConfig) -> tuple[np.ndarray, np.ndarray]:

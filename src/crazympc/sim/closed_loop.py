@@ -5,20 +5,32 @@ solution, or its fallback after a failed solve) is held on the plant for one per
 position deviation from the reference is updated. The loop stops once the deviation is within the
 tolerance (after an optional hold time during which the vehicle must stay there), or after the
 maximum time, or when the state becomes non-finite.
+
+The plant's realism options (:class:`crazympc.sim.realism.PlantRealism`) that concern the hand-over
+live here: the controller sees a state *estimate* (bias and noise, recorded in ``x_estimate``; the true
+state stays in ``x``), each command joins an input queue and reaches the plant ``latency`` s after
+the measurement it was computed from (until the first arrives the plant holds the controller's hover
+input, or a level hover setpoint), and with ``command_path = setpoints`` the command is the
+roll/pitch/yaw-rate/thrust setpoint of the plan (:mod:`crazympc.crazyflie.setpoint`). All randomness
+of a run comes from one generator seeded by ``realism.seed``.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from crazympc.controller import InputSource, NmpcController
-from crazympc.dynamics import STATE
+from crazympc.controller import ControlStep, InputSource, NmpcController
+from crazympc.crazyflie.setpoint import Setpoint, SetpointOptions, ThrustMap, attitude_setpoint, plan_to_setpoint
+from crazympc.dynamics import STATE, Dynamics
 from crazympc.errors import ConfigError
 from crazympc.sim.plant import Plant, steps_per_period
+from crazympc.sim.realism import CommandPath, estimate_state
 
 
 @dataclass(frozen=True)
@@ -54,8 +66,12 @@ class ClosedLoopResult:
         h: Controller period, s.
         x_ref: Reference state (13,).
         t: Times of the states, (K+1,) s.
-        x: Plant states, (K+1, 13).
-        u: Applied inputs, (K, 4).
+        x: True plant states, (K+1, 13).
+        x_estimate: The state estimate each step's controller saw, (K, 13) (the true state unless
+            the plant has estimate noise or bias).
+        u: Inputs the controller chose, (K, 4) (with latency they reach the plant later; with the
+            setpoints path the plant is driven by ``setpoints`` instead).
+        setpoints: With ``command_path = setpoints``: the setpoint sent each step, (K,); else empty.
         u_planned: First input of each step's solution, applied or not, (K, 4).
         x_plan: Each step's predicted node trajectory, (K, N+1, 13).
         source: Where each applied input came from, (K,).
@@ -73,7 +89,9 @@ class ClosedLoopResult:
     tol: float
     t: list[float] = field(default_factory=list)
     x: list[np.ndarray] = field(default_factory=list)
+    x_estimate: list[np.ndarray] = field(default_factory=list)
     u: list[np.ndarray] = field(default_factory=list)
+    setpoints: list[Setpoint] = field(default_factory=list)
     u_planned: list[np.ndarray] = field(default_factory=list)
     x_plan: list[np.ndarray] = field(default_factory=list)
     source: list[str] = field(default_factory=list)
@@ -137,7 +155,7 @@ def run_closed_loop(
 
     Args:
         controller: The NMPC controller (its NLP's h is the control period).
-        plant: The simulated vehicle; h must be an integer multiple of its dt.
+        plant: The simulated vehicle with its realism options; h must be an integer multiple of its dt.
         x0: Initial state (13,).
         x_ref: Reference state (13,).
         options: Stopping rule.
@@ -150,7 +168,7 @@ def run_closed_loop(
     """
     opts = options or LoopOptions()
     h = controller.nlp.h
-    steps_per_period(h, plant.config.dt)
+    n = steps_per_period(h, plant.config.dt)
     x = np.asarray(x0, dtype=float)
     x_ref = np.asarray(x_ref, dtype=float)
     if x.shape != (STATE.size,) or not np.isfinite(x).all():
@@ -164,13 +182,28 @@ def run_closed_loop(
     res.x.append(x.copy())
     res.deviation.append(_deviation(x, x_ref))
     reached_at: int | None = 0 if res.deviation[0] <= opts.tol else None
+    realism = plant.realism
+    rng = np.random.default_rng(realism.seed)
+    commands = _Commands(controller.nlp.ocp.dynamics, h) if realism.command_path is CommandPath.SETPOINTS else None
+    run = plant.start(x, rng, controller.nlp.ocp.dynamics.hover_input() if commands is None else commands.hover())
+    queue: deque[tuple[int, Any]] = deque()  # (plant step at which it arrives, command)
     for k in range(max_steps):
         if opts.stop_at_tolerance and reached_at is not None and k - reached_at >= hold_steps:
             res.stopped = "reached" if hold_steps == 0 else "reached and held"
             break
-        step = controller.step(x, x_ref)
-        x = plant.simulate(x, step.u, h)
+        x_est = estimate_state(x, realism, rng) if realism.has_estimate_error else x
+        step = controller.step(x_est, x_ref)
+        command: Any = step.u if commands is None else commands.setpoint(step)
+        queue.append((k * n + plant.latency_steps, command))
+        events = []
+        while queue and queue[0][0] < (k + 1) * n:
+            arrival, cmd = queue.popleft()
+            events.append((arrival - k * n, cmd))
+        x = run.advance(n, events)
         sol = step.solution
+        res.x_estimate.append(x_est.copy())
+        if commands is not None:
+            res.setpoints.append(command)
         res.u.append(step.u)
         res.u_planned.append(sol.u[0] if np.isfinite(sol.u[0]).all() else np.full(4, np.nan))
         res.x_plan.append(sol.x)
@@ -209,3 +242,36 @@ def _deviation(x: np.ndarray, x_ref: np.ndarray) -> float:
 def _outside(x: np.ndarray, box: tuple[np.ndarray, np.ndarray], margin: float) -> bool:
     p, lo, hi = x[STATE.p], box[0][STATE.p], box[1][STATE.p]
     return bool(np.any(p < lo - margin) or np.any(p > hi + margin))
+
+
+class _Commands:
+    """The ground station's side of the setpoints path: a controller step -> an rpyt setpoint.
+
+    As the flight loop does (:mod:`crazympc.crazyflie.flight`): a fresh plan is converted at t = 0;
+    after a failed solve the last successful plan is sampled as far along as it has aged; once the
+    controller falls back to hover, a level setpoint with the model's weight. Default setpoint
+    options and the ``fw_2025_09`` thrust map (the emulated firmware's default).
+    """
+
+    def __init__(self, dynamics: Dynamics, h: float):
+        self.dynamics, self.h = dynamics, h
+        self.thrust_map = ThrustMap()
+        self.options = SetpointOptions()
+        self._plan: tuple[np.ndarray, np.ndarray] | None = None
+        self._age = 0
+
+    def hover(self) -> Setpoint:
+        """Level, no yaw rate, the thrust that holds the controller's model."""
+        weight = self.dynamics.params.mass * self.dynamics.params.gravity
+        return attitude_setpoint(0.0, 0.0, 0.0, weight, self.thrust_map, self.options)
+
+    def setpoint(self, step: ControlStep) -> Setpoint:
+        if step.source is InputSource.SOLUTION:
+            self._plan, self._age = (step.solution.x, step.solution.u), 0
+        else:
+            self._age += 1
+        if step.source is InputSource.HOVER or self._plan is None:
+            return self.hover()
+        x_plan, u_plan = self._plan
+        t = self._age * self.h
+        return plan_to_setpoint(x_plan, u_plan, self.h, self.dynamics, self.thrust_map, self.options, t=t).setpoint
