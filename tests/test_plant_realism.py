@@ -23,7 +23,13 @@ from crazympc.params import load_params
 from crazympc.runner import build_controller, build_dynamics, build_ocp, build_plant, build_transcription, simulate
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant, PlantConfig
-from crazympc.sim.realism import CRAZYFLIE_LINEAR_DRAG, VIRTUAL_CF_MOTOR_TAU, GustFilter, PlantRealism
+from crazympc.sim.realism import (
+    CRAZYFLIE_LINEAR_DRAG,
+    MOTOR_TAU_RANGE,
+    VIRTUAL_CF_MOTOR_TAU,
+    GustFilter,
+    PlantRealism,
+)
 
 DRAG = "plant.drag=[0.015, 0.015, 0.013]"
 
@@ -137,7 +143,7 @@ def test_each_option_changes_the_closed_loop_measurably(name, nominal_run):
 # ---- motor lag ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("tau", [0.07, 0.15])
+@pytest.mark.parametrize("tau", MOTOR_TAU_RANGE)
 def test_motor_speed_reaches_63_percent_at_tau(seed_dynamics, tau):
     plant = Plant(seed_dynamics, realism=PlantRealism(motor_tau=tau))
     assert plant.extended and plant.nx == 17
@@ -336,6 +342,13 @@ def _fly_setpoint(roll_deg=0.0, pitch_deg=0.0, duration=1.0, **realism):
     for _ in range(round(duration / 0.02)):  # re-sent at 50 Hz, as a ground station does
         xs.append(run.advance(20, [(0, sp)]))
     return np.asarray(xs)
+
+
+def test_the_pid_path_uses_the_virtual_crazyflies_motor_lag():
+    from crazympc.sim.virtual_cf.vehicle import VehicleConfig
+
+    assert VehicleConfig().motor_time_constant == VIRTUAL_CF_MOTOR_TAU
+    assert MOTOR_TAU_RANGE[0] <= VIRTUAL_CF_MOTOR_TAU <= MOTOR_TAU_RANGE[1]
 
 
 def test_level_hover_setpoint_holds_altitude_through_the_pids():
