@@ -179,6 +179,18 @@ def test_motor_lag_delays_the_thrust(seed_dynamics):
     assert 0 < vz_lag < 0.5 * vz_now
 
 
+def test_the_extended_plant_integrates_alike_with_rk4_and_cvodes(seed_dynamics):
+    realism = PlantRealism(motor_tau=0.07, drag=CRAZYFLIE_LINEAR_DRAG, wind=(1.0, 0.0, 0.0), gust_std=(0.3, 0.3, 0.1))
+    u0 = seed_dynamics.hover_input()
+    assert PlantConfig(integrator="rk4").integrator == "rk4"  # a plain string is not taken for CVODES
+    finals = []
+    for integrator in ("rk4", "cvodes"):
+        run = Plant(seed_dynamics, PlantConfig(integrator=integrator), realism).start(hover_state(), rng(), u0)
+        run.advance(50, [(0, 1.02 * u0)])
+        finals.append(np.r_[run.advance(250), run.motor_speeds])
+    assert 0 < np.max(np.abs(finals[0] - finals[1])) < 1e-7
+
+
 # ---- drag and wind -----------------------------------------------------------------------------
 
 

@@ -53,6 +53,14 @@ class PlantConfig:
     rtol: float = 1e-10
     atol: float = 1e-12
 
+    def __post_init__(self) -> None:
+        try:  # a plain "rk4" must not fall through to the CVODES branch
+            object.__setattr__(self, "integrator", PlantIntegrator(self.integrator))
+        except ValueError:
+            raise ConfigError(
+                f"plant.integrator must be one of {[i.value for i in PlantIntegrator]}, got {self.integrator!r}"
+            ) from None
+
 
 def steps_per_period(period: float, dt: float, what: str = "controller step") -> int:
     """Number of plant steps in one period, which must be an integer multiple of ``dt``.
@@ -327,10 +335,12 @@ class PlantRun:
                 firmware receives it and uses it from its next 2 ms tick on).
         """
         onboard = self._onboard
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ConfigError(f"a plant run advances by a positive whole number of steps, got {n!r}")
         breaks = {0, n}
         for off, _ in events:
             if not 0 <= off < n:
-                raise ValueError(f"event offset {off} outside the period of {n} steps")
+                raise ConfigError(f"command arrival offset {off} is outside the period of {n} plant steps")
             breaks.add(off)
         if onboard is not None:
             m = onboard.steps_per_tick
