@@ -227,6 +227,75 @@ def study_cmd(
     console.print(f"report: {outcome.files['report_html']}  {outcome.files['report_md']}")
 
 
+@app.command("robustness")
+def robustness_cmd(
+    trials: Annotated[
+        int, typer.Option("--trials", "-n", help="Randomised plants (each flown by every controller).")
+    ] = 200,
+    workers: Annotated[int, typer.Option("--workers", "-k", help="Parallel worker processes.")] = 2,
+    executor: Annotated[str, typer.Option("--executor", help="local (process pool) or dask.")] = "local",
+    scheduler: Annotated[
+        str | None, typer.Option("--scheduler", help="Dask scheduler address (default: a LocalCluster).")
+    ] = None,
+    controllers: Annotated[
+        list[str] | None, typer.Option("--controller", "-c", help="Controllers to run (default: all).")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the plant draws.")] = 0,
+    report_trials: Annotated[
+        int, typer.Option("--report-trials", help="Plants flown by the report's (slow) configurations.")
+    ] = 30,
+    out: OutOpt = Path("results/study/robustness"),
+    resume: Annotated[bool, typer.Option("--resume", help="Keep the finished trials in --out, run the rest.")] = False,
+) -> None:
+    """Monte-Carlo robustness of every controller on randomised, realistic plants."""
+    from crazympc.experiments.robustness import CONTROLLERS, run_sweep
+
+    chosen = controllers or list(CONTROLLERS)
+    n_total = sum(min(trials, report_trials) if c.startswith("report-") else trials for c in chosen)
+    done = {"n": 0}
+    try:
+        with _progress() as progress:
+            bar = progress.add_task("trials", total=n_total)
+
+            def tick(rec):
+                done["n"] += 1
+                progress.advance(bar)
+
+            recs = run_sweep(
+                out,
+                trials,
+                chosen,
+                workers,
+                executor,
+                scheduler,
+                seed,
+                resume,
+                on_trial=tick,
+                report_trials=report_trials,
+            )
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        err_console.print(f"interrupted: {done['n']} trials are saved in {out}; run again with --resume")
+        raise typer.Exit(130) from None
+    from crazympc.experiments.robustness_report import summarise
+
+    table = Table(title=f"robustness: {trials} randomised plants per controller")
+    for col in ("controller", "success", "rate", "left box", "RMSE median m", "step ms median"):
+        table.add_column(col)
+    for r in summarise(recs):
+        table.add_row(
+            r["controller"],
+            f"{r['successes']}/{r['trials']}",
+            f"{100 * r['success_rate']:.1f} %",
+            str(r["left_box"]),
+            "-" if r["rmse_median_m"] is None else f"{r['rmse_median_m']:.3f}",
+            "-" if r["step_ms_median"] is None else f"{r['step_ms_median']:.2f}",
+        )
+    console.print(table)
+    console.print(f"results: {Path(out) / 'robustness.html'}  {Path(out) / 'summary.csv'}")
+
+
 @app.command("fly")
 def fly_cmd(
     uri: Annotated[

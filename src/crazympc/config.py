@@ -160,6 +160,21 @@ class PlantSection(PlantRealism):
 
 
 @dataclass(frozen=True)
+class PredictionSection:
+    """What the controller's model and state estimate add (:mod:`crazympc.estimation`), all off by
+    default and in both presets: ``motor_tau`` (s) carries first-order motor dynamics in the
+    prediction (4 more states, the input becomes the motor command), ``offset_free`` estimates a
+    world-frame disturbance acceleration (3 more states) so that a thrust or mass error leaves no
+    steady offset, ``observer_gain`` (0, 1] its update per period, ``delay`` (s, below h) the
+    actuation delay the start state is predicted across."""
+
+    motor_tau: float | None = None
+    offset_free: bool = False
+    observer_gain: float = 0.3
+    delay: float = 0.0
+
+
+@dataclass(frozen=True)
 class TaskSection:
     """Start (m, at rest; attitude as roll, pitch, yaw in degrees), target (m, level, at rest),
     tolerance on the position deviation (m), and the stopping rule (s)."""
@@ -187,6 +202,7 @@ class RunConfig:
     solver: SolverSection
     plant: PlantSection
     task: TaskSection
+    prediction: PredictionSection = PredictionSection()
 
     def to_dict(self) -> dict[str, Any]:
         from crazympc.results import jsonable
@@ -206,6 +222,7 @@ SECTIONS: dict[str, type] = {
     "solver": SolverSection,
     "plant": PlantSection,
     "task": TaskSection,
+    "prediction": PredictionSection,
 }
 
 #: Task name -> its settings (overriding the task defaults). Set-point navigation is the seed's

@@ -28,6 +28,7 @@ from enum import StrEnum
 import casadi as ca
 import numpy as np
 
+from crazympc.errors import ConfigError
 from crazympc.params import QuadParams
 
 
@@ -83,26 +84,59 @@ def quat_rate(q: ca.SX, w: ca.SX) -> ca.SX:
 class Dynamics:
     """The Crazyflie rigid-body dynamics for one parameter set and input parametrisation.
 
+    The state is the 13 of :data:`STATE`, optionally followed by two augmentations for the
+    prediction model (never for the plant):
+
+    * ``motor_tau`` (s): first-order motor dynamics. Four more states, the motors' actual inputs
+      (in the input model's unit), which follow the commanded input u with ``m_dot = (u - m) / tau``;
+      the rotor forces come from m, not from u. Measured rotor lags are 0.07-0.15 s (model.md).
+    * ``disturbance``: three more states, a constant world-frame acceleration d (m/s^2) added to
+      the translational dynamics (``d_dot = 0``): the offset-free formulation, with d estimated from
+      the measured motion (:mod:`crazympc.estimation`). A thrust-coefficient or mass error shows up
+      as d_z, a steady wind or a tilt bias as d_x, d_y.
+
     Attributes:
         params: The parameter set.
         input_model: How the inputs map to rotor forces.
-        f: ``casadi.Function('f', [x, u], [xdot])`` with named ports ``x`` (13), ``u`` (4) -> ``xdot``.
+        f: ``casadi.Function('f', [x, u], [xdot])`` with named ports ``x`` (nx), ``u`` (4) -> ``xdot``.
         rotor_forces: ``casadi.Function('rotor_forces', [u], [f])``, the four rotor forces in N.
-        nx, nu: State and input sizes.
+        nx, nu: State and input sizes (nx = 13, 17, 16 or 20).
+        motor_tau: The modelled motor time constant, s (None: motors follow at once).
+        disturbance: Whether the state carries the disturbance acceleration.
         u_min, u_max: Physical input bounds (4,), in the input model's unit.
     """
 
-    nx = STATE.size
     nu = 4
 
-    def __init__(self, params: QuadParams, input_model: InputModel | str = InputModel.MOTOR_SPEED_KRPM):
+    def __init__(
+        self,
+        params: QuadParams,
+        input_model: InputModel | str = InputModel.MOTOR_SPEED_KRPM,
+        motor_tau: float | None = None,
+        disturbance: bool = False,
+    ):
         self.params = params
         self.input_model = InputModel(input_model)
+        tau_ok = isinstance(motor_tau, (int, float)) and math.isfinite(motor_tau) and motor_tau > 0
+        if motor_tau is not None and not tau_ok:
+            raise ConfigError(f"prediction.motor_tau must be a positive time constant in s, got {motor_tau!r}")
+        self.motor_tau = None if motor_tau is None else float(motor_tau)
+        self.disturbance = bool(disturbance)
+        self.nx = STATE.size + (4 if self.motor_tau else 0) + (3 if self.disturbance else 0)
         x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", self.nu)
-        forces = self._forces(u)
-        self.rotor_forces = ca.Function("rotor_forces", [u], [forces], ["u"], ["f"])
-        self.f = ca.Function("f", [x, u], [self._xdot(x, forces)], ["x", "u"], ["xdot"])
+        self.rotor_forces = ca.Function("rotor_forces", [u], [self._forces(u)], ["u"], ["f"])
+        rotor_input = x[self.motor_slice] if self.motor_tau else u
+        xdot = self._xdot(x[: STATE.size], self._forces(rotor_input))
+        if self.disturbance:
+            d = x[self.disturbance_slice]
+            a_body = ca.mtimes(quat_rotation(x[STATE.q]).T, d)
+            xdot = xdot + ca.vertcat(ca.DM.zeros(STATE.v.start), a_body, ca.DM.zeros(3))
+        if self.motor_tau:
+            xdot = ca.vertcat(xdot, (u - x[self.motor_slice]) / self.motor_tau)
+        if self.disturbance:
+            xdot = ca.vertcat(xdot, ca.DM.zeros(3))
+        self.f = ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])
         if self.input_model is InputModel.MOTOR_SPEED_KRPM:
             self.u_min, self.u_max = np.zeros(4), np.full(4, params.max_motor_speed)
             self.input_unit = "krpm"
@@ -130,6 +164,44 @@ class Dynamics:
         w_dot = ca.mtimes(np.linalg.inv(J), tau - ca.cross(w, ca.mtimes(J, w)))
         return ca.vertcat(p_dot, q_dot, v_dot, w_dot)
 
+    @property
+    def motor_slice(self) -> slice:
+        """Where the motor states are (empty without ``motor_tau``)."""
+        return slice(STATE.size, STATE.size + (4 if self.motor_tau else 0))
+
+    @property
+    def disturbance_slice(self) -> slice:
+        """Where the disturbance acceleration is (empty without ``disturbance``)."""
+        start = self.motor_slice.stop
+        return slice(start, start + (3 if self.disturbance else 0))
+
+    @property
+    def augmented(self) -> bool:
+        return self.nx != STATE.size
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        names = STATE.names
+        if self.motor_tau:
+            names += ("m1", "m2", "m3", "m4")
+        if self.disturbance:
+            names += ("dx", "dy", "dz")
+        return names
+
+    def augment(self, x: np.ndarray, motors: np.ndarray | None = None, d: np.ndarray | None = None) -> np.ndarray:
+        """The model state (nx,) of a 13-state ``x``: motor states (default: the hover input) and
+        disturbance (default: zero) appended as this model carries them."""
+        parts = [np.asarray(x, dtype=float)[: STATE.size]]
+        if self.motor_tau:
+            parts.append(self.hover_input() if motors is None else np.asarray(motors, dtype=float))
+        if self.disturbance:
+            parts.append(np.zeros(3) if d is None else np.asarray(d, dtype=float))
+        return np.concatenate(parts)
+
+    def rigid(self) -> Dynamics:
+        """The same vehicle without augmentations (13 states)."""
+        return self if not self.augmented else Dynamics(self.params, self.input_model)
+
     def hover_input(self) -> np.ndarray:
         """The input (4,) that holds the vehicle at rest, level, in the input model's unit."""
         if self.input_model is InputModel.MOTOR_SPEED_KRPM:
@@ -141,7 +213,7 @@ class Dynamics:
         return np.asarray(self.rotor_forces(u)).ravel()
 
     def xdot(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Numeric evaluation of f(x, u), shape (13,)."""
+        """Numeric evaluation of f(x, u), shape (nx,)."""
         return np.asarray(self.f(x, u)).ravel()
 
 

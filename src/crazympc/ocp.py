@@ -24,7 +24,7 @@ from enum import StrEnum
 import casadi as ca
 import numpy as np
 
-from crazympc.dynamics import STATE, Dynamics
+from crazympc.dynamics import Dynamics
 from crazympc.errors import ConfigError
 
 
@@ -94,7 +94,8 @@ class Ocp:
             raise ConfigError(
                 f"ocp.R weights must be > 0 (the input cost must be strictly convex), got {self.R.tolist()}"
             )
-        for lo, hi, names in (("x_min", "x_max", STATE.names), ("u_min", "u_max", [f"u{i + 1}" for i in range(nu)])):
+        u_names = [f"u{i + 1}" for i in range(nu)]
+        for lo, hi, names in (("x_min", "x_max", self.dynamics.state_names), ("u_min", "u_max", u_names)):
             bad = [n for n, a, b in zip(names, getattr(self, lo), getattr(self, hi), strict=True) if not a < b]
             if bad:
                 raise ConfigError(f"ocp bounds: {lo} must be below {hi} for {bad}")

@@ -16,6 +16,7 @@ import numpy as np
 from crazympc.config import Method, RunConfig
 from crazympc.controller import ControllerOptions, NmpcController
 from crazympc.dynamics import Dynamics, euler_to_quat, hover_state
+from crazympc.estimation import PredictionOptions, PredictiveController
 from crazympc.ocp import Ocp, SoftConstraints
 from crazympc.params import load_params
 from crazympc.sim.closed_loop import ClosedLoopResult, LoopOptions, run_closed_loop
@@ -26,8 +27,12 @@ from crazympc.transcription import DirectCollocation, MultipleShooting, Nlp, Tra
 
 
 def build_dynamics(cfg: RunConfig, params_set: str | None = None) -> Dynamics:
-    """The dynamics of the controller's parameter set (or of ``params_set``)."""
-    return Dynamics(load_params(params_set or cfg.params.set), cfg.params.input_model)
+    """The controller's prediction model: its parameter set and, from ``[prediction]``, the motor
+    and disturbance states. With ``params_set``, that vehicle's plain 13-state dynamics."""
+    if params_set is not None:
+        return Dynamics(load_params(params_set), cfg.params.input_model)
+    pr = cfg.prediction
+    return Dynamics(load_params(cfg.params.set), cfg.params.input_model, pr.motor_tau, pr.offset_free)
 
 
 def build_ocp(cfg: RunConfig, dynamics: Dynamics) -> Ocp:
@@ -38,6 +43,10 @@ def build_ocp(cfg: RunConfig, dynamics: Dynamics) -> Ocp:
     x_max = np.r_[o.position_max, [inf] * 4, [o.velocity_max] * 3, [o.rate_max] * 3]
     u_max = dynamics.u_max if o.u_max is None else np.full(4, o.u_max)
     Q = np.asarray(o.Q)
+    extra = dynamics.nx - len(Q)  # motor / disturbance states: free, not weighted
+    if extra:
+        Q = np.r_[Q, np.zeros(extra)]
+        x_min, x_max = np.r_[x_min, [-inf] * extra], np.r_[x_max, [inf] * extra]
     return Ocp(
         dynamics=dynamics,
         Q=Q,
@@ -59,7 +68,23 @@ def build_transcription(cfg: RunConfig) -> Transcription:
     return DirectCollocation(N=t.N, h=t.h, degree=t.degree, scheme=t.scheme, condensed=t.condensed)
 
 
-def build_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController:
+def prediction_options(cfg: RunConfig) -> PredictionOptions:
+    p = cfg.prediction
+    return PredictionOptions(
+        motor_tau=p.motor_tau, offset_free=p.offset_free, observer_gain=p.observer_gain, delay=p.delay
+    )
+
+
+def build_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController | PredictiveController:
+    """The configured backend in an :class:`NmpcController`, inside a
+    :class:`~crazympc.estimation.PredictiveController` when ``[prediction]`` asks for motor states,
+    a disturbance estimate or delay compensation."""
+    inner = _nmpc_controller(cfg, nlp)
+    opts = prediction_options(cfg)
+    return PredictiveController(inner, opts) if opts.active else inner
+
+
+def _nmpc_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController:
     s = cfg.solver
     ipopt = IpoptOptions(
         tol=s.tol,
@@ -86,7 +111,7 @@ def build_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController:
 
 def build_plant(cfg: RunConfig) -> Plant:
     """The plant: its parameter set (default the controller's), step, integrator and realism options."""
-    dyn = build_dynamics(cfg, cfg.plant.set)
+    dyn = build_dynamics(cfg, cfg.plant.set or cfg.params.set)
     return Plant(dyn, PlantConfig(dt=cfg.plant.dt, integrator=cfg.plant.integrator), cfg.plant.realism())
 
 

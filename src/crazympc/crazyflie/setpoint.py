@@ -4,7 +4,7 @@ Pure functions and frozen dataclasses; nothing here talks to a radio.
 
 The seed report's Algorithm 2 converts the *measured* state to roll, pitch and yaw rate, ignores
 cflib's and the firmware's sign conventions and has no thrust mapping (docs/model.md, erratum 11).
-Here (facts from ``/work/shared/notes/crazyflie.md``, cflib 0.1.34 ``commander.py`` and the firmware's
+Here (facts from cflib 0.1.34 ``commander.py`` and the firmware's
 ``crtp_commander_rpyt.c``):
 
 * **Attitude from the plan**, at a look-ahead time (default 0.2 s, see :class:`SetpointOptions`):

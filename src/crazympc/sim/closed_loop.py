@@ -40,8 +40,9 @@ class LoopOptions:
     Attributes:
         tol: Position deviation counted as reached, m.
         max_time: Longest simulated time, s (the seed's ``maxiter`` is ``max_time / h``).
-        hold_time: After first reaching ``tol``, keep running this long (0: stop at once, as the
-            seed's Algorithm 1); the run then records whether the vehicle stayed within ``tol``.
+        hold_time: The vehicle must stay within ``tol`` this long without a break (0: stop at the
+            first reach, as the seed's Algorithm 1); a hold broken by an excursion starts again at
+            the next reach, and the run stops "reached and held" only after an unbroken hold.
         stop_at_tolerance: Stop when reached (set-point tasks) or always run ``max_time`` (hover).
     """
 
@@ -135,7 +136,8 @@ class ClosedLoopResult:
     def inside_box(self, x_min: np.ndarray, x_max: np.ndarray, margin: float = 1e-6) -> bool:
         """Whether every plant state stayed inside [x_min - margin, x_max + margin]."""
         x = np.asarray(self.x)
-        return bool(np.all(x >= x_min - margin) and np.all(x <= x_max + margin))
+        lo, hi = np.asarray(x_min)[: STATE.size], np.asarray(x_max)[: STATE.size]  # model-only states aside
+        return bool(np.all(x >= lo - margin) and np.all(x <= hi + margin))
 
     def solve_ms(self) -> np.ndarray:
         return 1e3 * np.asarray(self.t_solver)
@@ -229,6 +231,8 @@ def run_closed_loop(
         if abort_box is not None and _outside(x, abort_box, abort_margin):
             res.stopped = f"left the box by more than {abort_margin:g} m"
             break
+        if res.deviation[-1] > opts.tol and hold_steps > 0:
+            reached_at = None  # a hold must be unbroken: it starts again when next within tolerance
         if reached_at is None and res.deviation[-1] <= opts.tol:
             reached_at = k + 1
     if not res.stopped:

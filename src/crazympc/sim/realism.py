@@ -47,14 +47,13 @@ from crazympc.errors import ConfigError
 from crazympc.params import QuadParams
 
 #: Linear body-frame drag of a Crazyflie 2.x, N/(m/s), (x, y, z): the drag force is ``-drag * v_air``.
-#: Source: drone-models and crazyflow (utiasDSL), as the project's model notes give it
-#: (``/work/shared/notes/model.md``: "linear body drag about diag(-0.015, -0.015, -0.013) N/(m/s)").
+#: Source: the drone-models and crazyflow packages (utiasDSL), about diag(-0.015, -0.015, -0.013) N/(m/s);
+#: docs/model.md.
 #: Not applied by default; pass it as ``drag``.
 CRAZYFLIE_LINEAR_DRAG: tuple[float, float, float] = (0.015, 0.015, 0.013)
 #: Motor time constant of the virtual Crazyflie, s (``sim/virtual_cf/vehicle.py``, from the range below).
 VIRTUAL_CF_MOTOR_TAU = 0.07
-#: Range of motor time constants reported for the Crazyflie, s (``/work/shared/notes/model.md``: "about
-#: 0.07-0.15 s (rotorpy uses 0.072 s)").
+#: Range of motor time constants reported for the Crazyflie, s: about 0.07-0.15 s (rotorpy uses 0.072 s).
 MOTOR_TAU_RANGE: tuple[float, float] = (0.07, 0.15)
 
 

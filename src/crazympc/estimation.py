@@ -1,0 +1,178 @@
+"""Offset-free, lag-aware and delay-compensated NMPC: the measured 13-state made into the model's state.
+
+:class:`PredictiveController` wraps an :class:`~crazympc.controller.NmpcController` whose model
+carries the augmentations of :class:`~crazympc.dynamics.Dynamics` and, every step:
+
+1. **Motor states** (``motor_tau``): the motors' actual inputs are not measured; they are the
+   commanded inputs passed through the modelled first-order lag, integrated with the same model
+   the controller predicts with.
+2. **Disturbance estimate** (``offset_free``): the model predicted the state now from the last
+   measurement and the input applied since; the world-frame velocity it got wrong is the
+   integrated disturbance acceleration, so ``d += gain * (v_measured - v_predicted) / h``
+   (clipped to ``d_max``). With a constant disturbance the prediction error vanishes only when d
+   is exact, and then the NMPC's steady state has no position offset (its equilibrium input does
+   not depend on the position). A thrust-coefficient or mass error appears as d_z, a steady push
+   as d_x, d_y.
+3. **Delay compensation** (``delay``, s, below one period): the input computed now reaches the
+   motors ``delay`` later, so the state the NMPC starts from is the measurement predicted ``delay``
+   ahead under the input still being applied.
+
+The wrapper has the controller interface (``h``, ``nlp``, ``reset``, ``step``) and takes and
+returns 13-states like every other controller, so the closed loop and the flight loop need not know.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from crazympc.controller import ControlStep, NmpcController
+from crazympc.dynamics import STATE, rotation_matrix
+from crazympc.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class PredictionOptions:
+    """What the controller's state estimate adds to the measurement.
+
+    Attributes:
+        motor_tau: Modelled motor time constant, s (None: motors follow at once). Must match the
+            model's (:class:`~crazympc.dynamics.Dynamics` ``motor_tau``).
+        offset_free: Estimate the disturbance acceleration (the model must carry it).
+        observer_gain: Fraction of each period's velocity prediction error attributed to the
+            disturbance, in (0, 1]; 0.3 settles in about 3 periods and averages estimate noise.
+        d_max: Clip of each disturbance component, m/s^2 (2 g).
+        delay: Actuation delay to compensate, s, in [0, h).
+        substeps: RK4 steps per period of the internal prediction.
+    """
+
+    motor_tau: float | None = None
+    offset_free: bool = False
+    observer_gain: float = 0.3
+    d_max: float = 19.6
+    delay: float = 0.0
+    substeps: int = 4
+
+    def __post_init__(self) -> None:
+        if not (0 < self.observer_gain <= 1):
+            raise ConfigError(f"prediction.observer_gain must be in (0, 1], got {self.observer_gain!r}")
+        if not (math.isfinite(self.delay) and self.delay >= 0):
+            raise ConfigError(f"prediction.delay must be a finite time >= 0 s, got {self.delay!r}")
+        if not self.d_max > 0:
+            raise ConfigError(f"prediction.d_max must be positive, got {self.d_max!r}")
+        if self.substeps < 1:
+            raise ConfigError(f"prediction.substeps must be >= 1, got {self.substeps!r}")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.motor_tau) or self.offset_free or self.delay > 0
+
+
+class PredictiveController:
+    """An NMPC controller on an augmented model, fed with 13-state measurements.
+
+    Args:
+        inner: The controller; its NLP's dynamics carry the motor / disturbance states that
+            ``options`` asks for.
+        options: The estimator's settings.
+
+    Raises:
+        ConfigError: the model does not carry what the options need, or the delay is not below h.
+    """
+
+    def __init__(self, inner: NmpcController, options: PredictionOptions):
+        dyn = inner.nlp.ocp.dynamics
+        if bool(options.motor_tau) != bool(dyn.motor_tau) or (
+            options.motor_tau and abs(options.motor_tau - dyn.motor_tau) > 1e-12
+        ):
+            raise ConfigError(
+                f"prediction.motor_tau = {options.motor_tau!r} s does not match the model's {dyn.motor_tau!r} s"
+            )
+        if options.offset_free != dyn.disturbance:
+            raise ConfigError("prediction.offset_free needs the model's disturbance states (and only then)")
+        h = inner.nlp.h
+        if options.delay >= h:
+            raise ConfigError(
+                f"prediction.delay = {options.delay!r} s must be below the control period h = {h!r} s"
+            )
+        self.inner = inner
+        self.nlp = inner.nlp
+        self.dynamics = dyn
+        self.options = options
+        self.h = h
+        self._advance = self._integrator(h)
+        self._ahead = self._integrator(options.delay) if options.delay > 0 else None
+        self._rest = self._integrator(h - options.delay) if options.delay > 0 else None
+        self.reset()
+
+    def _integrator(self, duration: float) -> ca.Function:
+        dyn, m = self.dynamics, self.options.substeps
+        x, u = ca.SX.sym("x", dyn.nx), ca.SX.sym("u", dyn.nu)
+        dt = duration / m
+        xk = x
+        for _ in range(m):
+            k1 = dyn.f(xk, u)
+            k2 = dyn.f(xk + dt / 2 * k1, u)
+            k3 = dyn.f(xk + dt / 2 * k2, u)
+            k4 = dyn.f(xk + dt * k3, u)
+            xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("advance", [x, u], [xk])
+
+    def reset(self) -> None:
+        """Forget the warm start, the motor and disturbance estimates and the input history."""
+        self.inner.reset()
+        self.motors = self.dynamics.hover_input().copy()
+        self.disturbance = np.zeros(3)
+        self._last: np.ndarray | None = None  # the model state at the last measurement
+        # The input reaching the motors at a measurement (until the new one arrives ``delay`` later):
+        # the previous step's, and at the start the hover input the vehicle was holding.
+        self._u_active = self.dynamics.hover_input().copy()
+        self._u_old = self._u_active.copy()  # over the last period: before the new input arrived
+        self._u_new: np.ndarray | None = None  # ... and after
+
+    def estimate(self, x: np.ndarray) -> np.ndarray:
+        """Update the motor and disturbance estimates with a new measurement; the model state now."""
+        dyn, o = self.dynamics, self.options
+        if self._last is not None and self._u_new is not None:
+            pred = self._predict_period(self._last)
+            if dyn.motor_tau:
+                self.motors = pred[dyn.motor_slice]
+            if o.offset_free:
+                v_meas = rotation_matrix(x[STATE.q]) @ x[STATE.v]
+                v_pred = rotation_matrix(pred[STATE.q]) @ pred[STATE.v]
+                err = (v_meas - v_pred) / self.h
+                if np.isfinite(err).all():
+                    self.disturbance = np.clip(self.disturbance + o.observer_gain * err, -o.d_max, o.d_max)
+        return dyn.augment(x, self.motors, self.disturbance)
+
+    def _predict_period(self, x_model: np.ndarray) -> np.ndarray:
+        """The model state one period after ``x_model`` under the inputs that reached the motors."""
+        if self._ahead is None:
+            return np.asarray(self._advance(x_model, self._u_new)).ravel()
+        mid = self._ahead(x_model, self._u_old)
+        return np.asarray(self._rest(mid, self._u_new)).ravel()
+
+    def step(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray | None = None) -> ControlStep:
+        """One step for the measured 13-state ``x`` and a 13-state reference ((13,) or (N+1, 13)).
+
+        Raises:
+            ConfigError: a wrongly shaped or non-finite measurement or reference.
+        """
+        x = np.asarray(x, dtype=float)
+        if x.shape != (STATE.size,) or not np.isfinite(x).all():
+            raise ConfigError(f"measured state must be 13 finite numbers, got {x.tolist()}")
+        x_model = self.estimate(x)
+        start = x_model if self._ahead is None else np.asarray(self._ahead(x_model, self._u_active)).ravel()
+        xr = np.asarray(x_ref, dtype=float)
+        if xr.ndim == 1:
+            xr_model = self.dynamics.augment(xr, None, self.disturbance)
+        else:
+            xr_model = np.stack([self.dynamics.augment(r, None, self.disturbance) for r in xr])
+        st = self.inner.step(start, xr_model, u_ref)
+        self._last = x_model
+        self._u_old, self._u_new = self._u_active, np.asarray(st.u, dtype=float).copy()
+        self._u_active = self._u_new
+        return st
