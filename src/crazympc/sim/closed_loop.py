@@ -6,6 +6,14 @@ position deviation from the reference is updated. The loop stops once the deviat
 tolerance (after an optional hold time during which the vehicle must stay there), or after the
 maximum time, or when the state becomes non-finite.
 
+The reference is one state (13,), the set-point tasks', or a time-varying
+:class:`~crazympc.references.Reference` (a path to track): at step k (time t_k = k h) a controller
+with an NLP is given ``reference.horizon(t_k, N, h)``, the reference at its N+1 nodes, any other
+controller ``reference.at(t_k)``, and the deviation of every logged state at time t is measured
+from ``reference.at(t)``. The reference positions are recorded with the states
+(``ClosedLoopResult.p_ref``) and the tracking error after a settling time is
+:meth:`ClosedLoopResult.tracking_rmse` / :meth:`ClosedLoopResult.max_tracking_error`.
+
 The plant's realism options (:class:`crazympc.sim.realism.PlantRealism`) that concern the hand-over
 live here: the controller sees a state *estimate* (bias and noise, recorded in ``x_estimate``; the true
 state stays in ``x``), each command joins an input queue and reaches the plant ``latency`` s after
@@ -29,6 +37,7 @@ from crazympc.controller import Controller, ControlStep, InputSource
 from crazympc.crazyflie.setpoint import Setpoint, SetpointOptions, ThrustMap, attitude_setpoint, plan_to_setpoint
 from crazympc.dynamics import STATE, Dynamics
 from crazympc.errors import ConfigError
+from crazympc.references import Reference
 from crazympc.sim.plant import Plant, steps_per_period
 from crazympc.sim.realism import CommandPath, estimate_state
 
@@ -64,7 +73,7 @@ class ClosedLoopResult:
 
     Attributes:
         h: Controller period, s.
-        x_ref: Reference state (13,).
+        x_ref: Reference state (13,); with a time-varying reference, its state at t = 0.
         t: Times of the states, (K+1,) s.
         x: True plant states, (K+1, 13).
         x_estimate: The state estimate each step's controller saw, (K, 13) (the true state unless
@@ -80,8 +89,10 @@ class ClosedLoopResult:
         t_prepare: Per step preparation time for the next step (real-time iteration), s.
         max_violation: Per step largest constraint violation of the solution.
         deviation: Position deviation |p - p_ref| of every state, (K+1,) m.
+        p_ref: Reference position at the time of every state, (K+1, 3) m.
         tol: Tolerance used, m.
         stopped: Why the loop ended.
+        reference: The time-varying reference tracked, or ``None`` for a set-point (13,) reference.
     """
 
     h: float
@@ -104,7 +115,9 @@ class ClosedLoopResult:
     t_prepare: list[float] = field(default_factory=list)
     max_violation: list[float] = field(default_factory=list)
     deviation: list[float] = field(default_factory=list)
+    p_ref: list[np.ndarray] = field(default_factory=list)
     stopped: str = ""
+    reference: Reference | None = None
 
     @property
     def steps(self) -> int:
@@ -140,12 +153,28 @@ class ClosedLoopResult:
     def solve_ms(self) -> np.ndarray:
         return 1e3 * np.asarray(self.t_solver)
 
+    def tracking_errors(self, settle_time: float = 0.0) -> np.ndarray:
+        """Position deviations (m) of the states at t >= ``settle_time`` s (the tracking window)."""
+        t = np.asarray(self.t)
+        return np.asarray(self.deviation)[t >= settle_time - 1e-9 * max(1.0, self.h)]
+
+    def tracking_rmse(self, settle_time: float = 0.0) -> float | None:
+        """Root-mean-square position deviation over the states at t >= ``settle_time``, m (None if
+        no state is in the window)."""
+        e = self.tracking_errors(settle_time)
+        return float(np.sqrt(np.mean(e**2))) if len(e) else None
+
+    def max_tracking_error(self, settle_time: float = 0.0) -> float | None:
+        """Largest position deviation over the states at t >= ``settle_time``, m (None if none)."""
+        e = self.tracking_errors(settle_time)
+        return float(e.max()) if len(e) else None
+
 
 def run_closed_loop(
     controller: Controller,
     plant: Plant,
     x0: np.ndarray,
-    x_ref: np.ndarray,
+    x_ref: np.ndarray | Reference,
     options: LoopOptions | None = None,
     on_step: Callable[[ClosedLoopResult], None] | None = None,
     abort_box: tuple[np.ndarray, np.ndarray] | None = None,
@@ -158,7 +187,7 @@ def run_closed_loop(
             is the control period.
         plant: The simulated vehicle with its realism options; h must be an integer multiple of its dt.
         x0: Initial state (13,).
-        x_ref: Reference state (13,).
+        x_ref: Reference state (13,), or a time-varying :class:`~crazympc.references.Reference`.
         options: Stopping rule.
         on_step: Called after every step with the result so far (progress bars, streaming writers).
         abort_box: State bounds (x_min, x_max); the run stops once the position leaves them by more
@@ -171,17 +200,20 @@ def run_closed_loop(
     h = control_period(controller)
     n = steps_per_period(h, plant.config.dt)
     x = np.asarray(x0, dtype=float)
-    x_ref = np.asarray(x_ref, dtype=float)
     if x.shape != (STATE.size,) or not np.isfinite(x).all():
         raise ConfigError(f"initial state must be 13 finite numbers, got {x.tolist()}")
+    reference = x_ref if isinstance(x_ref, Reference) else None
+    x_ref = np.asarray(x_ref if reference is None else reference.at(0.0), dtype=float)
+    reference_at, command_reference = _reference_functions(x_ref, reference, controller, h)
     if x_ref.shape != (STATE.size,) or not np.isfinite(x_ref).all():
         raise ConfigError(f"reference state must be 13 finite numbers, got {x_ref.tolist()}")
     max_steps = math.ceil(opts.max_time / h - 1e-9)
     hold_steps = math.ceil(opts.hold_time / h - 1e-9)
-    res = ClosedLoopResult(h=h, x_ref=x_ref, tol=opts.tol)
+    res = ClosedLoopResult(h=h, x_ref=x_ref, tol=opts.tol, reference=reference)
     res.t.append(0.0)
     res.x.append(x.copy())
     res.deviation.append(_deviation(x, x_ref))
+    res.p_ref.append(x_ref[STATE.p].copy())
     reached_at: int | None = 0 if res.deviation[0] <= opts.tol else None
     realism = plant.realism
     rng = np.random.default_rng(realism.seed)
@@ -194,7 +226,7 @@ def run_closed_loop(
             res.stopped = "reached" if hold_steps == 0 else "reached and held"
             break
         x_est = estimate_state(x, realism, rng) if realism.has_estimate_error else x
-        step = controller.step(x_est, x_ref)
+        step = controller.step(x_est, command_reference(k))
         command: Any = step.u if commands is None else commands.setpoint(step)
         queue.append((k * n + plant.latency_steps, command))
         events = []
@@ -220,7 +252,9 @@ def run_closed_loop(
         res.max_violation.append(sol.max_violation)
         res.t.append((k + 1) * h)
         res.x.append(x.copy())
-        res.deviation.append(_deviation(x, x_ref))
+        ref_k = reference_at(res.t[-1])
+        res.deviation.append(_deviation(x, ref_k))
+        res.p_ref.append(np.array(ref_k[STATE.p]))
         if on_step is not None:
             on_step(res)
         if not np.isfinite(x).all():
@@ -247,6 +281,32 @@ def controller_dynamics(controller: Controller) -> Dynamics:
     """The controller's model: its ``dynamics``, or its NLP's."""
     dyn = getattr(controller, "dynamics", None)
     return dyn if dyn is not None else controller.nlp.ocp.dynamics  # type: ignore[attr-defined]
+
+
+def reference_nodes(controller: Controller) -> int | None:
+    """N of a controller that takes its reference node by node ((N+1, 13), an NLP's), or None for
+    one that takes a single state (13,): one without an NLP, or one that says so with
+    ``takes_reference_horizon = False``."""
+    nlp = getattr(controller, "nlp", None)
+    if nlp is None or not getattr(controller, "takes_reference_horizon", True):
+        return None
+    return int(nlp.N)
+
+
+def _reference_functions(
+    x_ref: np.ndarray, reference: Reference | None, controller: Controller, h: float
+) -> tuple[Callable[[float], np.ndarray], Callable[[int], np.ndarray]]:
+    """(time t -> the reference state (13,) at t, step k -> what the controller is given at t_k = k h).
+
+    A set-point (``reference is None``): ``x_ref`` at every time and step. A time-varying reference:
+    ``reference.at(t)``, and per step its horizon (for a controller with an NLP) or ``at(t_k)``.
+    """
+    if reference is None:
+        return (lambda t: x_ref), (lambda k: x_ref)
+    N = reference_nodes(controller)
+    if N is None:
+        return reference.at, (lambda k: reference.at(k * h))
+    return reference.at, (lambda k: reference.horizon(k * h, N, h))
 
 
 def _deviation(x: np.ndarray, x_ref: np.ndarray) -> float:

@@ -50,6 +50,9 @@ class ReportBaseline:
 
     name = "report-baseline"
 
+    #: One constant reference state (13,) per solve, as the seed report: no node-by-node reference.
+    takes_reference_horizon = False
+
     def __init__(self, nlp: Nlp, degree: int = 2, scheme: str = "legendre"):
         ocp = nlp.ocp
         if ocp.soft is not None:
