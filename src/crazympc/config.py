@@ -37,6 +37,7 @@ from crazympc.errors import ConfigError
 from crazympc.integrators import CollocationFamily
 from crazympc.ocp import CostScaling
 from crazympc.params import load_params
+from crazympc.references import Circle, Figure8, Helix, PathKind, Reference, feasibility
 from crazympc.sim.closed_loop import LoopOptions
 from crazympc.sim.onboard import check_plant_step
 from crazympc.sim.plant import PlantIntegrator, steps_per_period
@@ -162,7 +163,17 @@ class PlantSection(PlantRealism):
 @dataclass(frozen=True)
 class TaskSection:
     """Start (m, at rest; attitude as roll, pitch, yaw in degrees), target (m, level, at rest),
-    tolerance on the position deviation (m), and the stopping rule (s)."""
+    tolerance on the position deviation (m), and the stopping rule (s).
+
+    ``path``: ``setpoint`` (fly to ``target``) or a path to track (:mod:`crazympc.references`):
+    ``circle`` (``path_center``, ``path_radius``), ``figure8`` (``path_center``, ``path_amplitudes``
+    = (a_x, a_y)), ``helix`` (``path_center``, ``path_radius``, ``path_climb`` per turn), all in m,
+    with ``path_period`` s per turn or figure-8 and a fixed heading ``path_yaw_deg``. A path task
+    starts at rest at the path's start point (``start`` and ``target`` are not used; the start
+    attitude is ``start_rpy_deg`` with the path's yaw added), must run to ``max_time``
+    (``stop_at_tolerance = false``), and its tracking RMSE and largest error are taken over the
+    states from ``settle_time`` s on (default: one ``path_period``).
+    """
 
     start: tuple[float, ...] = (0.0, 0.0, 0.0)
     start_rpy_deg: tuple[float, ...] = (0.0, 0.0, 0.0)
@@ -172,6 +183,31 @@ class TaskSection:
     hold_time: float = 0.0
     stop_at_tolerance: bool = True
     abort_outside: float = 0.5
+    path: PathKind = PathKind.SETPOINT
+    path_center: tuple[float, ...] = (0.0, 0.0, 0.5)
+    path_radius: float = 0.5
+    path_amplitudes: tuple[float, ...] = (0.6, 0.3)
+    path_period: float = 8.0
+    path_climb: float = 0.2
+    path_yaw_deg: float = 0.0
+    settle_time: float | None = None
+
+    def reference(self) -> Reference | None:
+        """The path to track, or ``None`` for a set-point task."""
+        yaw = math.radians(self.path_yaw_deg)
+        if self.path is PathKind.CIRCLE:
+            return Circle(self.path_center, self.path_radius, self.path_period, yaw)
+        if self.path is PathKind.FIGURE8:
+            return Figure8(self.path_center, self.path_amplitudes, self.path_period, yaw)
+        if self.path is PathKind.HELIX:
+            return Helix(self.path_center, self.path_radius, self.path_period, yaw, self.path_climb)
+        return None
+
+    def tracking_from(self) -> float | None:
+        """Start of the tracking-error window, s (None for a set-point task)."""
+        if self.path is PathKind.SETPOINT:
+            return None
+        return self.path_period if self.settle_time is None else self.settle_time
 
 
 @dataclass(frozen=True)
@@ -210,7 +246,11 @@ SECTIONS: dict[str, type] = {
 
 #: Task name -> its settings (overriding the task defaults). Set-point navigation is the seed's
 #: (0, 0, 0) -> (-0.5, 0.5, 0.5) from rest on the ground; hover holds (0, 0, 0.5), from rest there or
-#: from a perturbed start (0.1 m off in x, y and z, tilted and turned).
+#: from a perturbed start (0.1 m off in x, y and z, tilted and turned). The path tasks track two
+#: turns (8 s each) from rest at the start point, the error measured over the second: a circle of
+#: 0.5 m radius at 0.5 m height; a figure-8 of +-0.6 m in x and +-0.3 m in y at 0.5 m; a helix of
+#: 0.5 m radius climbing 0.2 m per turn from 0.3 m. All stay 0.4 m inside the seed's box in x and y
+#: and need at most 0.47 m/s and 0.12 rad/s (figure-8; ``references.feasibility``).
 TASKS: dict[str, dict[str, Any]] = {
     "setpoint": {},
     "hover": {"start": (0.0, 0.0, 0.5), "target": (0.0, 0.0, 0.5), "max_time": 2.0, "stop_at_tolerance": False},
@@ -221,6 +261,9 @@ TASKS: dict[str, dict[str, Any]] = {
         "max_time": 3.0,
         "stop_at_tolerance": False,
     },
+    "circle": {"path": "circle", "max_time": 16.0, "stop_at_tolerance": False},
+    "figure8": {"path": "figure8", "max_time": 16.0, "stop_at_tolerance": False},
+    "helix": {"path": "helix", "path_center": (0.0, 0.0, 0.3), "max_time": 16.0, "stop_at_tolerance": False},
 }
 
 
@@ -379,6 +422,8 @@ def _check(cfg: RunConfig) -> None:
         ("task.start", t.start, 3),
         ("task.target", t.target, 3),
         ("task.start_rpy_deg", t.start_rpy_deg, 3),
+        ("task.path_center", t.path_center, 3),
+        ("task.path_amplitudes", t.path_amplitudes, 2),
     ):
         if len(val) != n:
             raise ConfigError(f"{name} must have {n} entries, got {len(val)}: {list(val)}")
@@ -407,3 +452,46 @@ def _check(cfg: RunConfig) -> None:
                     f"{name} {axis} = {point[i]} m is outside the OCP box [{lo}, {hi}] m: "
                     f"the reference would be unreachable"
                 )
+    _check_path(cfg)
+
+
+def _check_path(cfg: RunConfig) -> None:
+    """The path keys, and a path task's feasibility within the controller's OCP over the run and
+    the horizon beyond it (the controller looks ``N h`` ahead)."""
+    t, tr = cfg.task, cfg.transcription
+    for name, unit in (("path_radius", "m"), ("path_period", "s")):
+        if not getattr(t, name) > 0:
+            raise ConfigError(f"task.{name} must be a positive number of {unit}, got {getattr(t, name)!r}")
+    for i, a in enumerate(t.path_amplitudes):
+        if not a > 0:
+            raise ConfigError(f"task.path_amplitudes[{i}] must be a positive number of m, got {a!r}")
+    if t.settle_time is not None and not 0 <= t.settle_time < t.max_time:
+        raise ConfigError(
+            f"task.settle_time = {t.settle_time!r} s must be >= 0 and below task.max_time = {t.max_time:g} s "
+            f"(the tracking error is measured after it)"
+        )
+    reference = t.reference()
+    if reference is None:
+        return
+    if t.stop_at_tolerance:
+        raise ConfigError(f"task.stop_at_tolerance must be false for a path task (task.path = {t.path.value!r})")
+    from crazympc.runner import build_dynamics, build_ocp  # the OCP as the run builds it (runner imports config)
+
+    ocp = build_ocp(cfg, build_dynamics(cfg))
+    try:
+        feasibility(reference, ocp, duration=t.max_time + tr.N * tr.h)
+    except ConfigError as exc:
+        keys = ", ".join(f"task.{k} = {_show(getattr(t, k))}" for k in _PATH_KEYS[t.path])
+        raise ConfigError(f"task.path = {t.path.value!r} with {keys}: {exc}") from None
+
+
+#: The keys that shape each path (for error messages).
+_PATH_KEYS: dict[PathKind, tuple[str, ...]] = {
+    PathKind.CIRCLE: ("path_center", "path_radius", "path_period"),
+    PathKind.FIGURE8: ("path_center", "path_amplitudes", "path_period"),
+    PathKind.HELIX: ("path_center", "path_radius", "path_period", "path_climb"),
+}
+
+
+def _show(value: Any) -> str:
+    return str([float(v) for v in value]) if isinstance(value, tuple) else f"{value:g}"

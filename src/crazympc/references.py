@@ -144,7 +144,7 @@ class SetPoint(_LevelPath):
     period = math.inf
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "position", tuple(_vector(self.position, 3, "SetPoint.position")))
+        object.__setattr__(self, "position", tuple(float(v) for v in _vector(self.position, 3, "SetPoint.position")))
         _finite(self.yaw, "SetPoint.yaw", "rad")
 
     def derivative(self, t: float | np.ndarray, order: int) -> np.ndarray:
@@ -172,7 +172,7 @@ class Circle(_LevelPath):
 
     def __post_init__(self) -> None:
         name = type(self).__name__
-        object.__setattr__(self, "center", tuple(_vector(self.center, 3, f"{name}.center")))
+        object.__setattr__(self, "center", tuple(float(v) for v in _vector(self.center, 3, f"{name}.center")))
         _positive(self.radius, f"{name}.radius", "m")
         _positive(self.period, f"{name}.period", "s")
         _finite(self.yaw, f"{name}.yaw", "rad")
@@ -238,11 +238,11 @@ class Figure8(_LevelPath):
     yaw: float = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "center", tuple(_vector(self.center, 3, "Figure8.center")))
+        object.__setattr__(self, "center", tuple(float(v) for v in _vector(self.center, 3, "Figure8.center")))
         amps = _vector(self.amplitudes, 2, "Figure8.amplitudes")
         for i, a in enumerate(amps):
             _positive(float(a), f"Figure8.amplitudes[{i}]", "m")
-        object.__setattr__(self, "amplitudes", tuple(amps))
+        object.__setattr__(self, "amplitudes", tuple(float(a) for a in amps))
         _positive(self.period, "Figure8.period", "s")
         _finite(self.yaw, "Figure8.yaw", "rad")
 

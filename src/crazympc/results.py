@@ -82,8 +82,10 @@ def cpu_name() -> str:
 
 def trajectory_csv(run) -> str:
     """One row per plant state: time, state, applied input, planned input, deviation, solver record
-    (solver-internal, wall-clock latency and real-time-iteration preparation times in ms)."""
+    (solver-internal, wall-clock latency and real-time-iteration preparation times in ms), and the
+    reference position at that time (m)."""
     lp = run.loop
+    p_ref = getattr(lp, "p_ref", None) or [lp.x_ref[:3]] * len(lp.x)
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(
@@ -108,6 +110,9 @@ def trajectory_csv(run) -> str:
             "source",
             "status",
             "prepare_ms",
+            "px_ref",
+            "py_ref",
+            "pz_ref",
         ]
     )
     for k in range(len(lp.x)):
@@ -127,6 +132,7 @@ def trajectory_csv(run) -> str:
             ]
         else:
             row += [""] * 8 + [f"{lp.deviation[k]:.10g}"] + [""] * 8
+        row += [f"{v:.10g}" for v in p_ref[k]]
         w.writerow(row)
     return buf.getvalue()
 

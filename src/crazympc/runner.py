@@ -15,9 +15,10 @@ import numpy as np
 
 from crazympc.config import Method, RunConfig
 from crazympc.controller import ControllerOptions, NmpcController
-from crazympc.dynamics import Dynamics, euler_to_quat, hover_state
+from crazympc.dynamics import STATE, Dynamics, euler_to_quat, hover_state
 from crazympc.ocp import Ocp, SoftConstraints
 from crazympc.params import load_params
+from crazympc.references import Reference
 from crazympc.sim.closed_loop import ClosedLoopResult, LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant, PlantConfig
 from crazympc.solvers import FatropOptions, IpoptOptions, SqpOptions, make_solver
@@ -91,11 +92,30 @@ def build_plant(cfg: RunConfig) -> Plant:
 
 
 def task_states(cfg: RunConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Initial and reference states of the configured task."""
+    """Initial and reference states (13,) of the configured task.
+
+    A set-point task starts at rest at ``task.start`` and its reference is ``task.target``; a path
+    task starts at rest at the path's start point (attitude ``task.start_rpy_deg`` with the path's
+    yaw added) and the reference returned is the path's state at t = 0 (the closed loop tracks
+    :func:`task_reference`).
+    """
     t = cfg.task
-    x0 = hover_state(t.start)
-    x0[3:7] = euler_to_quat(*np.deg2rad(t.start_rpy_deg))
-    return x0, hover_state(t.target)
+    reference = t.reference()
+    roll, pitch, yaw = np.deg2rad(t.start_rpy_deg)
+    if reference is None:
+        x0 = hover_state(t.start)
+        x0[3:7] = euler_to_quat(roll, pitch, yaw)
+        return x0, hover_state(t.target)
+    x_ref = reference.at(0.0)
+    x0 = hover_state(x_ref[STATE.p])
+    x0[STATE.q] = euler_to_quat(roll, pitch, yaw + math.radians(t.path_yaw_deg))
+    return x0, x_ref
+
+
+def task_reference(cfg: RunConfig) -> np.ndarray | Reference:
+    """What the closed loop tracks: the target state (13,) of a set-point task, or the path."""
+    reference = cfg.task.reference()
+    return task_states(cfg)[1] if reference is None else reference
 
 
 def loop_options(cfg: RunConfig) -> LoopOptions:
@@ -142,6 +162,7 @@ class RunResult:
                 None if lp.steps_to_converge is None else float(max(lp.deviation[lp.steps_to_converge :]))
             ),
             "inside_box": lp.inside_box(self.x_min, self.x_max),
+            **self.tracking(),
             "failures": lp.failures,
             "solve_ms_mean": _stat(np.mean, ms),
             "solve_ms_median": _stat(np.median, ms),
@@ -151,6 +172,21 @@ class RunResult:
             "iterations_median": _stat(np.median, np.asarray(lp.iterations, dtype=float)),
             "max_violation_applied": float(np.max(viol)),
             "config_hash": self.config.digest(),
+        }
+
+    def tracking(self) -> dict:
+        """Tracking error of a path task over the states from ``task.settle_time`` (default one period)
+        on: ``tracking_from_s``, ``tracking_rmse_m`` and ``tracking_max_error_m``, the position error
+        |p - p_ref(t)| in m (all ``None`` for a set-point task, or a run that ended before the window).
+        """
+        start = self.config.task.tracking_from()
+        if start is None:
+            return {"tracking_from_s": None, "tracking_rmse_m": None, "tracking_max_error_m": None}
+        lp = self.loop
+        return {
+            "tracking_from_s": start,
+            "tracking_rmse_m": lp.tracking_rmse(start),
+            "tracking_max_error_m": lp.max_tracking_error(start),
         }
 
 
@@ -163,13 +199,13 @@ def simulate(cfg: RunConfig, on_step: Callable[[ClosedLoopResult], None] | None 
     controller = build_controller(cfg, nlp)
     plant = build_plant(cfg)
     build_time = time.perf_counter() - t0
-    x0, x_ref = task_states(cfg)
+    x0, _ = task_states(cfg)
     box = (ocp.x_min, ocp.x_max)
     loop = run_closed_loop(
         controller,
         plant,
         x0,
-        x_ref,
+        task_reference(cfg),
         loop_options(cfg),
         on_step=on_step,
         abort_box=box,

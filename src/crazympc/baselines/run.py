@@ -1,6 +1,6 @@
 """A baseline on a task of a :class:`~crazympc.config.RunConfig`, like :func:`crazympc.runner.simulate`.
 
-The configuration supplies the task (start, target, tolerance, stopping rule, abort margin), the
+The configuration supplies the task (start, target or path, tolerance, stopping rule, abort margin), the
 controller's parameter set and input model, the plant (its parameter set, step and integrator),
 and, for the linear MPC, the OCP (weights, box, rate bound, soft constraints, cost scaling), the
 grid (``transcription.N``, ``transcription.h``) and ``solver.warm_start`` / ``solver.retry_cold``.
@@ -104,12 +104,12 @@ def simulate_baseline(
     plant = runner.build_plant(cfg)
     ocp = runner.build_ocp(cfg, runner.build_dynamics(cfg))
     build_time = time.perf_counter() - t0
-    x0, x_ref = runner.task_states(cfg)
+    x0, _ = runner.task_states(cfg)
     loop = run_closed_loop(
         controller,
         plant,
         x0,
-        x_ref,
+        runner.task_reference(cfg),
         runner.loop_options(cfg),
         on_step=on_step,
         abort_box=(ocp.x_min, ocp.x_max),
