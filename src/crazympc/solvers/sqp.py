@@ -319,6 +319,7 @@ class RtiSolver(SqpSolver):
     def __init__(self, nlp: Nlp, options: SqpOptions | None = None):
         super().__init__(nlp, options)
         self._prepared = False
+        self._prepared_references = np.zeros(0)
         self.t_prepare = 0.0
 
     def prepare(self, w_guess: np.ndarray, p: np.ndarray) -> float:
@@ -329,6 +330,7 @@ class RtiSolver(SqpSolver):
         self._load(w_guess)
         self.qp.prepare()
         self._prepared = True
+        self._prepared_references = self._references(p)
         self.t_prepare = time.perf_counter() - t0
         return self.t_prepare
 
@@ -361,6 +363,12 @@ class RtiSolver(SqpSolver):
             return self._solution(p, status, iters, qp_iters, step, t, t)
         if not self._prepared:
             self.prepare(w0, p)
+        elif not np.array_equal(self._references(p), self._prepared_references):
+            # The references changed since the preparation (a time-varying reference: the controller
+            # prepared with the previous step's): linearise again at the prepared point with the new
+            # ones, inside this solve's time, rather than feed back on a QP for the old reference.
+            qp.set_parameters(p)
+            qp.prepare()
         qp.x0[:] = self.nlp.p_layout.get(p, "x0")[0]
         self._prepared = False
         status = qp.feedback()
@@ -369,6 +377,11 @@ class RtiSolver(SqpSolver):
             qp.U += qp.dU
         t = time.perf_counter() - t0
         return self._solution(p, status, 1, int(qp.stats[1]), float("nan"), t, t, with_gaps=False)
+
+    def _references(self, p: np.ndarray) -> np.ndarray:
+        """The state and input references of a parameter vector (everything in it but x0), flat."""
+        lay = self.nlp.p_layout
+        return np.concatenate([lay.get(p, "x_ref").ravel(), lay.get(p, "u_ref").ravel()])
 
 
 def _stage_functions(nlp: Nlp) -> list[ca.Function]:
