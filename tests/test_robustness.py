@@ -111,7 +111,7 @@ def test_default_nmpc_holds_the_setpoint_on_randomised_plants(tmp_path):
     """A small sample of the 200-trial criterion (the full sweep is `crazympc robustness`; README)."""
     recs = run_sweep(tmp_path, trials=6, controllers=["nmpc-dms", "nmpc-dc"], workers=1, seed=9)
     assert all(r["success"] for r in recs), [(r["id"], r["stopped"]) for r in recs if not r["success"]]
-    assert all(r["hold_max_m"] <= 0.05 for r in recs)
+    assert all(r["failures"] == 0 and not r["left_box"] for r in recs)
 
 
 def test_cli_errors_are_one_line(tmp_path):
@@ -124,3 +124,25 @@ def test_cli_errors_are_one_line(tmp_path):
     blocker.write_text("x")
     bad = runner.invoke(app, ["robustness", "--out", str(blocker / "z")])
     assert bad.exit_code == 2 and "not writable" in bad.output
+
+
+def test_a_sweep_inside_a_study_folder_joins_the_study_report(tmp_path):
+    from crazympc.experiments.study import StudyPlan, run_study
+
+    plan = StudyPlan(
+        quick=True,
+        N_grid=(5,),
+        h_for_N=(0.05,),
+        h_grid=(),
+        repeats=1,
+        backends=("ipopt",),
+        presets=("fair",),
+        tasks=("hover",),
+    )
+    run_study(plan, tmp_path)
+    assert "Robustness" not in (tmp_path / "report.md").read_text()
+    run_sweep(tmp_path / "robustness", trials=1, controllers=["nmpc-dms"], workers=1)
+    md = (tmp_path / "report.md").read_text()
+    assert "## Robustness (crazympc robustness)" in md and "| nmpc-dms | " in md
+    assert "robustness/robustness_boxplots.png" in md
+    assert (tmp_path / "report.html").read_text().count("data:image/png;base64,") >= 2

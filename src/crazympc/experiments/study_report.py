@@ -85,7 +85,7 @@ def write_report(out: Path, plan: StudyPlan) -> dict[str, Path]:
     conclusions = conclude(ol_rows, cl_rows, plan)
     study = json.loads((out / "study.json").read_text(encoding="utf-8"))
     errors = [r for r in ol_rows + cl_rows if r.get("error")]
-    md = _markdown(study, plan, made, tables, conclusions, errors)
+    md = _markdown(study, plan, made, tables, conclusions, errors, out)
     write_atomic(out / "report.md", md)
     write_atomic(out / "report.html", _html(study, plan, made, tables, conclusions, errors, out))
     files = {**paths, "report_md": out / "report.md", "report_html": out / "report.html"}
@@ -244,7 +244,30 @@ def _fig_order():
     ]
 
 
-def _markdown(study, plan, made, tables, conclusions, errors) -> str:
+def _robustness(out: Path) -> tuple[ReportTable, Path | None] | None:
+    """Table R and its box plots when ``out/robustness`` holds a sweep (``crazympc robustness``)."""
+    rdir = out / "robustness"
+    if not (rdir / "summary.csv").is_file():
+        return None
+    from crazympc.experiments.robustness_report import summary_table
+
+    meta = json.loads((rdir / "sweep.json").read_text(encoding="utf-8")) if (rdir / "sweep.json").is_file() else {}
+    fig = rdir / "robustness_boxplots.png"
+    return summary_table(read_csv(rdir / "summary.csv"), meta), fig if fig.is_file() else None
+
+
+def _robustness_markdown(out: Path) -> list[str]:
+    got = _robustness(out)
+    if got is None:
+        return []
+    table, fig = got
+    lines = ["## Robustness (crazympc robustness)", "", table.markdown(), ""]
+    if fig is not None:
+        lines += [f"![robustness](robustness/{fig.name})", ""]
+    return lines
+
+
+def _markdown(study, plan, made, tables, conclusions, errors, out: Path) -> str:
     t2, tc, tb, ta = tables
     lines = ["# crazympc study: direct multiple shooting vs direct collocation for the Crazyflie 2.1", ""]
     lines += [*_header_lines(study, plan), "", "## Conclusions (computed from the data)", ""]
@@ -258,6 +281,7 @@ def _markdown(study, plan, made, tables, conclusions, errors) -> str:
         for k in keys:
             if made.get(k):
                 lines += [f"![{k}](figures/{made[k].name})", "", f"*{CAPTIONS[k]}*", ""]
+    lines += _robustness_markdown(out)
     lines += ["## Open-loop data", "", ta.markdown(), ""]
     if errors:
         lines += ["## Experiments that failed", ""]
@@ -297,6 +321,13 @@ def _html(study, plan, made, tables: list[ReportTable], conclusions, errors, out
                     f"<figure><img alt='{k}' src='data:image/png;base64,{data}'>"
                     f"<figcaption>{html.escape(CAPTIONS[k])}</figcaption></figure>"
                 )
+    got = _robustness(out)
+    if got is not None:
+        table, fig = got
+        h += ["<h2>Robustness (crazympc robustness)</h2>", table.html()]
+        if fig is not None:
+            data = base64.b64encode(fig.read_bytes()).decode()
+            h.append(f"<figure><img alt='robustness' src='data:image/png;base64,{data}'></figure>")
     h += ["<h2>Open-loop data</h2>", ta.html()]
     if errors:
         h.append("<h2>Experiments that failed</h2><ul>")
