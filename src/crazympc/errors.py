@@ -22,3 +22,19 @@ class SolverError(CrazyMpcError, RuntimeError):
 
 class LinkError(CrazyMpcError, RuntimeError):
     """The link to a (real or virtual) Crazyflie failed."""
+
+
+def checked_replace(obj, what: str, **changes: object):
+    """A copy of the frozen dataclass ``obj`` with ``changes`` (validated again by its constructor).
+
+    Raises:
+        ConfigError: a field ``obj`` does not have (naming ``what``, e.g. "pid option"), or an
+            invalid value.
+    """
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(obj)}
+    unknown = sorted(set(changes) - names)
+    if unknown:
+        raise ConfigError(f"unknown {what}(s) {unknown}; allowed: {sorted(names)}")
+    return dataclasses.replace(obj, **changes)

@@ -36,13 +36,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from crazympc.controller import ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler, rotation_matrix
-from crazympc.errors import ConfigError, SolverError
+from crazympc.errors import ConfigError, SolverError, checked_replace
 from crazympc.sim.virtual_cf.firmware import (
     ATTITUDE_RATE_HZ,
     CONTROL_DT,
@@ -157,13 +157,7 @@ class PidOptions:
         Raises:
             ConfigError: unknown field or invalid value.
         """
-        names = {f.name for f in fields(self)}
-        unknown = sorted(set(changes) - names)
-        if unknown:
-            raise ConfigError(f"unknown pid option(s) {unknown}; allowed: {sorted(names)}")
-        values = {f.name: getattr(self, f.name) for f in fields(self)}
-        values.update(changes)
-        return PidOptions(**values)  # type: ignore[arg-type]
+        return checked_replace(self, "pid option", **changes)
 
 
 def _is_number(value: object) -> bool:

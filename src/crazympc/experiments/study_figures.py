@@ -37,6 +37,14 @@ BACKEND_NAME = {
 DPI = 110
 
 
+def _finish(fig, path: Path, drawn: bool) -> Path | None:
+    """Save a figure that has data (and return its path); close an empty one (None)."""
+    if drawn:
+        return _save(fig, path)
+    plt.close(fig)
+    return None
+
+
 def _legend(ax, **kw) -> None:
     """A legend, when the axes have labelled artists."""
     if ax.get_legend_handles_labels()[0]:
@@ -220,7 +228,7 @@ def fig_trajectory_3d(study: Path, cl_csv: Path, out: Path, presets) -> Path | N
         ax.set_title(f"{preset} configuration")
         _legend(ax, fontsize=7, loc="upper left")
     fig.suptitle("Fig. 6: closed-loop set-point trajectories")
-    return _save(fig, out / "fig6_trajectory_3d.png") if drawn else (plt.close(fig) or None)
+    return _finish(fig, out / "fig6_trajectory_3d.png", drawn)
 
 
 def fig_deviation(study: Path, cl_csv: Path, out: Path, presets) -> Path | None:
@@ -249,7 +257,7 @@ def fig_deviation(study: Path, cl_csv: Path, out: Path, presets) -> Path | None:
         _legend(axes[0][j], fontsize=7)
     fig.suptitle("Fig. 7: deviation from the reference (dashed: the 0.05 m tolerance)")
     fig.tight_layout()
-    return _save(fig, out / "fig7_deviation.png") if drawn else (plt.close(fig) or None)
+    return _finish(fig, out / "fig7_deviation.png", drawn)
 
 
 def fig_motor_speeds(study: Path, cl_csv: Path, out: Path, presets) -> Path | None:
@@ -281,7 +289,7 @@ def fig_motor_speeds(study: Path, cl_csv: Path, out: Path, presets) -> Path | No
             _legend(ax, fontsize=7, ncol=4)
     fig.suptitle("Fig. 8: optimal motor speeds applied (IPOPT)")
     fig.tight_layout()
-    return _save(fig, out / "fig8_motor_speeds.png") if drawn else (plt.close(fig) or None)
+    return _finish(fig, out / "fig8_motor_speeds.png", drawn)
 
 
 def fig_setpoints(study: Path, cl_csv: Path, out: Path, presets) -> Path | None:
@@ -317,7 +325,7 @@ def fig_setpoints(study: Path, cl_csv: Path, out: Path, presets) -> Path | None:
             _legend(ax, fontsize=7)
     fig.suptitle("Fig. 9: setpoints that would be sent to the drone (cflib send_setpoint convention)")
     fig.tight_layout()
-    return _save(fig, out / "fig9_setpoints.png") if drawn else (plt.close(fig) or None)
+    return _finish(fig, out / "fig9_setpoints.png", drawn)
 
 
 def fig_hover(study: Path, cl_csv: Path, out: Path, presets, tasks) -> Path | None:
@@ -350,7 +358,7 @@ def fig_hover(study: Path, cl_csv: Path, out: Path, presets, tasks) -> Path | No
         _legend(ax, fontsize=8)
     fig.suptitle("Fig. 10: hover")
     fig.tight_layout()
-    return _save(fig, out / "fig10_hover.png") if drawn else (plt.close(fig) or None)
+    return _finish(fig, out / "fig10_hover.png", drawn)
 
 
 def fig_step_times(study: Path, cl_csv: Path, out: Path, presets, backends) -> Path | None:
@@ -386,4 +394,4 @@ def fig_step_times(study: Path, cl_csv: Path, out: Path, presets, backends) -> P
         ax.grid(True, axis="y", which="both", alpha=0.3)
     fig.suptitle("Fig. 11: closed-loop step time per backend")
     fig.tight_layout()
-    return _save(fig, out / "fig11_step_times.png") if drawn else (plt.close(fig) or None)
+    return _finish(fig, out / "fig11_step_times.png", drawn)

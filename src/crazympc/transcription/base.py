@@ -279,6 +279,24 @@ class NlpBuilder:
         self._ubw.append(np.tile(np.broadcast_to(np.asarray(ub, dtype=float), (shp[0],)), columns))
         return sym if len(shp) == 1 else ca.reshape(sym, shp[0], shp[1])
 
+    def ocp_parameters(self) -> tuple[ca.SX, list[ca.SX], list[ca.SX]]:
+        """The parameters every transcription has: x0, the node references x_ref (N+1) and the
+        input references u_ref (N), in that order."""
+        nx, nu, N = self.ocp.nx, self.ocp.nu, self.N
+        x0 = self.param("x0", 0, nx)
+        x_ref = [self.param("x_ref", k, nx) for k in range(N + 1)]
+        u_ref = [self.param("u_ref", k, nu) for k in range(N)]
+        return x0, x_ref, u_ref
+
+    def state_bounds(self) -> tuple[bool, int, np.ndarray, np.ndarray]:
+        """``(hard, n_soft, x_lo, x_hi)``: whether the state box is hard, the number of slacks per
+        interval when soft, and the bounds of the node states (unbounded when soft)."""
+        ocp = self.ocp
+        hard = ocp.soft is None
+        inf = np.full(ocp.nx, np.inf)
+        x_lo, x_hi = (ocp.x_min, ocp.x_max) if hard else (-inf, inf)
+        return hard, len(ocp.bounded_states), x_lo, x_hi
+
     def param(self, name: str, stage: int, size: int) -> ca.SX:
         sym = self.sym.sym(f"{name}_{stage}", size)
         self.p_layout.add(name, stage, size)

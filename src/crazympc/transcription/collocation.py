@@ -59,13 +59,9 @@ class DirectCollocation:
         residual = col.residual(ocp.dynamics.f, h)
         l, E = ocp.stage_cost(), ocp.terminal_cost()
         b = NlpBuilder(ocp, N, symbolic)
-        x0 = b.param("x0", 0, nx)
-        x_ref = [b.param("x_ref", k, nx) for k in range(N + 1)]
-        u_ref = [b.param("u_ref", k, nu) for k in range(N)]
-        hard = ocp.soft is None
-        n_soft = len(ocp.bounded_states)
+        x0, x_ref, u_ref = b.ocp_parameters()
+        hard, n_soft, x_lo, x_hi = b.state_bounds()
         inf = np.full(nx, np.inf)
-        x_lo, x_hi = (ocp.x_min, ocp.x_max) if hard else (-inf, inf)
 
         xk = b.var("x", 0, nx, -inf, inf)
         for k in range(N):
@@ -108,14 +104,10 @@ class DirectCollocation:
         step = col.implicit_step(ocp.dynamics.f, h)
         l, E = ocp.stage_cost(), ocp.terminal_cost()
         b = NlpBuilder(ocp, N, ca.MX)
-        x0 = b.param("x0", 0, nx)
-        x_ref = [b.param("x_ref", k, nx) for k in range(N + 1)]
-        u_ref = [b.param("u_ref", k, nu) for k in range(N)]
-        hard = ocp.soft is None
-        n_soft = len(ocp.bounded_states)
+        x0, x_ref, u_ref = b.ocp_parameters()
+        hard, n_soft, x_lo, x_hi = b.state_bounds()
         idx = ocp.bounded_states.tolist()
         inf = np.full(nx, np.inf)
-        x_lo, x_hi = (ocp.x_min, ocp.x_max) if hard else (-inf, inf)
         wgt = ocp.interval_weight(h)
 
         xk = b.var("x", 0, nx, -inf, inf)

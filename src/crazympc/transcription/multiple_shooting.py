@@ -56,13 +56,9 @@ def shooting_nlp(
     nx, nu = ocp.nx, ocp.nu
     l, E = ocp.stage_cost(), ocp.terminal_cost()
     b = NlpBuilder(ocp, N, symbolic)
-    x0 = b.param("x0", 0, nx)
-    x_ref = [b.param("x_ref", k, nx) for k in range(N + 1)]
-    u_ref = [b.param("u_ref", k, nu) for k in range(N)]
-    hard = ocp.soft is None
-    n_soft = len(ocp.bounded_states)
+    x0, x_ref, u_ref = b.ocp_parameters()
+    hard, n_soft, x_lo, x_hi = b.state_bounds()
     inf = np.full(nx, np.inf)
-    x_lo, x_hi = (ocp.x_min, ocp.x_max) if hard else (-inf, inf)
 
     xk = b.var("x", 0, nx, -inf, inf)
     for k in range(N):

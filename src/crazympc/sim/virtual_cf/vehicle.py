@@ -20,13 +20,13 @@ quaternion renormalised); it adds what a vehicle on a desk needs and the model h
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from crazympc.dynamics import STATE, Dynamics, InputModel, euler_to_quat, hover_state, quat_to_euler, rotation_matrix
-from crazympc.errors import ConfigError
+from crazympc.errors import ConfigError, checked_replace
 from crazympc.params import QuadParams, load_params
 from crazympc.sim.plant import Plant, PlantConfig, steps_per_period
 from crazympc.sim.virtual_cf.firmware import (
@@ -165,13 +165,7 @@ class VehicleConfig:
         Raises:
             ConfigError: unknown field or invalid value.
         """
-        names = {f.name for f in fields(self)}
-        unknown = sorted(set(changes) - names)
-        if unknown:
-            raise ConfigError(f"unknown vehicle field(s) {unknown}; allowed: {sorted(names)}")
-        values = {f.name: getattr(self, f.name) for f in fields(self)}
-        values.update(changes)
-        return VehicleConfig(**values)  # type: ignore[arg-type]
+        return checked_replace(self, "vehicle field", **changes)
 
 
 def _require(value: object, name: str, unit: str, positive: bool, allow_negative: bool = False) -> None:
