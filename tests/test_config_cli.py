@@ -75,7 +75,7 @@ def test_bad_method_task_preset():
         load_config("rk")
     with pytest.raises(ConfigError, match=r"unknown task 'loop'; allowed"):
         load_config("dms", "loop")
-    with pytest.raises(ConfigError, match=r"preset must be one of \['paper', 'fair'\]"):
+    with pytest.raises(ConfigError, match=r"preset must be one of \['paper', 'fair', 'default'\]"):
         load_config("dms", "setpoint", "unfair")
 
 
@@ -124,7 +124,7 @@ def test_cli_unwritable_out(tmp_path):
 
 def test_cli_simulate_writes_consistent_json_and_csv(tmp_path):
     result = runner.invoke(
-        app, ["simulate", "-m", "dc", "-t", "hover", "--set", "task.max_time=0.3", "--out", str(tmp_path)]
+        app, ["simulate", "-m", "dc", "-t", "hover", "-p", "fair", "--set", "task.max_time=0.3", "--out", str(tmp_path)]
     )
     assert result.exit_code == 0, result.output
     summary = json.loads((tmp_path / "fair_dc_hover.json").read_text())
@@ -157,3 +157,14 @@ def test_atomic_write_keeps_the_old_file_on_failure(tmp_path, monkeypatch):
         write_atomic(target, "new")
     assert target.read_text() == "old"
     assert sorted(os.listdir(tmp_path)) == ["r.json"]
+
+
+def test_cli_default_preset_has_soft_constraints_and_the_real_time_iteration(tmp_path):
+    """Outside the report's configuration (and the comparison's fair side) soft constraints are on."""
+    result = runner.invoke(app, ["simulate", "-m", "dc", "--set", "task.hold_time=1.0", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    data = json.loads((tmp_path / "default_dc_setpoint.json").read_text())
+    cfg, s = data["config"], data["summary"]
+    assert cfg["ocp"]["soft"] is True and cfg["solver"]["backend"] == "rti" and cfg["transcription"]["condensed"]
+    assert s["stopped"] == "reached and held" and s["failures"] == 0
+    assert not load_config("dms", preset="paper").ocp.soft and not load_config("dms", preset="fair").ocp.soft

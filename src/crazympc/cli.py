@@ -31,7 +31,12 @@ MethodOpt = Annotated[
 ]
 TaskOpt = Annotated[str, typer.Option("--task", "-t", help=f"Task: {', '.join(TASKS)}.")]
 PresetOpt = Annotated[
-    Preset, typer.Option("--preset", "-p", help="paper: the seed report's settings; fair: same grid for both.")
+    Preset,
+    typer.Option(
+        "--preset",
+        "-p",
+        help="default: soft constraints, RTI; fair: same grid, hard bounds, IPOPT; paper: the report's settings.",
+    ),
 ]
 ConfigOpt = Annotated[
     Path | None, typer.Option("--config", "-c", help="TOML file with [ocp], [transcription], ... sections.")
@@ -104,7 +109,7 @@ def _ms(v: float | None) -> str:
 def simulate_cmd(
     method: MethodOpt = Method.DMS,
     task: TaskOpt = "setpoint",
-    preset: PresetOpt = Preset.FAIR,
+    preset: PresetOpt = Preset.DEFAULT,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     out: OutOpt = Path("results/simulate"),
@@ -303,7 +308,7 @@ def fly_cmd(
     ],
     method: MethodOpt = Method.DMS,
     task: TaskOpt = "setpoint",
-    preset: PresetOpt = Preset.FAIR,
+    preset: PresetOpt = Preset.DEFAULT,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     rate_hz: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 50.0,

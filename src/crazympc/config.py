@@ -5,7 +5,9 @@ ones winning:
 
 1. the dataclass defaults below;
 2. a preset (``paper``: the seed report's own settings, per method; ``fair``: both methods at
-   N = 20, h = 0.05 s with the same weights, bounds and tolerance), a TOML file shipped in
+   N = 20, h = 0.05 s with the same weights, bounds and tolerance, hard bounds, IPOPT: the fair side
+   of the comparison; ``default``: the command line's default for simulating and flying, the fair
+   grid with soft constraints and the real-time iteration), a TOML file shipped in
    ``crazympc/data/configs``;
 3. the task's own settings (:data:`TASKS`);
 4. a user TOML file of the same form (``--config``);
@@ -59,6 +61,7 @@ class Preset(StrEnum):
 
     PAPER = "paper"
     FAIR = "fair"
+    DEFAULT = "default"
 
 
 # The seed's weights (Eqs. 18-20, docs/model.md): DMS rates 0.1, DC rates 1.
