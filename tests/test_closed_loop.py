@@ -81,6 +81,29 @@ def test_a_failed_solve_is_never_applied(seed_dynamics):
     assert ctrl.step(x, x_ref).source is InputSource.SOLUTION
 
 
+class NanSolver(FailingSolver):
+    """Reports success but returns NaN inputs on chosen calls (a broken solver or a NaN in the model)."""
+
+    def solve(self, *args, **kw):
+        sol = self.inner.solve(*args, **kw)
+        self.calls += 1
+        if self.calls in self.fail_calls:
+            return dataclasses.replace(sol, w=np.full_like(sol.w, np.nan))
+        return sol
+
+
+def test_a_successful_solve_with_non_finite_inputs_is_never_applied(seed_dynamics):
+    nlp = MultipleShooting(N=20, h=0.05).transcribe(seed_ocp(seed_dynamics))
+    ctrl = NmpcController(nlp, NanSolver(IpoptSolver(nlp, IpoptOptions()), fail_calls={2}))
+    x, x_ref = hover_state((0, 0, 0.2)), hover_state((-0.5, 0.5, 0.5))
+    plan = ctrl.step(x, x_ref).solution.u
+    step = ctrl.step(x, x_ref)
+    assert step.source is InputSource.PREVIOUS_PLAN and not step.success
+    assert np.isfinite(step.u).all() and "non-finite" in step.solution.status
+    np.testing.assert_array_equal(step.u, plan[1])
+    assert ctrl.step(x, x_ref).source is InputSource.SOLUTION  # recovers from a cold guess
+
+
 def test_hover_fallback_once_the_plan_is_used_up(seed_dynamics):
     nlp = MultipleShooting(N=3, h=0.05).transcribe(seed_ocp(seed_dynamics))
     solver = FailingSolver(IpoptSolver(nlp), fail_calls=set(range(2, 100)))

@@ -8,6 +8,7 @@ last successful plan, and to the hover input once that plan is used up.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from enum import StrEnum
@@ -124,6 +125,9 @@ class NmpcController:
         t0 = time.perf_counter()
         p = self.nlp.parameters(x, x_ref, u_ref)
         sol, solves, t_solver = self._solve(p, np.asarray(x, dtype=float))
+        if sol.success and not np.isfinite(sol.u).all():  # a solver that "succeeded" with NaN or inf
+            sol = dataclasses.replace(sol, success=False, status=f"{sol.status} (non-finite input: not applied)")
+            self._guess = None
         if sol.success:
             self._plan, self._plan_age = sol.u, 0
             u, source = sol.u[0].copy(), InputSource.SOLUTION
