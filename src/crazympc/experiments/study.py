@@ -159,6 +159,8 @@ class StudyPlan:
         paper_dms_max_time: Time limit of the paper DMS set-point runs, s (None: the task's 3 s);
             their NLPs turn infeasible at about 1.04 s, so 1.1 s still shows the failure.
         hover_max_time: Time limit of the hover runs, s (None: the task's).
+        baseline_max_time: Time limit of the report method's closed-loop runs, s (None: as the
+            others; it is a speed reference, its trajectory is IPOPT's).
     """
 
     quick: bool = False
@@ -173,6 +175,7 @@ class StudyPlan:
     hover_backends: tuple[str, ...] | None = None
     paper_dms_max_time: float | None = None
     hover_max_time: float | None = None
+    baseline_max_time: float | None = None
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.backends) - set(BACKENDS))
@@ -194,12 +197,13 @@ class StudyPlan:
             quick=True,
             N_grid=(5, 20),
             h_for_N=(0.01, 0.05),
-            h_grid=(0.01, 0.05, 0.1),
+            h_grid=(0.01, 0.05),
             repeats=2,
             tasks=("setpoint", "hover-perturbed"),
             hover_backends=("ipopt",),
             paper_dms_max_time=1.1,
             hover_max_time=1.5,
+            baseline_max_time=0.6,
         )
 
     def units(self) -> list[Unit]:
@@ -229,6 +233,8 @@ class StudyPlan:
                             limit = self.paper_dms_max_time
                             if backend == "baseline":
                                 limit = min(limit or math.inf, BASELINE_PAPER_DMS_MAX_TIME)
+                        if backend == "baseline" and self.baseline_max_time is not None:
+                            limit = min(limit or math.inf, self.baseline_max_time)
                         out.append(ClosedLoopUnit(preset, task, method, backend, limit))
         return out
 
