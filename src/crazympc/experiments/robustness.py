@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from crazympc import runner
-from crazympc.config import Q_SEED_DC, RunConfig, load_config
+from crazympc.config import RunConfig, load_config
 from crazympc.errors import ConfigError
 from crazympc.results import jsonable, prepare_out_dir, provenance, write_atomic
 from crazympc.sim.closed_loop import run_closed_loop
@@ -54,15 +54,13 @@ GUST_TAU = 0.5  # s
 HOLD_TIME = 1.0  # s
 MAX_TIME = 6.0  # s
 
-#: The default (robust) NMPC configuration: the fair grid, soft constraints, real-time iteration,
-#: lag-aware and offset-free prediction, delay compensation, and the report's collocation weights
-#: (body rates weighted 1, not 0.1) for both transcriptions. Measured: with rate weights 0.1 the
-#: Gauss-Legendre collocation controller falls into a body-rate limit cycle against the lagging
-#: motors in 23 of 200 trials (multiple shooting in none); with weight 1, 21 of those 23 settle.
-ROBUST = (
-    "ocp.soft=true",
-    f"ocp.Q={list(Q_SEED_DC)!r}",
-    "solver.backend=rti",
+#: The default NMPC of the sweep: the ``default`` preset (the fair grid, the report's collocation
+#: weights for both methods, soft state constraints, the real-time iteration, condensed collocation for
+#: dc) with the prediction options for the criterion's known motor lag and latency. Measured: with the
+#: body-rate weights 0.1 (the report's DMS weights) the Gauss-Legendre collocation controller falls
+#: into a body-rate limit cycle against the lagging motors in 23 of 200 trials (multiple shooting in
+#: none); with weight 1, 21 of those 23 settle.
+PREDICTION = (
     f"prediction.motor_tau={MOTOR_TAU}",
     "prediction.offset_free=true",
     f"prediction.delay={LATENCY}",
@@ -92,8 +90,8 @@ class ControllerSpec:
 CONTROLLERS: dict[str, ControllerSpec] = {
     c.name: c
     for c in (
-        ControllerSpec("nmpc-dms", "dms", "fair", ROBUST),
-        ControllerSpec("nmpc-dc", "dc", "fair", (*ROBUST, "transcription.condensed=true")),
+        ControllerSpec("nmpc-dms", "dms", "default", PREDICTION),
+        ControllerSpec("nmpc-dc", "dc", "default", PREDICTION),
         ControllerSpec("report-dms", "dms", "paper"),
         ControllerSpec("report-dc", "dc", "paper"),
         ControllerSpec("pid", "dms", "fair", baseline="pid"),
@@ -335,7 +333,7 @@ def run_sweep(
             "gust_tau_s": GUST_TAU,
             "drag_N_per_m_s": list(TYPICAL_DRAG),
         },
-        "robust_overrides": list(ROBUST),
+        "nmpc": {"preset": "default", "overrides": list(PREDICTION)},
         "provenance": provenance(),
     }
     write_atomic(out_dir / "sweep.json", json.dumps(jsonable(meta), indent=2) + "\n")
