@@ -4,12 +4,22 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from crazympc.dynamics import STATE, Dynamics, InputModel, euler_to_quat, hover_state, quat_to_euler, rotation_matrix
+from crazympc.dynamics import (
+    STATE,
+    Dynamics,
+    InputModel,
+    euler_to_quat,
+    hover_state,
+    quat_rotation,
+    quat_to_euler,
+    rotation_matrix,
+)
 from crazympc.params import available_sets, load_params
 from tests.conftest import FLIGHT_SETS
 
@@ -82,6 +92,13 @@ def test_quaternion_rows_are_half_q_times_omega(seed_dynamics, r, p, y, wx, wy, 
     np.testing.assert_allclose(qdot, 0.5 * hamilton(q, [0.0, wx, wy, wz]), atol=1e-12)
     qw, qx, _, qz = q
     assert qdot[2] == pytest.approx(0.5 * (qw * wy + qz * wx - qx * wz), abs=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(angles, st.floats(-1.5, 1.5), angles)
+def test_numeric_rotation_matrix_is_the_models_symbolic_one(r, p, y):
+    q = euler_to_quat(r, p, y)
+    np.testing.assert_allclose(rotation_matrix(q), np.array(ca.DM(quat_rotation(ca.DM(q)))), atol=1e-14)
 
 
 @settings(max_examples=50, deadline=None)

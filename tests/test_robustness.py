@@ -65,7 +65,7 @@ def test_a_trial_that_raises_is_a_failed_trial_not_a_crash(monkeypatch):
     def broken(*a, **k):
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(rb, "run_closed_loop", broken)
+    monkeypatch.setattr(rb.runner, "run_task", broken)
     rec = run_trial(t)
     assert rec["success"] is False and "solver exploded" in rec["error"]
 

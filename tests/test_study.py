@@ -49,8 +49,9 @@ def test_quick_study_writes_report_figures_and_data(quick_study):
         assert float(np.std(img[..., :3])) > 0.05, f"{name} is blank"
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == len(FIGURES)  # self-contained
-    for fig in range(3, 12):
-        assert f"Fig. {fig}:" in html or f"fig{fig}" in html
+    for fig in range(3, 12):  # each of the report's figures (and ours), embedded with its caption
+        assert f"<figure><img alt='fig{fig}' src='data:image/png;base64," in html, fig
+    assert html.count("<figcaption>") == len(FIGURES)
     md = (out / "report.md").read_text()
     assert "**Table II.**" in md and "## Conclusions (computed from the data)" in md
     for name in FIGURES:

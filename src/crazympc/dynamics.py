@@ -261,4 +261,13 @@ def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:
 
 def rotation_matrix(q: np.ndarray) -> np.ndarray:
     """Numeric R(q) (3, 3), body -> world."""
-    return np.array(ca.DM(quat_rotation(ca.DM(np.asarray(q, dtype=float)))))
+    # The formula of quat_rotation in numpy: this runs in per-step loops (estimator, PID baseline),
+    # where building a CasADi expression for each call cost ~0.27 ms.
+    qw, qx, qy, qz = np.asarray(q, dtype=float)
+    return np.array(
+        [
+            [1 - 2 * (qy**2 + qz**2), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+            [2 * (qx * qy + qw * qz), 1 - 2 * (qx**2 + qz**2), 2 * (qy * qz - qw * qx)],
+            [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx**2 + qy**2)],
+        ]
+    )

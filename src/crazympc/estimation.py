@@ -26,12 +26,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from crazympc.controller import ControlStep, NmpcController
 from crazympc.dynamics import STATE, rotation_matrix
 from crazympc.errors import ConfigError
+from crazympc.integrators import rk4
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,8 @@ class PredictionOptions:
             model's (:class:`~crazympc.dynamics.Dynamics` ``motor_tau``).
         offset_free: Estimate the disturbance acceleration (the model must carry it).
         observer_gain: Fraction of each period's velocity prediction error attributed to the
-            disturbance, in (0, 1]; 0.3 settles in about 3 periods and averages estimate noise.
+            disturbance, in (0, 1]; with 0.3 the error of a constant disturbance's estimate shrinks
+            by 0.7 per period (to a third in 3 periods), and estimate noise is averaged over several.
         d_max: Clip of each disturbance component, m/s^2 (2 g).
         delay: Actuation delay to compensate, s, in [0, h).
         substeps: RK4 steps per period of the internal prediction.
@@ -103,23 +104,11 @@ class PredictiveController:
         self.dynamics = dyn
         self.options = options
         self.h = h
-        self._advance = self._integrator(h)
-        self._ahead = self._integrator(options.delay) if options.delay > 0 else None
-        self._rest = self._integrator(h - options.delay) if options.delay > 0 else None
+        m = options.substeps
+        self._advance = rk4(dyn.f, h, m, "advance")
+        self._ahead = rk4(dyn.f, options.delay, m, "ahead") if options.delay > 0 else None
+        self._rest = rk4(dyn.f, h - options.delay, m, "rest") if options.delay > 0 else None
         self.reset()
-
-    def _integrator(self, duration: float) -> ca.Function:
-        dyn, m = self.dynamics, self.options.substeps
-        x, u = ca.SX.sym("x", dyn.nx), ca.SX.sym("u", dyn.nu)
-        dt = duration / m
-        xk = x
-        for _ in range(m):
-            k1 = dyn.f(xk, u)
-            k2 = dyn.f(xk + dt / 2 * k1, u)
-            k3 = dyn.f(xk + dt / 2 * k2, u)
-            k4 = dyn.f(xk + dt * k3, u)
-            xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return ca.Function("advance", [x, u], [xk])
 
     def reset(self) -> None:
         """Forget the warm start, the motor and disturbance estimates and the input history."""
@@ -166,11 +155,11 @@ class PredictiveController:
             raise ConfigError(f"measured state must be 13 finite numbers, got {x.tolist()}")
         x_model = self.estimate(x)
         start = x_model if self._ahead is None else np.asarray(self._ahead(x_model, self._u_active)).ravel()
+        # The motor and disturbance states are not weighted: their references are constant (hover,
+        # zero), so a set-point's parameters do not change from step to step and the real-time
+        # iteration's preparation stays valid for the next feedback.
         xr = np.asarray(x_ref, dtype=float)
-        if xr.ndim == 1:
-            xr_model = self.dynamics.augment(xr, None, self.disturbance)
-        else:
-            xr_model = np.stack([self.dynamics.augment(r, None, self.disturbance) for r in xr])
+        xr_model = self.dynamics.augment(xr) if xr.ndim == 1 else np.stack([self.dynamics.augment(r) for r in xr])
         st = self.inner.step(start, xr_model, u_ref)
         self._last = x_model
         self._u_old, self._u_new = self._u_active, np.asarray(st.u, dtype=float).copy()

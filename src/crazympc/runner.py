@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from crazympc.config import Method, RunConfig
-from crazympc.controller import ControllerOptions, NmpcController
+from crazympc.controller import Controller, ControllerOptions, NmpcController
 from crazympc.dynamics import STATE, Dynamics, euler_to_quat, hover_state
 from crazympc.estimation import PredictionOptions, PredictiveController
 from crazympc.ocp import Ocp, SoftConstraints
@@ -224,9 +224,21 @@ def simulate(cfg: RunConfig, on_step: Callable[[ClosedLoopResult], None] | None 
     controller = build_controller(cfg, nlp)
     plant = build_plant(cfg)
     build_time = time.perf_counter() - t0
+    loop = run_task(cfg, controller, plant, (ocp.x_min, ocp.x_max), on_step)
+    return RunResult(cfg, nlp.description, nlp.w.numel(), nlp.g.numel(), build_time, loop, ocp.x_min, ocp.x_max)
+
+
+def run_task(
+    cfg: RunConfig,
+    controller: Controller,
+    plant: Plant,
+    box: tuple[np.ndarray, np.ndarray],
+    on_step: Callable[[ClosedLoopResult], None] | None = None,
+) -> ClosedLoopResult:
+    """Fly the task of ``cfg`` (start, reference or path, stopping rule) with any controller on
+    ``plant``, stopped once it leaves the state box ``box`` by ``task.abort_outside``."""
     x0, _ = task_states(cfg)
-    box = (ocp.x_min, ocp.x_max)
-    loop = run_closed_loop(
+    return run_closed_loop(
         controller,
         plant,
         x0,
@@ -236,7 +248,6 @@ def simulate(cfg: RunConfig, on_step: Callable[[ClosedLoopResult], None] | None 
         abort_box=box,
         abort_margin=cfg.task.abort_outside,
     )
-    return RunResult(cfg, nlp.description, nlp.w.numel(), nlp.g.numel(), build_time, loop, ocp.x_min, ocp.x_max)
 
 
 def _stat(fn: Callable[[np.ndarray], float], a: np.ndarray) -> float | None:

@@ -20,7 +20,7 @@ from crazympc.baselines.pid import PidBaseline, PidOptions
 from crazympc.config import RunConfig
 from crazympc.controller import Controller, ControllerOptions
 from crazympc.errors import ConfigError
-from crazympc.sim.closed_loop import ClosedLoopResult, run_closed_loop
+from crazympc.sim.closed_loop import ClosedLoopResult
 
 
 class Baseline(StrEnum):
@@ -104,17 +104,7 @@ def simulate_baseline(
     plant = runner.build_plant(cfg)
     ocp = runner.build_ocp(cfg, runner.build_dynamics(cfg))
     build_time = time.perf_counter() - t0
-    x0, _ = runner.task_states(cfg)
-    loop = run_closed_loop(
-        controller,
-        plant,
-        x0,
-        runner.task_reference(cfg),
-        runner.loop_options(cfg),
-        on_step=on_step,
-        abort_box=(ocp.x_min, ocp.x_max),
-        abort_margin=cfg.task.abort_outside,
-    )
+    loop = runner.run_task(cfg, controller, plant, (ocp.x_min, ocp.x_max), on_step)
     nlp = getattr(controller, "nlp", None)
     solver = getattr(controller, "solver", None)
     return BaselineRunResult(

@@ -40,7 +40,6 @@ from crazympc import runner
 from crazympc.config import RunConfig, load_config
 from crazympc.errors import ConfigError
 from crazympc.results import jsonable, prepare_out_dir, provenance, write_atomic
-from crazympc.sim.closed_loop import run_closed_loop
 from crazympc.sim.realism import CRAZYFLIE_LINEAR_DRAG as TYPICAL_DRAG
 
 #: The randomisation of the issue's robustness criterion.
@@ -132,8 +131,9 @@ class TrialSpec:
         )
 
 
-#: The report's configurations fly at h = 0.01 s with IPOPT and spend seconds in failing solves:
-#: by default they get the first ``REPORT_TRIALS`` plants of the draw (the same plants).
+#: The report's configurations fly at h = 0.01 s with IPOPT, whose failing solves take up to about
+#: 1 s each (step time p95 0.92 s, about 35 s per report-dms trial, measured): by default they get
+#: the first ``REPORT_TRIALS`` plants of the draw (the same plants).
 REPORT_TRIALS = 30
 
 
@@ -179,19 +179,20 @@ _CACHE: dict[str, Any] = {}
 
 
 def _controller(spec: ControllerSpec, cfg: RunConfig):
-    """The controller of ``spec``, built once per process and reset before each trial."""
-    ctrl = _CACHE.get(spec.name)
-    if ctrl is None:
+    """The controller of ``spec`` and its OCP's state box, built once per process (the controller is
+    reset before each trial; the plant is what changes between trials)."""
+    cached = _CACHE.get(spec.name)
+    if cached is None:
+        ocp = runner.build_ocp(cfg, runner.build_dynamics(cfg))
         if spec.baseline is not None:
             from crazympc.baselines.run import build_baseline
 
             ctrl, _ = build_baseline(cfg, spec.baseline)
         else:
-            nlp = runner.build_transcription(cfg).transcribe(runner.build_ocp(cfg, runner.build_dynamics(cfg)))
-            ctrl = runner.build_controller(cfg, nlp)
-        _CACHE[spec.name] = ctrl
-    ctrl.reset()
-    return ctrl
+            ctrl = runner.build_controller(cfg, runner.build_transcription(cfg).transcribe(ocp))
+        cached = _CACHE[spec.name] = (ctrl, (ocp.x_min, ocp.x_max))
+    cached[0].reset()
+    return cached
 
 
 def run_trial(trial: TrialSpec) -> dict[str, Any]:
@@ -201,24 +202,13 @@ def run_trial(trial: TrialSpec) -> dict[str, Any]:
     try:
         spec = CONTROLLERS[trial.controller]
         cfg = spec.config(trial.plant_overrides())
-        ctrl = _controller(spec, cfg)
-        plant = runner.build_plant(cfg)
-        ocp_box = runner.build_ocp(cfg, runner.build_dynamics(cfg))
-        x0, x_ref = runner.task_states(cfg)
-        loop = run_closed_loop(
-            ctrl,
-            plant,
-            x0,
-            x_ref,
-            runner.loop_options(cfg),
-            abort_box=(ocp_box.x_min, ocp_box.x_max),
-            abort_margin=cfg.task.abort_outside,
-        )
+        ctrl, box = _controller(spec, cfg)
+        loop = runner.run_task(cfg, ctrl, runner.build_plant(cfg), box)
         dev = np.asarray(loop.deviation)
         k = loop.steps_to_converge
         held = loop.stopped == "reached and held"  # within tolerance for the whole hold, unbroken
         left = loop.stopped.startswith("left the box")
-        ms = 1e3 * (np.asarray(loop.t_wall) + np.asarray(loop.t_prepare))
+        ms = loop.step_ms()
         steady = ms[1:] if len(ms) > 1 else ms
         out.update(
             {

@@ -34,13 +34,12 @@ import numpy as np
 
 from crazympc import runner
 from crazympc.config import Method, RunConfig, load_config
-from crazympc.controller import ControlStep, InputSource
-from crazympc.crazyflie.setpoint import ThrustMap, plan_to_setpoint
+from crazympc.controller import ControlStep
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.experiments.bench import backend_overrides, build_for_backend
 from crazympc.results import jsonable, prepare_out_dir, provenance, trajectory_csv, write_atomic
-from crazympc.sim.closed_loop import run_closed_loop
+from crazympc.sim.closed_loop import PlanSetpoints
 
 #: Every solver backend of the project, and the report's own method ("baseline").
 BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "rti")
@@ -57,9 +56,14 @@ REPORT_TABLE_II = {
 #: collocation only.
 SKIPPED = {("fatrop", "dms"): "FATROP does not converge on the multiple-shooting NLPs"}
 #: The report's method on the paper DMS set-point task: its NLPs are infeasible from about step 104
-#: (1.04 s) and IPOPT with its default 3000 iterations then takes seconds per failed step; the
-#: baseline is a speed reference, so it flies the first second only.
+#: (1.04 s) and IPOPT with its defaults then needs 130-210 iterations, 0.6-1.0 s, to declare each of
+#: them infeasible (measured, steps 104-111); the baseline is a speed reference, so it flies the
+#: first second only.
 BASELINE_PAPER_DMS_MAX_TIME = 1.0
+
+
+#: Rough seconds per solve at N = 20 (multiple shooting), for the progress bar's time estimate only.
+_SOLVE_S_ESTIMATE = {"baseline": 0.08, "ipopt": 0.05, "fatrop": 0.08, "sqp": 0.02, "rti": 0.004}
 
 
 @dataclass(frozen=True)
@@ -96,7 +100,7 @@ class OpenLoopUnit:
 
     def cost(self) -> float:
         """A rough time estimate, s (for the progress bar)."""
-        per = {"baseline": 0.08, "ipopt": 0.05, "fatrop": 0.08, "sqp": 0.02, "rti": 0.004}[self.backend]
+        per = _SOLVE_S_ESTIMATE[self.backend]
         scale = (self.N / 20) * (2.0 if self.method == "dc" else 1.0)
         build = 2.0 if self.backend in ("sqp", "rti") else 0.3 * scale
         return build + per * scale * (self.repeats + 2)
@@ -135,7 +139,7 @@ class ClosedLoopUnit:
         steps = (self.max_time or cfg.task.max_time) / cfg.transcription.h
         if self.task == "setpoint":
             steps = min(steps, 40 if cfg.transcription.h >= 0.05 else 150)
-        per = {"baseline": 0.08, "ipopt": 0.05, "fatrop": 0.08, "sqp": 0.02, "rti": 0.004}[self.backend]
+        per = _SOLVE_S_ESTIMATE[self.backend]
         return (2.0 if self.backend in ("sqp", "rti") else 0.5) + steps * per * (2.0 if self.method == "dc" else 1.0)
 
 
@@ -408,36 +412,23 @@ def _open_loop(unit: OpenLoopUnit, cfg: RunConfig) -> dict[str, Any]:
     }
 
 
-class _PlanRecorder:
-    """Wraps a controller; after every step, the setpoint the flight path would send for the plan in
-    use (a fresh solution, or the last good plan sampled later after a failed solve)."""
+class _SetpointRecorder:
+    """Wraps a controller; after every step, the setpoint the flight path would send for it
+    (:class:`~crazympc.sim.closed_loop.PlanSetpoints`: the fresh plan, the last good plan sampled
+    later after a failed solve, a level hover setpoint once the controller falls back to hover)."""
 
     def __init__(self, inner, dynamics):
         self.inner = inner
         self.nlp = inner.nlp
-        self.dynamics = dynamics
-        self.thrust_map = ThrustMap()
+        self._convert = PlanSetpoints(dynamics, inner.nlp.h)
         self.setpoints: list[dict[str, float]] = []
-        self._plan: tuple[np.ndarray, np.ndarray] | None = None
-        self._age = 0
 
     def reset(self) -> None:
         self.inner.reset()
 
     def step(self, x: np.ndarray, x_ref: np.ndarray) -> ControlStep:
         st = self.inner.step(x, x_ref)
-        if st.source is InputSource.SOLUTION:
-            self._plan, self._age = (np.asarray(st.solution.x), np.asarray(st.solution.u)), 0
-        else:
-            self._age += 1
-        row = {"roll_deg": np.nan, "pitch_deg": np.nan, "yawrate_deg_s": np.nan, "thrust": np.nan}
-        if self._plan is not None:
-            try:
-                sp = plan_to_setpoint(*self._plan, self.nlp.h, self.dynamics, self.thrust_map, t=self._age * self.nlp.h)
-                row = sp.setpoint.to_dict()
-            except ConfigError:
-                pass
-        self.setpoints.append(row)
+        self.setpoints.append(self._convert.setpoint(st).to_dict())
         return st
 
 
@@ -446,17 +437,8 @@ def _closed_loop(unit: ClosedLoopUnit, cfg: RunConfig, out: Path) -> dict[str, A
     nlp, ctrl = build_for_backend(cfg, unit.backend)
     plant = runner.build_plant(cfg)
     build_s = time.perf_counter() - t0
-    rec = _PlanRecorder(ctrl, nlp.ocp.dynamics)
-    x0, x_ref = runner.task_states(cfg)
-    loop = run_closed_loop(
-        rec,
-        plant,
-        x0,
-        x_ref,
-        runner.loop_options(cfg),
-        abort_box=(nlp.ocp.x_min, nlp.ocp.x_max),
-        abort_margin=cfg.task.abort_outside,
-    )
+    rec = _SetpointRecorder(ctrl, nlp.ocp.dynamics)
+    loop = runner.run_task(cfg, rec, plant, (nlp.ocp.x_min, nlp.ocp.x_max))
     run = runner.RunResult(
         cfg, nlp.description, nlp.w.numel(), nlp.g.numel(), build_s, loop, nlp.ocp.x_min, nlp.ocp.x_max
     )
@@ -465,7 +447,7 @@ def _closed_loop(unit: ClosedLoopUnit, cfg: RunConfig, out: Path) -> dict[str, A
     write_atomic(out / traj, trajectory_csv(run))
     write_atomic(out / sps, _setpoints_csv(rec.setpoints, loop.h))
     summary = run.summary()
-    step_ms = 1e3 * (np.asarray(loop.t_wall) + np.asarray(loop.t_prepare))
+    step_ms = loop.step_ms()
     summary.update(
         {
             "step_ms_mean": float(np.mean(step_ms)) if len(step_ms) else None,

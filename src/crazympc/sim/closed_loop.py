@@ -152,6 +152,11 @@ class ClosedLoopResult:
         lo, hi = np.asarray(x_min)[: STATE.size], np.asarray(x_max)[: STATE.size]  # model-only states aside
         return bool(np.all(x >= lo - margin) and np.all(x <= hi + margin))
 
+    def step_ms(self) -> np.ndarray:
+        """Computation per step, ms: the latency until the input was known plus the preparation for
+        the next step (real-time iteration), (K,)."""
+        return 1e3 * (np.asarray(self.t_wall, dtype=float) + np.asarray(self.t_prepare, dtype=float))
+
     def solve_ms(self) -> np.ndarray:
         return 1e3 * np.asarray(self.t_solver)
 
@@ -220,7 +225,7 @@ def run_closed_loop(
     realism = plant.realism
     rng = np.random.default_rng(realism.seed)
     model = controller_dynamics(controller)
-    commands = _Commands(model, h) if realism.command_path is CommandPath.SETPOINTS else None
+    commands = PlanSetpoints(model, h) if realism.command_path is CommandPath.SETPOINTS else None
     run = plant.start(x, rng, model.hover_input() if commands is None else commands.hover())
     queue: deque[tuple[int, Any]] = deque()  # (plant step at which it arrives, command)
     for k in range(max_steps):
@@ -322,8 +327,9 @@ def _outside(x: np.ndarray, box: tuple[np.ndarray, np.ndarray], margin: float) -
     return bool(np.any(p < lo - margin) or np.any(p > hi + margin))
 
 
-class _Commands:
-    """The ground station's side of the setpoints path: a controller step -> an rpyt setpoint.
+class PlanSetpoints:
+    """The ground station's side of the setpoints path: a controller step -> an rpyt setpoint (also
+    what :mod:`crazympc.experiments.study` records as the setpoints that would be sent).
 
     As the flight loop does (:mod:`crazympc.crazyflie.flight`): a fresh plan is converted at t = 0;
     after a failed solve the last successful plan is sampled as far along as it has aged; once the
