@@ -62,8 +62,8 @@ class FailingQp:
     def __init__(self, inner, fail_calls):
         self.inner, self.fail_calls, self.calls, self.name = inner, set(fail_calls), 0, "failing-rti"
 
-    def prepare(self, w, p):
-        return self.inner.prepare(w, p)
+    def prepare(self, w, p, lam_g=None):
+        return self.inner.prepare(w, p, lam_g)
 
     def solve(self, *args, **kw):
         sol = self.inner.solve(*args, **kw)
@@ -113,3 +113,50 @@ def test_sqp_on_condensed_collocation_agrees_with_ipopt_on_full_collocation(seed
     assert ref.success and sol.success
     np.testing.assert_allclose(sol.u, ref.u, atol=1e-5)
     np.testing.assert_allclose(sol.x, ref.x, atol=1e-5)
+
+
+def test_exact_hessian_sqp_agrees_with_ipopt_and_needs_an_explicit_integrator(seed_dynamics, cache):
+    nlp = MultipleShooting(N=20, h=0.05).transcribe(seed_ocp(seed_dynamics))
+    p = nlp.parameters(X0, hover_state((0.1, -0.1, 0.1)))
+    ref = IpoptSolver(nlp, IpoptOptions(tol=1e-10)).solve(p, nlp.initial_guess(X0))
+    opts = SqpOptions(compile=cache, hessian="exact", cold_start="sqp", tol=1e-9, max_iter=200)
+    sol = SqpSolver(nlp, opts).solve(p, nlp.initial_guess(X0))
+    assert ref.success and sol.success
+    np.testing.assert_allclose(sol.x, ref.x, atol=1e-5)
+    np.testing.assert_allclose(sol.u, ref.u, atol=1e-5)
+    lam_ref, lam = nlp.g_layout.get(ref.lam_g, "gap"), nlp.g_layout.get(sol.lam_g, "gap")
+    np.testing.assert_allclose(lam, lam_ref, atol=1e-5 * np.abs(lam_ref).max())
+    cond = DirectCollocation(N=5, h=0.05, condensed=True).transcribe(seed_ocp(seed_dynamics))
+    with pytest.raises(ConfigError, match="needs an explicit integrator"):
+        SqpSolver(cond, dataclasses.replace(opts, cold_start="ipopt"))
+    with pytest.raises(ConfigError, match=r"solver\.hessian must be"):
+        SqpOptions(hessian="bfgs")
+
+
+def _plant_excursion(correction, tmp_path):
+    from crazympc.config import Method
+    from crazympc.experiments.bench import backend_overrides, build_for_backend
+    from crazympc.runner import build_plant, task_states
+    from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
+
+    over = [*backend_overrides(Method.DMS, "rti"), f"solver.rti_correction={correction}"]
+    over.append(f"solver.cache_dir='{tmp_path}'")
+    cfg = load_config("dms", "setpoint", "fair", overrides=over)
+    nlp, ctrl = build_for_backend(cfg, "rti")
+    x0, x_ref = task_states(cfg)
+    loop = run_closed_loop(ctrl, build_plant(cfg), x0, x_ref, LoopOptions(tol=cfg.task.tol, max_time=1.2))
+    x = np.asarray(loop.x)
+    lo, hi = nlp.ocp.x_min[:13], nlp.ocp.x_max[:13]
+    return max(0.0, np.max(lo - x), np.max(x - hi)), ctrl.solver.corrections, loop.steps_to_converge
+
+
+@pytest.mark.slow
+def test_rti_correction_keeps_the_plant_inside_the_hard_bounds(tmp_path):
+    # The QP bounds the linearised successor: with the 0.5 rad/s rate bound active the plant leaves
+    # it by the linearisation error; the correction of the first input brings the nonlinear
+    # successor back inside (to 1e-8), and the plant (the same model, finer steps) with it.
+    without, none, steps_without = _plant_excursion(0, tmp_path)
+    with_, corrected, steps_with = _plant_excursion(1e-8, tmp_path)
+    assert without > 1e-5 and none == 0
+    assert with_ < 1e-6 and corrected > 0
+    assert steps_with == steps_without == 23

@@ -155,6 +155,7 @@ def compare_cmd(
 def bench_cmd(
     quick: Annotated[bool, typer.Option("--quick", help="Shorter closed-loop runs (for CI).")] = False,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Open-loop solves per backend.")] = 5,
+    loops: Annotated[int, typer.Option("--loops", min=1, help="Closed-loop runs per backend (times pooled).")] = 3,
     out: OutOpt = Path("results/bench"),
 ) -> None:
     """Every backend against the report's method (Opti, MX, IPOPT defaults), in one process."""
@@ -168,8 +169,8 @@ def bench_cmd(
     total = len(CASES) * len(BACKENDS)
     with _progress() as progress:
         bar = progress.add_task("bench", total=total)
-        rows = run_bench(quick=quick, repeats=repeats, on_row=lambda r: progress.advance(bar))
-    paths = write_bench(rows, out_dir, quick=quick, repeats=repeats)
+        rows = run_bench(quick=quick, repeats=repeats, loops=loops, on_row=lambda r: progress.advance(bar))
+    paths = write_bench(rows, out_dir, quick=quick, repeats=repeats, loops=loops)
     console.print(bench_markdown(rows), markup=False, highlight=False)
     console.print(f"results: {paths['json']}  {paths['md']}")
 
@@ -399,6 +400,55 @@ def report_flight_cmd(
     from crazympc.crazyflie.commands import report_flight_command
 
     raise typer.Exit(report_flight_command(log, out))
+
+
+hpipm_app = typer.Typer(
+    no_args_is_help=True,
+    help="The HPIPM/BLASFEO build of the sqp and rti backends: CasADi's (portable) or acados' (vectorised).",
+)
+app.add_typer(hpipm_app, name="hpipm")
+
+
+@hpipm_app.command("fetch")
+def hpipm_fetch_cmd() -> None:
+    """Install acados' HPIPM + BLASFEO (AVX2) from the pinned PyPI wheel into the compile cache."""
+    from crazympc.solvers import hpipm_lib
+
+    try:
+        hpipm_lib.fetch(progress=console.print)
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+    _hpipm_show()
+
+
+@hpipm_app.command("import")
+def hpipm_import_cmd(
+    root: Annotated[Path, typer.Argument(help="An acados installation (e.g. $ACADOS_SOURCE_DIR).")],
+) -> None:
+    """Install the HPIPM + BLASFEO of an acados installation into the compile cache."""
+    from crazympc.solvers import hpipm_lib
+
+    try:
+        hpipm_lib.install(root, progress=console.print)
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+    _hpipm_show()
+
+
+@hpipm_app.command("show")
+def hpipm_show_cmd() -> None:
+    """Which HPIPM/BLASFEO each solver.hpipm value selects on this machine."""
+    _hpipm_show()
+
+
+def _hpipm_show() -> None:
+    from crazympc.solvers import hpipm_lib
+
+    for choice in hpipm_lib.CHOICES:
+        try:
+            console.print(f"solver.hpipm = {choice}: {hpipm_lib.resolve(choice).describe()}", highlight=False)
+        except CrazyMpcError as exc:
+            console.print(f"solver.hpipm = {choice}: not available ({exc})", highlight=False, soft_wrap=True)
 
 
 @app.command("params")

@@ -121,7 +121,10 @@ class SolverSection:
     ``tol``/``max_iter``/``acceptable``/``mu_init_warm``/``warm_bound_push``: IPOPT (see
     :class:`crazympc.solvers.ipopt.IpoptOptions`); ``max_iter`` and ``fatrop_tol``: FATROP (with
     the rate bound active its multipliers grow large and a tight tolerance is never met);
-    ``sqp_max_iter``, ``sqp_tol``, ``qp_mode``: the structured SQP and RTI backends; ``compile``,
+    ``sqp_max_iter``, ``sqp_tol``, ``qp_mode``, ``hpipm`` (``auto``, ``casadi`` or ``acados``: the
+    HPIPM/BLASFEO build, see :mod:`crazympc.solvers.hpipm_lib`), ``hessian`` (``gauss-newton`` or
+    ``exact``), ``hessian_margin`` and ``rti_correction`` (the bound violation of the nonlinear
+    successor above which RTI takes a second iteration; 0: off): the structured SQP and RTI backends; ``compile``,
     ``compiler``, ``compile_flags`` (split on spaces) and ``cache_dir`` (default ``$CRAZYMPC_CACHE``
     or ``~/.cache/crazympc``): their code generation.
     """
@@ -138,6 +141,10 @@ class SolverSection:
     sqp_max_iter: int = 50
     sqp_tol: float = 1e-7
     qp_mode: HpipmMode = HpipmMode.SPEED_ABS
+    hpipm: str = "auto"
+    hessian: str = "gauss-newton"
+    hessian_margin: float = 1e-6
+    rti_correction: float = 1e-8
     compile: bool = True
     compiler: str = "gcc"
     compile_flags: str = "-O2"

@@ -141,7 +141,7 @@ class NmpcController:
         t_prepare = 0.0
         prepare = getattr(self.solver, "prepare", None)
         if prepare is not None and self.options.warm_start and self._guess is not None:
-            t_prepare = prepare(self._guess[0], p)
+            t_prepare = prepare(self._guess[0], p, lam_g=self._guess[2])
         return ControlStep(u, source, sol, solves, t_solver, t_wall, t_prepare)
 
     def _solve(self, p: np.ndarray, x0: np.ndarray) -> tuple[NlpSolution, int, float]:

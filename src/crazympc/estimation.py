@@ -96,9 +96,7 @@ class PredictiveController:
             raise ConfigError("prediction.offset_free needs the model's disturbance states (and only then)")
         h = inner.nlp.h
         if options.delay >= h:
-            raise ConfigError(
-                f"prediction.delay = {options.delay!r} s must be below the control period h = {h!r} s"
-            )
+            raise ConfigError(f"prediction.delay = {options.delay!r} s must be below the control period h = {h!r} s")
         self.inner = inner
         self.nlp = inner.nlp
         self.dynamics = dyn

@@ -125,7 +125,10 @@ class CollocationScheme:
     def implicit_step(self, f: ca.Function, h: float) -> ca.Function:
         """The collocation states and end state of one interval as functions of its start and input:
         the collocation equations solved by Newton's method (CasADi's ``fast_newton``, which can be
-        code generated), started from the constant guess ``x0``.
+        code generated), started from the explicit Euler guess ``x0 + tau_j h f(x0, u)``, to a
+        residual of 1e-10 (on the seed vehicle at h = 0.05 s with rates of 0.4 rad/s and velocities
+        of 1 m/s: residual 1e-1, 3e-4, 2e-11 after 0, 1, 2 iterations, against 3, 9e-2, 5e-7, 5e-15
+        from the constant guess ``x0``: two Newton steps instead of three).
 
         Returns:
             ``casadi.Function('irk', [x0, u], [xf, xc])`` with ``xc`` (nx, d).
@@ -137,10 +140,12 @@ class CollocationScheme:
         u = ca.SX.sym("u", nu)
         res, _ = col(x0, ca.reshape(xc, nx, d), u)
         G = ca.Function("G", [xc, ca.vertcat(x0, u)], [ca.vec(res)])
-        solve = ca.rootfinder("solve", "fast_newton", G, {"abstol": 1e-14, "max_iter": 50, "error_on_fail": False})
+        solve = ca.rootfinder("solve", "fast_newton", G, {"abstol": 1e-10, "max_iter": 50, "error_on_fail": False})
         x0m = ca.MX.sym("x0", nx)
         um = ca.MX.sym("u", nu)
-        xcs = ca.reshape(solve(ca.repmat(x0m, d, 1), ca.vertcat(x0m, um)), nx, d)
+        f0 = f(x0m, um)
+        guess = ca.vertcat(*[x0m + (float(t) * h) * f0 for t in self.tau])
+        xcs = ca.reshape(solve(guess, ca.vertcat(x0m, um)), nx, d)
         _, xf = col(x0m, xcs, um)
         return ca.Function("irk", [x0m, um], [xf, xcs], ["x0", "u"], ["xf", "xc"])
 

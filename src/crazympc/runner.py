@@ -98,6 +98,10 @@ def _nmpc_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController:
         max_iter=s.sqp_max_iter,
         tol=s.sqp_tol,
         qp_mode=s.qp_mode,
+        hpipm=s.hpipm,
+        hessian=s.hessian,
+        hessian_margin=s.hessian_margin,
+        rti_correction=s.rti_correction,
         compile=CompileOptions(
             enabled=s.compile,
             compiler=s.compiler,

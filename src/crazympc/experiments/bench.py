@@ -29,6 +29,7 @@ from crazympc import runner
 from crazympc.config import Method, load_config
 from crazympc.errors import CrazyMpcError
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
+from crazympc.solvers.codegen import COMPILER_CALLS
 from crazympc.solvers.report_baseline import ReportBaseline
 
 
@@ -49,7 +50,10 @@ CASES = (
     BenchCase("dms N=20 h=0.05 (fair)", Method.DMS, "fair", 2.0, 1.5),
     BenchCase("dc GL2 N=20 h=0.05", Method.DC, "paper", 2.0, 1.5),
 )
-BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "rti")
+#: ``name@library`` runs a structured backend against one HPIPM/BLASFEO build (``solver.hpipm``);
+#: plain ``sqp``/``rti`` take the configuration's default, ``auto`` (acados' vectorised build when
+#: installed by ``crazympc hpipm fetch``, else CasADi's): ``rti@casadi`` keeps the portable one beside it.
+BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "rti", "rti@casadi")
 #: FATROP does not converge on the multiple-shooting NLPs here (see the README): its closed loop is
 #: skipped there, its open-loop solves are still measured.
 SKIP_CLOSED_LOOP = {("fatrop", Method.DMS)}
@@ -71,8 +75,12 @@ def _stats(values: list[float]) -> dict[str, float | None]:
 
 def backend_overrides(method: Method, backend: str) -> list[str]:
     """The ``--set`` overrides that select ``backend`` (``baseline``: the report's method, which
-    keeps the IPOPT settings); sqp and rti take collocation in its condensed form."""
+    keeps the IPOPT settings; ``rti@casadi``: rti on CasADi's HPIPM); sqp and rti take collocation
+    in its condensed form."""
+    backend, _, library = backend.partition("@")
     over = [] if backend == "baseline" else [f"solver.backend={backend}"]
+    if library:
+        over.append(f"solver.hpipm={library}")
     if backend in ("sqp", "rti") and method is Method.DC:
         over.append("transcription.condensed=true")
     return over
@@ -96,6 +104,7 @@ def build_for_backend(cfg, backend: str):
 def run_bench(
     quick: bool = False,
     repeats: int = 5,
+    loops: int = 3,
     cases: tuple[BenchCase, ...] = CASES,
     backends: tuple[str, ...] = BACKENDS,
     on_row: Callable[[BenchRow], None] | None = None,
@@ -106,7 +115,7 @@ def run_bench(
         for backend in backends:
             row = BenchRow(case.label, backend)
             try:
-                row.results = _measure(case, backend, quick, repeats)
+                row.results = _measure(case, backend, quick, repeats, loops)
             except CrazyMpcError as exc:
                 row.results = {"error": str(exc)}
             rows.append(row)
@@ -116,18 +125,21 @@ def run_bench(
     return rows
 
 
-def _measure(case: BenchCase, backend: str, quick: bool, repeats: int) -> dict[str, Any]:
+def _measure(case: BenchCase, backend: str, quick: bool, repeats: int, loops: int = 1) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="crazympc-bench-") as tmp:
         cache = Path(tmp)
         cfg = _config(case, backend, cache)
+        calls = COMPILER_CALLS["count"]
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             nlp, ctrl = build_for_backend(cfg, backend)
         cold_build = time.perf_counter() - t0
+        cold_calls, calls = COMPILER_CALLS["count"] - calls, COMPILER_CALLS["count"]
         t0 = time.perf_counter()
         nlp, ctrl = build_for_backend(cfg, backend)  # the same problem again: served from the cache
         cached_build = time.perf_counter() - t0
+        cached_calls = COMPILER_CALLS["count"] - calls
         x0, x_ref = runner.task_states(cfg)
         open_loop = []
         for _ in range(repeats + 1):  # the first is a warm-up
@@ -135,45 +147,71 @@ def _measure(case: BenchCase, backend: str, quick: bool, repeats: int) -> dict[s
             t = time.perf_counter()
             ctrl.step(x0, x_ref)
             open_loop.append(time.perf_counter() - t)
+        qp = getattr(getattr(ctrl, "solver", None), "qp", None)
         out: dict[str, Any] = {
             "transcription": nlp.description,
+            "hpipm": qp.hpipm.describe() if qp is not None else None,
+            "hpipm_build": f"{qp.hpipm.name} {qp.hpipm.target.removeprefix('TARGET_')}" if qp is not None else None,
             "build_cold_s": cold_build,
             "build_cached_s": cached_build,
+            "compiler_calls_cold": cold_calls,
+            "compiler_calls_cached": cached_calls,
             "open_loop_ms": _stats(open_loop[1:]),
         }
         if (backend, case.method) in SKIP_CLOSED_LOOP:
             out["closed_loop"] = "skipped: the solver does not converge on this NLP"
             return out
-        ctrl.reset()
         max_time = case.quick_max_time if quick else case.max_time
-        loop = run_closed_loop(
-            ctrl,
-            runner.build_plant(cfg),
-            x0,
-            x_ref,
-            LoopOptions(tol=cfg.task.tol, max_time=max_time),
-            abort_box=(nlp.ocp.x_min, nlp.ocp.x_max),
-        )
+        runs = []
+        for _ in range(loops):  # the same run repeated: its per-step times pooled over the repeats
+            ctrl.reset()
+            runs.append(
+                run_closed_loop(
+                    ctrl,
+                    runner.build_plant(cfg),
+                    x0,
+                    x_ref,
+                    LoopOptions(tol=cfg.task.tol, max_time=max_time),
+                    abort_box=(nlp.ocp.x_min, nlp.ocp.x_max),
+                )
+            )
+        loop = runs[0]
         ok = np.asarray(loop.success, dtype=bool)
         viol = np.asarray(loop.max_violation, dtype=float)[ok]
-        steady = slice(1, None)
+
+        def pooled(name: str) -> list[float]:  # every step after the first (cold) one, of every run
+            return [t for r in runs for t in list(getattr(r, name))[1:]]
+
+        wall, prep = pooled("t_wall"), pooled("t_prepare")
         out.update(
             {
+                "loops": loops,
                 "steps": loop.steps,
+                "steps_per_loop": [r.steps for r in runs],
                 "steps_to_converge": loop.steps_to_converge,
                 "stopped": loop.stopped,
                 "failures": loop.failures,
                 "first_step_ms": 1e3 * loop.t_wall[0] if loop.t_wall else None,
-                "latency_ms": _stats(loop.t_wall[steady]),
-                "solver_ms": _stats(loop.t_solver[steady]),
-                "prepare_ms": _stats(loop.t_prepare[steady]),
-                "step_total_ms": _stats(list(np.add(loop.t_wall, loop.t_prepare)[steady])),
-                "iterations_median": float(np.median(loop.iterations[steady])) if loop.steps > 1 else None,
+                "latency_ms": _stats(wall),
+                "solver_ms": _stats(pooled("t_solver")),
+                "prepare_ms": _stats(prep),
+                "step_total_ms": _stats(list(np.add(wall, prep))),
+                "iterations_median": float(np.median(pooled("iterations"))) if loop.steps > 1 else None,
                 "max_violation_applied": float(np.nanmax(viol)) if len(viol) and np.isfinite(viol).any() else None,
                 "inside_box": loop.inside_box(nlp.ocp.x_min, nlp.ocp.x_max),
+                "plant_bound_excursion": _excursion(loop.x, nlp.ocp.x_min, nlp.ocp.x_max),
+                # RTI steps whose first input was corrected back inside a hard bound, all loops together:
+                "rti_corrections": getattr(getattr(ctrl, "solver", None), "corrections", None),
             }
         )
         return out
+
+
+def _excursion(states: list[np.ndarray], x_min: np.ndarray, x_max: np.ndarray) -> float:
+    """How far the plant's states went outside the state box (0 inside)."""
+    x = np.asarray(states)
+    n = x.shape[1]
+    return float(max(0.0, np.max(x_min[:n] - x), np.max(x - x_max[:n])))
 
 
 def _ratios(rows: list[BenchRow]) -> None:

@@ -23,15 +23,15 @@ def _num(v: object, fmt: str = "{:.0f}") -> str:
 def bench_markdown(rows: list[BenchRow]) -> str:
     """The benchmark as a Markdown table (per-step times in ms)."""
     head = (
-        "| case | backend | step ms median | p95 | max | latency ms median | prepare ms median | iterations | "
-        "failures | steps to 0.05 m | max violation | in box | open-loop ms median | build s cold / cached | "
-        "speed-up step | speed-up open loop |"
+        "| case | backend | HPIPM | step ms median | p95 | max | latency ms median | prepare ms median | iterations | "
+        "failures | steps to 0.05 m | max violation | plant bound excursion | open-loop ms median | "
+        "build s cold / cached | speed-up step | speed-up open loop |"
     )
-    lines = [head, "|" + "---|" * 16]
+    lines = [head, "|" + "---|" * 17]
     for r in rows:
         x = r.results
         if "error" in x:
-            lines.append(f"| {r.case} | {r.backend} | error: {x['error']} |" + " |" * 14)
+            lines.append(f"| {r.case} | {r.backend} | error: {x['error']} |" + " |" * 15)
             continue
         closed = isinstance(x.get("latency_ms"), dict)
         viol = x.get("max_violation_applied")
@@ -41,6 +41,7 @@ def bench_markdown(rows: list[BenchRow]) -> str:
                 [
                     r.case,
                     r.backend,
+                    x.get("hpipm_build") or "-",
                     _ms(x.get("step_total_ms")),
                     _ms(x.get("step_total_ms"), "p95"),
                     _ms(x.get("step_total_ms"), "max"),
@@ -50,7 +51,7 @@ def bench_markdown(rows: list[BenchRow]) -> str:
                     _num(x.get("failures")) if closed else "-",
                     _num(x.get("steps_to_converge")) if closed else x.get("closed_loop", "-"),
                     "-" if viol is None else f"{viol:.1e}",
-                    ("yes" if x.get("inside_box") else "no") if closed else "-",
+                    _num(x.get("plant_bound_excursion"), "{:.1e}") if closed else "-",
                     _ms(x.get("open_loop_ms")),
                     f"{x['build_cold_s']:.2f} / {x['build_cached_s']:.2f}",
                     _num(x.get("speedup_step_total"), "{:.1f}x"),
@@ -62,11 +63,12 @@ def bench_markdown(rows: list[BenchRow]) -> str:
     return "\n".join(lines)
 
 
-def write_bench(rows: list[BenchRow], out_dir: Path, quick: bool, repeats: int) -> dict[str, Path]:
+def write_bench(rows: list[BenchRow], out_dir: Path, quick: bool, repeats: int, loops: int = 1) -> dict[str, Path]:
     """Write ``bench.json`` (every measurement, with provenance) and ``bench.md`` atomically."""
     data = {
         "quick": quick,
         "repeats": repeats,
+        "loops": loops,
         "provenance": provenance(),
         "rows": [{"case": r.case, "backend": r.backend, **r.results} for r in rows],
     }

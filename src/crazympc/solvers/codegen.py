@@ -32,9 +32,7 @@ from pathlib import Path
 import casadi as ca
 
 from crazympc.errors import ConfigError
-
-#: Folder of the CasADi wheel: its headers (HPIPM, BLASFEO) and libraries.
-CASADI_DIR = Path(ca.__file__).parent
+from crazympc.solvers.hpipm_lib import HpipmLibrary
 
 
 def default_cache_dir() -> Path:
@@ -96,7 +94,7 @@ def build(
     functions: list[ca.Function],
     options: CompileOptions | None = None,
     extra_c: str = "",
-    link_hpipm: bool = False,
+    hpipm: HpipmLibrary | None = None,
 ) -> CompiledLibrary | None:
     """Generate, compile (or fetch from the cache) and load ``functions`` as one library.
 
@@ -105,7 +103,7 @@ def build(
         functions: CasADi functions to generate; loaded back by their names.
         options: Compile settings.
         extra_c: Hand-written C appended to the generated file (glue using the generated functions).
-        link_hpipm: Compile against the HPIPM and BLASFEO shipped in the CasADi wheel.
+        hpipm: Compile and link against this HPIPM and BLASFEO (see :mod:`crazympc.solvers.hpipm_lib`).
 
     Returns:
         The loaded library, or ``None`` (with a warning) when compiling is disabled or failed.
@@ -115,8 +113,8 @@ def build(
         return None
     t0 = time.perf_counter()
     source = _generate(name, functions) + ("\n" + extra_c if extra_c else "")
-    cmd_tail = _flags(opts, link_hpipm)
-    key = _key(name, source, opts.compiler, cmd_tail)
+    cmd_tail = _flags(opts, hpipm)
+    key = _key(name, source, opts.compiler, cmd_tail, "" if hpipm is None else hpipm.fingerprint)
     folder = opts.folder()
     entry = folder / f"{name}-{key}"
     lib = entry / f"lib{name}.so"
@@ -177,18 +175,18 @@ def _generate(name: str, functions: list[ca.Function]) -> str:
             os.chdir(cwd)
 
 
-def _flags(opts: CompileOptions, link_hpipm: bool) -> list[str]:
+def _flags(opts: CompileOptions, hpipm: HpipmLibrary | None) -> list[str]:
     if any(not isinstance(f, str) for f in opts.flags):
         raise ConfigError(f"compile flags must be strings, got {opts.flags!r}")
     tail = [*opts.flags, "-fPIC", "-shared"]
-    if link_hpipm:
-        tail += [f"-I{CASADI_DIR / 'include'}", f"-L{CASADI_DIR}", "-lhpipm", "-lblasfeo", f"-Wl,-rpath,{CASADI_DIR}"]
+    if hpipm is not None:
+        tail += hpipm.flags()
     return [*tail, "-lm"]
 
 
-def _key(name: str, source: str, compiler: str, tail: list[str]) -> str:
+def _key(name: str, source: str, compiler: str, tail: list[str], libraries: str = "") -> str:
     h = hashlib.sha256()
-    for part in (name, source, compiler, " ".join(tail), ca.__version__):
+    for part in (name, source, compiler, " ".join(tail), ca.__version__, libraries):
         h.update(part.encode())
         h.update(b"\0")
     return h.hexdigest()[:16]

@@ -30,6 +30,8 @@ import numpy as np
 from crazympc.errors import ConfigError, SolverError
 from crazympc.solvers.base import NlpSolution
 from crazympc.solvers.codegen import CompiledLibrary, CompileOptions, build
+from crazympc.solvers.hpipm_lib import HpipmLibrary
+from crazympc.solvers.hpipm_lib import resolve as resolve_hpipm
 from crazympc.solvers.ipopt import IpoptSolver
 from crazympc.transcription.base import Nlp
 
@@ -42,6 +44,9 @@ class HpipmMode(StrEnum):
     BALANCE = "balance"
     ROBUST = "robust"
 
+
+#: Status of a feedback on a failed linearisation (HPIPM's own statuses are 0-3).
+LINEARISATION_FAILED = 4
 
 _MODE_ID = {HpipmMode.SPEED_ABS: 0, HpipmMode.SPEED: 1, HpipmMode.BALANCE: 2, HpipmMode.ROBUST: 3}
 
@@ -57,9 +62,26 @@ class SqpOptions:
         qp_iter_max: HPIPM iteration limit.
         qp_mode: HPIPM preset.
         qp_warm_start: HPIPM warm start from its previous solution: 0 none, 1 primal, 2 primal-dual.
+        hessian: ``gauss-newton`` (``2 J^T W J`` of the cost residuals: no multipliers, always
+            positive semi-definite) or ``exact`` (plus the curvature of the dynamics weighted by the
+            gap multipliers, made positive definite stage by stage by CasADi's ``convexify``,
+            eigenvalues clipped at ``hessian_margin``; a stage whose convexification does not
+            converge falls back to Gauss-Newton; multiple shooting only: second derivatives through
+            condensed collocation's Newton solve are not formed). On the project's OCPs the stage
+            Hessians are indefinite at the solution (the input weights are small against the
+            curvature of the thrust map weighted by the multipliers), so the clipped exact Hessian
+            converges no faster than Gauss-Newton (see the README).
+        hessian_margin: Smallest eigenvalue of a convexified exact stage Hessian.
+        rti_correction: RTI only, hard bounds only: when the nonlinear successor ``F(x0, u0)`` of
+            the fed-back input violates a hard state bound (or a path constraint) by more than this,
+            the step takes a second SQP iteration (linearise at the corrected point, solve again)
+            before the input is released; ``None`` or 0: never (the QP bounds the linearised successor
+            only, and the plant overshoots by the linearisation error, ~1e-4 rad/s on the rate bound).
         cold_start: How a solve without a warm start begins: ``ipopt`` (a converged IPOPT solve,
             then SQP iterations from it: full-step SQP from a cold guess can diverge, e.g. on the
             report's h = 0.01 s grid) or ``sqp`` (SQP iterations from the cold guess).
+        hpipm: The HPIPM/BLASFEO build to link: ``auto``, ``casadi`` or ``acados`` (see
+            :mod:`crazympc.solvers.hpipm_lib`).
         compile: Code generation settings.
     """
 
@@ -69,11 +91,21 @@ class SqpOptions:
     qp_iter_max: int = 100
     qp_mode: HpipmMode = HpipmMode.BALANCE
     qp_warm_start: int = 0
+    hessian: str = "gauss-newton"
+    hessian_margin: float = 1e-6
+    rti_correction: float | None = 1e-8
     cold_start: str = "ipopt"
+    hpipm: str = "auto"
     compile: CompileOptions = field(default_factory=CompileOptions)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "qp_mode", HpipmMode(self.qp_mode))
+        if self.hessian not in ("gauss-newton", "exact"):
+            raise ConfigError(f"solver.hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
+        if self.rti_correction is not None and not self.rti_correction >= 0:
+            raise ConfigError(f"solver.rti_correction must be >= 0 (0: off), got {self.rti_correction!r}")
+        if not self.hessian_margin >= 0:
+            raise ConfigError(f"solver.hessian_margin must be >= 0, got {self.hessian_margin!r}")
         if self.cold_start not in ("ipopt", "sqp"):
             raise ConfigError(f"cold_start must be 'ipopt' or 'sqp', got {self.cold_start!r}")
         if self.max_iter < 1 or self.qp_iter_max < 1 or not self.tol > 0 or not self.qp_tol > 0:
@@ -101,9 +133,11 @@ class HpipmOcpQp:
         self.np_stage = 2 * self.nx + self.nu
         self.idxbx = ocp.bounded_states
         self.nc = 0 if st.path is None else st.path.size1_out(0)
-        funcs = _stage_functions(nlp)
+        #: The HPIPM/BLASFEO this QP is compiled against.
+        self.hpipm: HpipmLibrary = resolve_hpipm(options.hpipm)
+        funcs = _stage_functions(nlp, options.hessian, options.hessian_margin)
         t0 = time.perf_counter()
-        lib = build(_name(nlp), funcs, options.compile, extra_c=self._glue(), link_hpipm=True)
+        lib = build(_name(nlp), funcs, options.compile, extra_c=self._glue(), hpipm=self.hpipm)
         if lib is None:
             raise SolverError(
                 "the structured QP code could not be compiled (see the warning above); "
@@ -116,10 +150,13 @@ class HpipmOcpQp:
         self._lib.cmpc_create.restype = ctypes.c_void_p
         self._lib.cmpc_create.argtypes = [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int]
         self._lib.cmpc_prepare.restype = ctypes.c_int
-        self._lib.cmpc_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
+        self._lib.cmpc_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
         self._lib.cmpc_feedback.restype = ctypes.c_int
         self._lib.cmpc_feedback.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
         self._lib.cmpc_free.argtypes = [ctypes.c_void_p]
+        self._lib.cmpc_gn_fallbacks.argtypes = [ctypes.c_void_p]
+        self._lib.cmpc_first_violation.restype = ctypes.c_double
+        self._lib.cmpc_first_violation.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
         self._handle = self._lib.cmpc_create(
             options.qp_tol, options.qp_iter_max, _MODE_ID[options.qp_mode], options.qp_warm_start
         )
@@ -134,9 +171,15 @@ class HpipmOcpQp:
         self.dX = np.zeros((N + 1, nx))
         self.dU = np.zeros((N, nu))
         self.PI = np.zeros((N, nx))
+        #: Gap multipliers the exact Hessian is formed with (the last QP's, or shifted ones).
+        self.LAM = np.zeros((N, nx))
         self.stats = np.zeros(7)
+        self.xf = np.zeros(nx)
+        self.B0 = np.zeros((nu, nx))  # column-major nx x nu from C: the transpose, row-major
+        self._linearised = False
         ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731 - bound once, reused every call
-        self._p = {k: ptr(getattr(self, k)) for k in ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "stats")}
+        names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "stats", "xf", "B0")
+        self._p = {k: ptr(getattr(self, k)) for k in names}
 
     def __del__(self) -> None:
         handle = getattr(self, "_handle", None)
@@ -154,13 +197,27 @@ class HpipmOcpQp:
         self.P[:, 2 * self.nx :] = ur
         self.PN[:] = xr[-1]
 
-    def prepare(self) -> None:
-        """Linearise around the current (X, U)."""
-        if self._lib.cmpc_prepare(self._handle, self._p["X"], self._p["U"], self._p["P"], self._p["PN"]):
-            raise SolverError("evaluation of the stage linearisation failed")
+    def prepare(self) -> bool:
+        """Linearise around the current (X, U); False when a generated function failed (e.g. the
+        exact Hessian's convexification): the next :meth:`feedback` then reports
+        :data:`LINEARISATION_FAILED` without solving."""
+        p = self._p
+        self._linearised = self._lib.cmpc_prepare(self._handle, p["X"], p["U"], p["P"], p["PN"], p["LAM"]) == 0
+        return self._linearised
+
+    def first_violation(self, u0: np.ndarray | None = None) -> float:
+        """Largest violation of the hard state bounds and path constraints by the nonlinear
+        successor ``F(x0, u0)`` (default ``U[0]``), 0 inside; the successor is left in :attr:`xf`
+        and the first stage's input Jacobian (at the linearisation point) in ``B0.T``."""
+        p = self._p
+        u = p["U"] if u0 is None else np.ascontiguousarray(u0, dtype=float).ctypes.data_as(type(p["U"]))
+        return float(self._lib.cmpc_first_violation(self._handle, p["x0"], u, p["xf"], p["B0"]))
 
     def feedback(self) -> int:
         """Solve the prepared QP for the current x0; returns HPIPM's status (0: solved)."""
+        if not self._linearised:
+            self.stats[:2] = (LINEARISATION_FAILED, 0)
+            return LINEARISATION_FAILED
         p = self._p
         return int(self._lib.cmpc_feedback(self._handle, p["x0"], p["dX"], p["dU"], p["PI"], p["stats"]))
 
@@ -179,6 +236,8 @@ class HpipmOcpQp:
             f"#define CMPC_SOFT {0 if soft is None else 1}",
             f"#define CMPC_SOFT_L1 {0.0 if soft is None else soft.l1!r}",
             f"#define CMPC_SOFT_L2 {0.0 if soft is None else soft.l2!r}",
+            f"#define CMPC_HPIPM_SPLIT_SOFT {int(self.hpipm.split_soft_dims)}",
+            f"#define CMPC_EXACT_HESSIAN {int(self.options.hessian == 'exact')}",
             f"static const int CMPC_IDXBX[] = {{{', '.join(str(int(i)) for i in self.idxbx)}}};",
             f"static const double CMPC_XMIN[] = {_c_array(ocp.x_min[self.idxbx])};",
             f"static const double CMPC_XMAX[] = {_c_array(ocp.x_max[self.idxbx])};",
@@ -203,17 +262,28 @@ class SqpSolver:
         ocp = nlp.ocp
         self._lo, self._hi = ocp.x_min[ocp.bounded_states], ocp.x_max[ocp.bounded_states]
         self._hard = ocp.soft is None
-        self._cold: IpoptSolver | None = IpoptSolver(nlp) if self.options.cold_start == "ipopt" else None
+        self._ipopt: IpoptSolver | None = None
+
+    @property
+    def _cold(self) -> IpoptSolver | None:
+        """The IPOPT solver of cold starts, built at the first cold start (building it takes about
+        0.3-0.7 s, most of a cached start otherwise), or ``None`` for ``cold_start = sqp``."""
+        if self.options.cold_start != "ipopt":
+            return None
+        if self._ipopt is None:
+            self._ipopt = IpoptSolver(self.nlp)
+        return self._ipopt
 
     def _cold_solve(self, p: np.ndarray, w0: np.ndarray) -> tuple[int, int, int, float]:
         """Converge from a cold guess: IPOPT first (when configured), then SQP iterations."""
         qp = self.qp
         qp.set_parameters(p)
+        lam_g = None
         if self._cold is not None:
             first = self._cold.solve(p, w0)
             if first.success:
-                w0 = first.w
-        self._load(w0)
+                w0, lam_g = first.w, first.lam_g
+        self._load(w0, lam_g)
         return self._iterate(self.options.max_iter)
 
     def solve(
@@ -228,15 +298,23 @@ class SqpSolver:
             status, iters, qp_iters, step = self._cold_solve(p, w0)
         else:
             self.qp.set_parameters(p)
-            self._load(w0)
+            self._load(w0, lam_g0)
             status, iters, qp_iters, step = self._iterate(self.options.max_iter)
         t = time.perf_counter() - t0
         return self._solution(p, status, iters, qp_iters, step, t, t)
 
-    def _load(self, w: np.ndarray) -> None:
+    def _load(self, w: np.ndarray, lam_g: np.ndarray | None = None) -> None:
+        """Load a primal point and, when given, the NLP's constraint multipliers (the gap
+        multipliers, HPIPM's ``pi = -lam_g``, are those the exact Hessian is formed with; without
+        them the multipliers are zero: the first exact-Hessian step is a Gauss-Newton step)."""
         lay = self.nlp.w_layout
         self.qp.X[:] = lay.get(w, "x")
         self.qp.U[:] = lay.get(w, "u")
+        if lam_g is None:
+            self.qp.LAM[:] = 0.0
+        else:
+            self.qp.LAM[:] = -self.nlp.g_layout.get(lam_g, "gap")
+        self.qp.PI[:] = self.qp.LAM
 
     def _iterate(self, max_iter: int) -> tuple[int, int, int, float]:
         qp, tol = self.qp, self.options.tol
@@ -249,6 +327,7 @@ class SqpSolver:
                 return status, it, qp_iters, step
             qp.X += qp.dX
             qp.U += qp.dU
+            qp.LAM[:] = qp.PI  # the QP's multipliers are the next iterate's (full step)
             step = max(np.abs(qp.dX).max(), np.abs(qp.dU).max())
             if step < tol:
                 return 0, it, qp_iters, step
@@ -282,6 +361,7 @@ class SqpSolver:
             1: "QP_Max_Iterations",
             2: "QP_Min_Step",
             3: "QP_NaN",
+            LINEARISATION_FAILED: "Linearisation_Failed",
         }.get(status, f"QP_Status_{status}")
         return NlpSolution(
             nlp=nlp,
@@ -321,13 +401,15 @@ class RtiSolver(SqpSolver):
         self._prepared = False
         self._prepared_references = np.zeros(0)
         self.t_prepare = 0.0
+        #: Steps that took the correction iteration (see ``SqpOptions.rti_correction``).
+        self.corrections = 0
 
-    def prepare(self, w_guess: np.ndarray, p: np.ndarray) -> float:
-        """Preparation phase: linearise at ``w_guess`` (the shifted solution) before the state
-        arrives. Returns the time it took, s."""
+    def prepare(self, w_guess: np.ndarray, p: np.ndarray, lam_g: np.ndarray | None = None) -> float:
+        """Preparation phase: linearise at ``w_guess`` (the shifted solution; ``lam_g`` its shifted
+        multipliers, for the exact Hessian) before the state arrives. Returns the time it took, s."""
         t0 = time.perf_counter()
         self.qp.set_parameters(p)
-        self._load(w_guess)
+        self._load(w_guess, lam_g)
         self.qp.prepare()
         self._prepared = True
         self._prepared_references = self._references(p)
@@ -352,7 +434,7 @@ class RtiSolver(SqpSolver):
                 first = self._cold.solve(p, w0)
                 if first.success:
                     qp.set_parameters(p)
-                    self._load(first.w)
+                    self._load(first.w, first.lam_g)
                     t = time.perf_counter() - t0
                     return dataclasses.replace(
                         self._solution(p, 0, first.iterations, 0, 0.0, t, t),
@@ -362,7 +444,7 @@ class RtiSolver(SqpSolver):
             t = time.perf_counter() - t0
             return self._solution(p, status, iters, qp_iters, step, t, t)
         if not self._prepared:
-            self.prepare(w0, p)
+            self.prepare(w0, p, lam_g0)
         elif not np.array_equal(self._references(p), self._prepared_references):
             # The references changed since the preparation (a time-varying reference: the controller
             # prepared with the previous step's): linearise again at the prepared point with the new
@@ -372,11 +454,48 @@ class RtiSolver(SqpSolver):
         qp.x0[:] = self.nlp.p_layout.get(p, "x0")[0]
         self._prepared = False
         status = qp.feedback()
+        iters, qp_iters = 1, int(qp.stats[1])
         if status == 0:
             qp.X += qp.dX
             qp.U += qp.dU
+            qp.LAM[:] = qp.PI
+            tol = self.options.rti_correction
+            if self._hard and tol and qp.first_violation() > tol:
+                self._project_first_input(tol)
         t = time.perf_counter() - t0
-        return self._solution(p, status, 1, int(qp.stats[1]), float("nan"), t, t, with_gaps=False)
+        return self._solution(p, status, iters, qp_iters, float("nan"), t, t, with_gaps=False)
+
+    def _project_first_input(self, tol: float, max_iter: int = 4) -> None:
+        """Move ``U[0]`` the least (2-norm) that brings the nonlinear successor ``F(x0, U[0])``
+        back inside the hard state bounds it leaves (the QP bounds the linearised successor only,
+        so the plant overshoots an active bound by the linearisation error, ~1e-4 rad/s on the
+        rate bound): Gauss-Newton steps on the violated components with the first stage's input
+        Jacobian, the components once corrected held on their bound, the input kept in its box.
+        The rest of the plan is left as the QP gave it (its next preparation starts from here).
+        Condensed collocation's path constraints (the collocation-point states) are checked but
+        not corrected."""
+        qp, ocp = self.qp, self.nlp.ocp
+        idx = ocp.bounded_states
+        lo, hi = ocp.x_min[idx], ocp.x_max[idx]
+        held = np.zeros(len(idx), dtype=bool)
+        free = np.ones(len(u_min := ocp.u_min), dtype=bool)
+        u = qp.U[0].copy()
+        for _ in range(max_iter):
+            xs = qp.xf[idx]
+            held |= (xs < lo) | (xs > hi)
+            if not held.any():  # only path constraints (collocation points) violated: not corrected
+                return
+            B = qp.B0.T[idx][held][:, free]  # motors saturated in an earlier iteration stay there
+            du = np.zeros_like(u)
+            du[free] = np.linalg.lstsq(B, (np.clip(xs, lo, hi) - xs)[held], rcond=None)[0]
+            u = u + du
+            free &= (u > u_min) & (u < ocp.u_max)
+            u = np.clip(u, u_min, ocp.u_max)
+            if qp.first_violation(u) <= tol or not free.any():
+                break
+        qp.U[0] = u
+        qp.X[1] = qp.xf
+        self.corrections += 1
 
     def _references(self, p: np.ndarray) -> np.ndarray:
         """The state and input references of a parameter vector (everything in it but x0), flat."""
@@ -384,14 +503,31 @@ class RtiSolver(SqpSolver):
         return np.concatenate([lay.get(p, "x_ref").ravel(), lay.get(p, "u_ref").ravel()])
 
 
-def _stage_functions(nlp: Nlp) -> list[ca.Function]:
+def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton", margin: float = 1e-6) -> list[ca.Function]:
     """``stage_qp`` and ``term_qp`` (see ``c/ocp_sqp.c``): SX when the stage functions expand to SX
-    (multiple shooting), MX otherwise (condensed collocation's Newton solve)."""
+    (multiple shooting) and the Hessian is Gauss-Newton, MX otherwise (condensed collocation's
+    Newton solve; the exact Hessian's ``convexify``).
+
+    The exact Hessian of stage k is that of the Lagrangian ``f + lam_g' g`` of the NLP, whose gap
+    constraints ``x_{k+1} - F(x_k, u_k)`` have multipliers ``lam_g = -pi_k`` (HPIPM's ``pi``): the
+    cost's ``2 J' W J`` (exact: the cost residuals are affine in (x, u)) plus ``sum_i pi_k,i
+    d2 F_i / d(x, u)2``.
+
+    Raises:
+        ConfigError: the exact Hessian on a transcription without an explicit F.
+    """
     st = nlp.shooting
-    sym = ca.SX if all(f.is_a("SXFunction") for f in (st.F, st.residual)) else ca.MX
+    expands = all(f.is_a("SXFunction") for f in (st.F, st.residual))
+    if hessian == "exact" and (st.linearization is not None or not expands):
+        raise ConfigError(
+            f"solver.hessian = 'exact' needs an explicit integrator (multiple shooting); the {nlp.description} "
+            "gives its sensitivities through a Newton solve: use solver.hessian = 'gauss-newton'"
+        )
+    sym = ca.SX if expands else ca.MX
     nx, nu = nlp.ocp.nx, nlp.ocp.nu
     x, u, xn = sym.sym("x", nx), sym.sym("u", nu), sym.sym("x_next", nx)
     pk = sym.sym("p", 2 * nx + nu)
+    pi = sym.sym("pi", nx)
     W = ca.DM(st.weights)
     if st.linearization is not None:
         xf, dF, r, Jr, c, Jc = st.linearization(x, u, pk)
@@ -408,14 +544,27 @@ def _stage_functions(nlp: Nlp) -> list[ca.Function]:
             C, D = ca.jacobian(c, x), ca.jacobian(c, u)
         else:
             c, C, D = sym(0, 1), sym(0, nx), sym(0, nu)
-    H = 2 * ca.mtimes(Jr.T, ca.mtimes(ca.diag(W), Jr))
+    H = H_gn = 2 * ca.mtimes(Jr.T, ca.mtimes(ca.diag(W), Jr))
+    if hessian == "exact":
+        H = H + ca.hessian(ca.dot(pi, xf), ca.vertcat(x, u))[0]
     g = 2 * ca.mtimes(Jr.T, W * r)
     outs = [A, B, xf - xn, H, g, C, D, c]
-    stage = ca.Function("stage_qp", [x, u, xn, pk], [ca.densify(o) for o in outs])
+    stage = ca.Function("stage_qp", [x, u, xn, pk, pi], [ca.densify(o) for o in outs])
+    if hessian == "exact":
+        args = [ca.MX.sym(n, stage.sparsity_in(i)) for i, n in enumerate(stage.name_in())]
+        out = list(stage(*args))
+        # CasADi's default of 200 eigenvalue iterations fails on some stage Hessians here; where
+        # 2000 fail too, the glue linearises that stage with stage_qp_gn.
+        clip = {"strategy": "eigen-clip", "margin": float(margin), "max_iter_eig": 2000}
+        out[3] = ca.convexify(ca.densify(out[3]), clip)
+        gn = ca.Function("stage_qp_gn", [x, u, xn, pk, pi], [ca.densify(o) for o in [A, B, xf - xn, H_gn, g, C, D, c]])
+        stage = ca.Function("stage_qp", args, out)
     xr = sym.sym("x_ref", nx)
     WN = ca.DM(st.terminal_weights)
     term = ca.Function("term_qp", [x, xr], [ca.densify(ca.diag(2 * WN)), ca.densify(2 * WN * (x - xr))])
-    return [stage, term]
+    c_next = st.path(x, u) if st.path is not None else sym(0, 1)
+    check = ca.Function("first_check", [x, u], [ca.densify(st.F(x, u)), ca.densify(c_next)])
+    return [stage, term, check] if hessian != "exact" else [stage, term, check, gn]
 
 
 def _name(nlp: Nlp) -> str:

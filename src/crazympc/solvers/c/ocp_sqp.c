@@ -1,9 +1,10 @@
 /* crazympc: structured SQP / real-time-iteration QP glue around HPIPM.
  *
  * This file is appended to CasADi-generated code that defines, for one problem,
- *   stage_qp(x[CMPC_NX], u[CMPC_NU], x_next[CMPC_NX], p[CMPC_NP]) -> A[CMPC_NX*CMPC_NX], B[CMPC_NX*CMPC_NU], b[CMPC_NX], H[CMPC_NZ*CMPC_NZ], g[CMPC_NZ],
+ *   stage_qp(x[CMPC_NX], u[CMPC_NU], x_next[CMPC_NX], p[CMPC_NP], pi[CMPC_NX]) -> A[CMPC_NX*CMPC_NX], B[CMPC_NX*CMPC_NU], b[CMPC_NX], H[CMPC_NZ*CMPC_NZ], g[CMPC_NZ],
  *                                                C[CMPC_NC*CMPC_NX], D[CMPC_NC*CMPC_NU], c[CMPC_NC]        (dense, column-major)
  *   term_qp(x[CMPC_NX], pN[CMPC_NPN])                   -> HN[CMPC_NX*CMPC_NX], gN[CMPC_NX]
+ *   first_check(x[CMPC_NX], u[CMPC_NU])                 -> x_next[CMPC_NX], c[CMPC_NC]    (the nonlinear successor)
  * and is preceded by #defines of the dimensions and bound data (see crazympc/solvers/sqp.py).
  * It linearises the OCP around (X, U) (preparation), then solves the QP in deviations with
  * HPIPM's Riccati-based interior point method once the initial state is known (feedback).
@@ -30,6 +31,8 @@ typedef struct {
   casadi_real *w;
   double xbar0[CMPC_NX];
   double gapmax;
+  double xf[CMPC_NX], cf[CMPC_NC + 1], B0[CMPC_NX * CMPC_NU];
+  int gn_fallbacks; /* stages linearised with the Gauss-Newton Hessian after a failed convexification */
   double A[CMPC_NX * CMPC_NX], B[CMPC_NX * CMPC_NU], b[CMPC_NX], H[CMPC_NZ * CMPC_NZ], g[CMPC_NZ], C[CMPC_NC * CMPC_NX + 1], D[CMPC_NC * CMPC_NU + 1], c[CMPC_NC + 1];
   double Q[CMPC_NX * CMPC_NX], S[CMPC_NU * CMPC_NX], R[CMPC_NU * CMPC_NU];
   double lo[CMPC_NX + CMPC_NC + 1], hi[CMPC_NX + CMPC_NC + 1];
@@ -44,6 +47,15 @@ static int cmpc_ns(int k) {
   return k == 0 ? CMPC_NC : (k == CMPC_N ? CMPC_NBX : CMPC_NBX + CMPC_NC);
 }
 
+typedef int (*cmpc_work_fn)(casadi_int *, casadi_int *, casadi_int *, casadi_int *);
+
+static void cmpc_grow_work(casadi_int *sz, cmpc_work_fn work) {
+  casadi_int n[4];
+  work(n, n + 1, n + 2, n + 3);
+  for (int i = 0; i < 4; ++i)
+    if (n[i] > sz[i]) sz[i] = n[i];
+}
+
 void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start) {
   cmpc_t *m = (cmpc_t *)calloc(1, sizeof(cmpc_t));
   if (!m) return NULL;
@@ -54,7 +66,22 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start) {
   }
   m->mem_dim = malloc(d_ocp_qp_dim_memsize(CMPC_N));
   d_ocp_qp_dim_create(CMPC_N, &m->dim, m->mem_dim);
-  d_ocp_qp_dim_set_all(nx, nu, nbx, nbu, ng, ns, &m->dim);
+  for (int k = 0; k <= CMPC_N; ++k) {
+    d_ocp_qp_dim_set_nx(k, nx[k], &m->dim);
+    d_ocp_qp_dim_set_nu(k, nu[k], &m->dim);
+    d_ocp_qp_dim_set_nbx(k, nbx[k], &m->dim);
+    d_ocp_qp_dim_set_nbu(k, nu[k], &m->dim);
+    d_ocp_qp_dim_set_ng(k, ng[k], &m->dim);
+#if CMPC_HPIPM_SPLIT_SOFT /* HPIPM >= 0.1.3 counts soft constraints per kind */
+    if (ns[k] > 0) {
+      d_ocp_qp_dim_set_nsbx(k, k == 0 ? 0 : CMPC_NBX, &m->dim);
+      d_ocp_qp_dim_set_nsg(k, ng[k], &m->dim);
+    }
+#else
+    d_ocp_qp_dim_set_ns(k, ns[k], &m->dim);
+#endif
+  }
+  d_ocp_qp_dim_set_nbxe(0, CMPC_NX, &m->dim); /* x0 is fixed: equality bounds, not a pair of inequalities */
   m->mem_qp = malloc(d_ocp_qp_memsize(&m->dim));
   d_ocp_qp_create(&m->dim, &m->qp, m->mem_qp);
   m->mem_sol = malloc(d_ocp_qp_sol_memsize(&m->dim));
@@ -68,16 +95,21 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start) {
   d_ocp_qp_ipm_arg_set_tol_ineq(&qp_tol, &m->arg);
   d_ocp_qp_ipm_arg_set_tol_comp(&qp_tol, &m->arg);
   d_ocp_qp_ipm_arg_set_warm_start(&warm_start, &m->arg);
+  int one = 1; /* the gap multipliers pi in every mode (speed_abs skips them by default): the exact
+                 Hessian and the reported duals need them */
+  d_ocp_qp_ipm_arg_set_comp_dual_sol_eq(&one, &m->arg);
   m->mem_ws = malloc(d_ocp_qp_ipm_ws_memsize(&m->dim, &m->arg));
   d_ocp_qp_ipm_ws_create(&m->dim, &m->arg, &m->ws, m->mem_ws);
 
-  casadi_int sz_arg, sz_res, sz_iw, sz_w, a2, r2, i2, w2;
-  stage_qp_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  term_qp_work(&a2, &r2, &i2, &w2);
-  if (a2 > sz_arg) sz_arg = a2;
-  if (r2 > sz_res) sz_res = r2;
-  if (i2 > sz_iw) sz_iw = i2;
-  if (w2 > sz_w) sz_w = w2;
+  /* Work sizes: the largest over every generated function the glue calls. */
+  casadi_int sz[4] = {0, 0, 0, 0};
+  cmpc_grow_work(sz, stage_qp_work);
+  cmpc_grow_work(sz, term_qp_work);
+  cmpc_grow_work(sz, first_check_work);
+#if CMPC_EXACT_HESSIAN
+  cmpc_grow_work(sz, stage_qp_gn_work);
+#endif
+  casadi_int sz_arg = sz[0], sz_res = sz[1], sz_iw = sz[2], sz_w = sz[3];
   m->sarg = (const casadi_real **)malloc(sizeof(casadi_real *) * (sz_arg + 1));
   m->sres = (casadi_real **)malloc(sizeof(casadi_real *) * (sz_res + 1));
   m->iw = (casadi_int *)malloc(sizeof(casadi_int) * (sz_iw + 1));
@@ -95,6 +127,7 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start) {
       for (int i = 0; i < CMPC_NBX; ++i) m->idx[i] = CMPC_IDXBX[i];
     }
     d_ocp_qp_set_idxbx(k, m->idx, &m->qp);
+    if (k == 0) d_ocp_qp_set_idxbxe(0, m->idx, &m->qp);
     int nsk = cmpc_ns(k);
     if (nsk > 0) {
       int nbu = k < CMPC_N ? CMPC_NU : 0, first = nbu + (k == 0 ? CMPC_NX : 0);
@@ -124,18 +157,28 @@ void cmpc_free(void *handle) {
   free(m);
 }
 
-/* Linearise around X (CMPC_N+1 x CMPC_NX), U (CMPC_N x CMPC_NU) with stage parameters P (CMPC_N x CMPC_NP) and PN (CMPC_NPN).
+/* Linearise around X (CMPC_N+1 x CMPC_NX), U (CMPC_N x CMPC_NU) with stage parameters P (CMPC_N x CMPC_NP) and PN (CMPC_NPN),
+ * and gap multipliers LAM (CMPC_N x CMPC_NX: the exact Hessian's; a Gauss-Newton stage_qp ignores them).
  * Returns 0, or 1 when a generated function fails (non-finite data is caught by HPIPM). */
-int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN) {
+int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN, const double *LAM) {
   cmpc_t *m = (cmpc_t *)handle;
   memcpy(m->xbar0, X, sizeof(double) * CMPC_NX);
   m->gapmax = 0.0;
+  m->gn_fallbacks = 0;
   for (int k = 0; k < CMPC_N; ++k) {
     const double *x = X + k * CMPC_NX, *u = U + k * CMPC_NU;
-    m->sarg[0] = x; m->sarg[1] = u; m->sarg[2] = X + (k + 1) * CMPC_NX; m->sarg[3] = P + k * CMPC_NP;
+    m->sarg[0] = x; m->sarg[1] = u; m->sarg[2] = X + (k + 1) * CMPC_NX; m->sarg[3] = P + k * CMPC_NP; m->sarg[4] = LAM + k * CMPC_NX;
     m->sres[0] = m->A; m->sres[1] = m->B; m->sres[2] = m->b; m->sres[3] = m->H; m->sres[4] = m->g;
     m->sres[5] = m->C; m->sres[6] = m->D; m->sres[7] = m->c;
+#if CMPC_EXACT_HESSIAN
+    /* The exact Hessian's convexification can fail to converge: that stage falls back to Gauss-Newton. */
+    if (stage_qp(m->sarg, m->sres, m->iw, m->w, 0)) {
+      m->gn_fallbacks++;
+      if (stage_qp_gn(m->sarg, m->sres, m->iw, m->w, 0)) return 1;
+    }
+#else
     if (stage_qp(m->sarg, m->sres, m->iw, m->w, 0)) return 1;
+#endif
     for (int j = 0; j < CMPC_NX; ++j)
       for (int i = 0; i < CMPC_NX; ++i) m->Q[i + CMPC_NX * j] = m->H[i + CMPC_NZ * j];
     for (int j = 0; j < CMPC_NX; ++j)
@@ -144,6 +187,7 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
       for (int i = 0; i < CMPC_NU; ++i) m->R[i + CMPC_NU * j] = m->H[CMPC_NX + i + CMPC_NZ * (CMPC_NX + j)];
     d_ocp_qp_set_A(k, m->A, &m->qp);
     d_ocp_qp_set_B(k, m->B, &m->qp);
+    if (k == 0) memcpy(m->B0, m->B, sizeof(m->B0));
     d_ocp_qp_set_b(k, m->b, &m->qp);
     for (int i = 0; i < CMPC_NX; ++i) {
       double a = m->b[i] < 0 ? -m->b[i] : m->b[i];
@@ -185,6 +229,33 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
 /* Fix the initial state and solve the prepared QP. Outputs the steps dX, dU, the gap
  * multipliers PI (CMPC_N x CMPC_NX) and stats = [status, iterations, max_res_stat, max_res_eq,
  * max_res_ineq, max_res_comp, largest gap at the linearisation point]. Returns HPIPM's status (0: solved). */
+/* Largest violation of the hard state bounds (and path constraints) by the nonlinear successor
+ * F(x0, u0) of the first stage, 0 when inside; 1e300 when the evaluation fails. The QP bounds the
+ * linearised successor only: this is what the real-time iteration's correction checks. Copies the
+ * successor to xf (CMPC_NX) and the first stage's B (column-major CMPC_NX x CMPC_NU) to B0. */
+double cmpc_first_violation(void *handle, const double *x0, const double *u0, double *xf, double *B0) {
+  cmpc_t *m = (cmpc_t *)handle;
+  memcpy(B0, m->B0, sizeof(m->B0));
+  m->sarg[0] = x0; m->sarg[1] = u0;
+  m->sres[0] = m->xf; m->sres[1] = m->cf;
+  if (first_check(m->sarg, m->sres, m->iw, m->w, 0)) return 1e300;
+  memcpy(xf, m->xf, sizeof(m->xf));
+  double v = 0.0;
+  for (int i = 0; i < CMPC_NBX; ++i) {
+    double x = m->xf[CMPC_IDXBX[i]], lo = CMPC_XMIN[i] - x, hi = x - CMPC_XMAX[i];
+    if (!(lo <= v)) v = lo; /* also catches NaN */
+    if (!(hi <= v)) v = hi;
+  }
+  for (int i = 0; i < CMPC_NC; ++i) {
+    double lo = CMPC_CMIN[i] - m->cf[i], hi = m->cf[i] - CMPC_CMAX[i];
+    if (!(lo <= v)) v = lo;
+    if (!(hi <= v)) v = hi;
+  }
+  return v;
+}
+
+int cmpc_gn_fallbacks(void *handle) { return ((cmpc_t *)handle)->gn_fallbacks; }
+
 int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double *PI, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
   for (int i = 0; i < CMPC_NX; ++i) m->lo[i] = x0[i] - m->xbar0[i];
