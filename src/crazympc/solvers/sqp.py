@@ -157,6 +157,8 @@ class HpipmOcpQp:
         self._lib.cmpc_gn_fallbacks.argtypes = [ctypes.c_void_p]
         self._lib.cmpc_first_violation.restype = ctypes.c_double
         self._lib.cmpc_first_violation.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
+        self._lib.cmpc_project_first.restype = ctypes.c_double
+        self._lib.cmpc_project_first.argtypes = [ctypes.c_void_p, dp, dp, ctypes.c_double, ctypes.c_int]
         self._handle = self._lib.cmpc_create(
             options.qp_tol, options.qp_iter_max, _MODE_ID[options.qp_mode], options.qp_warm_start
         )
@@ -212,6 +214,12 @@ class HpipmOcpQp:
         p = self._p
         u = p["U"] if u0 is None else np.ascontiguousarray(u0, dtype=float).ctypes.data_as(type(p["U"]))
         return float(self._lib.cmpc_first_violation(self._handle, p["x0"], u, p["xf"], p["B0"]))
+
+    def project_first(self, tol: float, max_iter: int = 4) -> float:
+        """Move ``U[0]`` the least that brings the nonlinear successor ``F(x0, U[0])`` back inside
+        the hard state bounds it leaves (see ``c/ocp_sqp.c``); returns the violation left."""
+        p = self._p
+        return float(self._lib.cmpc_project_first(self._handle, p["x0"], p["U"], tol, max_iter))
 
     def feedback(self) -> int:
         """Solve the prepared QP for the current x0; returns HPIPM's status (0: solved)."""
@@ -465,35 +473,18 @@ class RtiSolver(SqpSolver):
         t = time.perf_counter() - t0
         return self._solution(p, status, iters, qp_iters, float("nan"), t, t, with_gaps=False)
 
-    def _project_first_input(self, tol: float, max_iter: int = 4) -> None:
+    def _project_first_input(self, tol: float) -> None:
         """Move ``U[0]`` the least (2-norm) that brings the nonlinear successor ``F(x0, U[0])``
         back inside the hard state bounds it leaves (the QP bounds the linearised successor only,
         so the plant overshoots an active bound by the linearisation error, ~1e-4 rad/s on the
         rate bound): Gauss-Newton steps on the violated components with the first stage's input
-        Jacobian, the components once corrected held on their bound, the input kept in its box.
-        The rest of the plan is left as the QP gave it (its next preparation starts from here).
-        Condensed collocation's path constraints (the collocation-point states) are checked but
-        not corrected."""
-        qp, ocp = self.qp, self.nlp.ocp
-        idx = ocp.bounded_states
-        lo, hi = ocp.x_min[idx], ocp.x_max[idx]
-        held = np.zeros(len(idx), dtype=bool)
-        free = np.ones(len(u_min := ocp.u_min), dtype=bool)
-        u = qp.U[0].copy()
-        for _ in range(max_iter):
-            xs = qp.xf[idx]
-            held |= (xs < lo) | (xs > hi)
-            if not held.any():  # only path constraints (collocation points) violated: not corrected
-                return
-            B = qp.B0.T[idx][held][:, free]  # motors saturated in an earlier iteration stay there
-            du = np.zeros_like(u)
-            du[free] = np.linalg.lstsq(B, (np.clip(xs, lo, hi) - xs)[held], rcond=None)[0]
-            u = u + du
-            free &= (u > u_min) & (u < ocp.u_max)
-            u = np.clip(u, u_min, ocp.u_max)
-            if qp.first_violation(u) <= tol or not free.any():
-                break
-        qp.U[0] = u
+        Jacobian, the components once corrected held on their bound, saturated motors held, in
+        the glue (one call). The rest of the plan is left as the QP gave it (its next preparation
+        starts from here). Condensed collocation's path constraints (the collocation-point states)
+        are checked but not corrected."""
+        qp = self.qp
+        qp.project_first(tol)
+        qp.first_violation()
         qp.X[1] = qp.xf
         self.corrections += 1
 
@@ -564,7 +555,23 @@ def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton", margin: float = 1e
     term = ca.Function("term_qp", [x, xr], [ca.densify(ca.diag(2 * WN)), ca.densify(2 * WN * (x - xr))])
     c_next = st.path(x, u) if st.path is not None else sym(0, 1)
     check = ca.Function("first_check", [x, u], [ca.densify(st.F(x, u)), ca.densify(c_next)])
-    return [stage, term, check] if hessian != "exact" else [stage, term, check, gn]
+    funcs = [stage, term, check, _project_step(nx, nu)]
+    return funcs if hessian != "exact" else [*funcs, gn]
+
+
+def _project_step(nx: int, nu: int) -> ca.Function:
+    """``project_step(B, r, rows, frozen) -> du``: the least-norm ``du`` with the inputs marked
+    ``frozen`` held and ``B[rows] du = r[rows]`` (the RTI correction's Gauss-Newton step), as
+    ``du = Bf' M y`` with ``(M Bf Bf' M + diag(1 - rows) + 1e-10 I) y = M r``, ``M = diag(rows)``,
+    ``Bf = B diag(1 - frozen)``: unselected rows give ``y_i = 0``; with more rows than free inputs
+    it is the Tikhonov-regularised least-squares step."""
+    B = ca.SX.sym("B", nx, nu)
+    r, rows, frozen = ca.SX.sym("r", nx), ca.SX.sym("rows", nx), ca.SX.sym("frozen", nu)
+    M = ca.diag(rows)
+    Bf = ca.mtimes(B, ca.diag(1 - frozen))
+    K = ca.mtimes([M, Bf, Bf.T, M]) + ca.diag(1 - rows) + 1e-10 * ca.SX.eye(nx)
+    y = ca.solve(K, ca.mtimes(M, r))
+    return ca.Function("project_step", [B, r, rows, frozen], [ca.mtimes([Bf.T, M, y])])
 
 
 def _name(nlp: Nlp) -> str:

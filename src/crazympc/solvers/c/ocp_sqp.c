@@ -5,6 +5,8 @@
  *                                                C[CMPC_NC*CMPC_NX], D[CMPC_NC*CMPC_NU], c[CMPC_NC]        (dense, column-major)
  *   term_qp(x[CMPC_NX], pN[CMPC_NPN])                   -> HN[CMPC_NX*CMPC_NX], gN[CMPC_NX]
  *   first_check(x[CMPC_NX], u[CMPC_NU])                 -> x_next[CMPC_NX], c[CMPC_NC]    (the nonlinear successor)
+ *   project_step(B[CMPC_NX*CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU]) -> du[CMPC_NU]
+ *       (the least du, frozen inputs held, with B[rows] du = r[rows]: a regularised normal-equation solve)
  * and is preceded by #defines of the dimensions and bound data (see crazympc/solvers/sqp.py).
  * It linearises the OCP around (X, U) (preparation), then solves the QP in deviations with
  * HPIPM's Riccati-based interior point method once the initial state is known (feedback).
@@ -106,6 +108,7 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start) {
   cmpc_grow_work(sz, stage_qp_work);
   cmpc_grow_work(sz, term_qp_work);
   cmpc_grow_work(sz, first_check_work);
+  cmpc_grow_work(sz, project_step_work);
 #if CMPC_EXACT_HESSIAN
   cmpc_grow_work(sz, stage_qp_gn_work);
 #endif
@@ -250,6 +253,42 @@ double cmpc_first_violation(void *handle, const double *x0, const double *u0, do
     double lo = CMPC_CMIN[i] - m->cf[i], hi = m->cf[i] - CMPC_CMAX[i];
     if (!(lo <= v)) v = lo;
     if (!(hi <= v)) v = hi;
+  }
+  return v;
+}
+
+/* Move u0 (in place) the least that brings the nonlinear successor F(x0, u0) back inside the hard
+ * state bounds (Gauss-Newton steps with the first stage's B on the components that left a bound,
+ * which are then held on it; inputs that saturate stay at their bound). Returns the violation left. */
+double cmpc_project_first(void *handle, const double *x0, double *u0, double tol, int max_iter) {
+  cmpc_t *m = (cmpc_t *)handle;
+  double xf[CMPC_NX], B0[CMPC_NX * CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU], du[CMPC_NU];
+  for (int i = 0; i < CMPC_NX; ++i) rows[i] = 0.0;
+  for (int i = 0; i < CMPC_NU; ++i) frozen[i] = 0.0;
+  double v = cmpc_first_violation(handle, x0, u0, xf, B0);
+  for (int it = 0; it < max_iter && v > tol; ++it) {
+    int any = 0;
+    for (int i = 0; i < CMPC_NX; ++i) r[i] = 0.0;
+    for (int i = 0; i < CMPC_NBX; ++i) {
+      int j = CMPC_IDXBX[i];
+      double x = xf[j], t = x < CMPC_XMIN[i] ? CMPC_XMIN[i] : (x > CMPC_XMAX[i] ? CMPC_XMAX[i] : x);
+      if (t != x) rows[j] = 1.0;
+      if (rows[j] != 0.0) { r[j] = t - x; any = 1; }
+    }
+    if (!any) break; /* only path constraints (collocation points) violated: not corrected here */
+    m->sarg[0] = B0; m->sarg[1] = r; m->sarg[2] = rows; m->sarg[3] = frozen;
+    m->sres[0] = du;
+    if (project_step(m->sarg, m->sres, m->iw, m->w, 0)) break;
+    int free = 0;
+    for (int i = 0; i < CMPC_NU; ++i) {
+      double u = u0[i] + du[i];
+      if (u <= CMPC_UMIN[i]) { u = CMPC_UMIN[i]; frozen[i] = 1.0; }
+      if (u >= CMPC_UMAX[i]) { u = CMPC_UMAX[i]; frozen[i] = 1.0; }
+      if (frozen[i] == 0.0) free = 1;
+      u0[i] = u;
+    }
+    v = cmpc_first_violation(handle, x0, u0, xf, B0);
+    if (!free) break;
   }
   return v;
 }
