@@ -160,3 +160,24 @@ def test_rti_correction_keeps_the_plant_inside_the_hard_bounds(tmp_path):
     assert without > 1e-5 and none == 0
     assert with_ < 1e-6 and corrected > 0
     assert steps_with == steps_without == 23
+
+
+def test_threaded_preparation_gives_the_same_qp(seed_dynamics, cache):
+    from crazympc.solvers.sqp import HpipmOcpQp
+
+    nlp = DirectCollocation(N=10, h=0.05, condensed=True).transcribe(seed_ocp(seed_dynamics))
+    p = nlp.parameters(X0, X_REF)
+    ref = IpoptSolver(nlp).solve(p, nlp.initial_guess(X0))
+    out = []
+    for threads in (1, 2):
+        qp = HpipmOcpQp(nlp, SqpOptions(compile=cache, prepare_threads=threads))
+        qp.set_parameters(p)
+        qp.X[:], qp.U[:] = ref.x * 1.001, ref.u * 0.999  # the same point off the solution
+        assert qp.prepare() and qp.feedback() == 0
+        out.append((qp.dX.copy(), qp.dU.copy(), qp.stats[6]))
+    (dx1, du1, gap1), (dx2, du2, gap2) = out
+    assert gap1 == gap2 > 0  # a real step, not the solution
+    np.testing.assert_array_equal(dx2, dx1)  # the stages are independent: bit for bit the same
+    np.testing.assert_array_equal(du2, du1)
+    with pytest.raises(ConfigError, match="prepare_threads must be 1 to 8"):
+        SqpOptions(prepare_threads=0)

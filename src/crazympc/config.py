@@ -123,8 +123,9 @@ class SolverSection:
     the rate bound active its multipliers grow large and a tight tolerance is never met);
     ``sqp_max_iter``, ``sqp_tol``, ``qp_mode``, ``hpipm`` (``auto``, ``casadi`` or ``acados``: the
     HPIPM/BLASFEO build, see :mod:`crazympc.solvers.hpipm_lib`), ``hessian`` (``gauss-newton`` or
-    ``exact``), ``hessian_margin`` and ``rti_correction`` (the bound violation of the nonlinear
-    successor above which RTI takes a second iteration; 0: off): the structured SQP and RTI backends; ``compile``,
+    ``exact``), ``rti_correction`` (the bound violation of the nonlinear
+    successor above which RTI corrects the first input; 0: off), ``prepare_threads`` (OpenMP threads of
+    the stage linearisation): the structured SQP and RTI backends; ``compile``,
     ``compiler``, ``compile_flags`` (split on spaces) and ``cache_dir`` (default ``$CRAZYMPC_CACHE``
     or ``~/.cache/crazympc``): their code generation.
     """
@@ -143,8 +144,8 @@ class SolverSection:
     qp_mode: HpipmMode = HpipmMode.SPEED_ABS
     hpipm: str = "auto"
     hessian: str = "gauss-newton"
-    hessian_margin: float = 1e-6
     rti_correction: float = 1e-8
+    prepare_threads: int = 1
     compile: bool = True
     compiler: str = "gcc"
     compile_flags: str = "-O2"

@@ -100,8 +100,8 @@ def _nmpc_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController:
         qp_mode=s.qp_mode,
         hpipm=s.hpipm,
         hessian=s.hessian,
-        hessian_margin=s.hessian_margin,
         rti_correction=s.rti_correction,
+        prepare_threads=s.prepare_threads,
         compile=CompileOptions(
             enabled=s.compile,
             compiler=s.compiler,

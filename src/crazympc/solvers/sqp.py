@@ -64,14 +64,17 @@ class SqpOptions:
         qp_warm_start: HPIPM warm start from its previous solution: 0 none, 1 primal, 2 primal-dual.
         hessian: ``gauss-newton`` (``2 J^T W J`` of the cost residuals: no multipliers, always
             positive semi-definite) or ``exact`` (plus the curvature of the dynamics weighted by the
-            gap multipliers, made positive definite stage by stage by CasADi's ``convexify``,
-            eigenvalues clipped at ``hessian_margin``; a stage whose convexification does not
-            converge falls back to Gauss-Newton; multiple shooting only: second derivatives through
-            condensed collocation's Newton solve are not formed). On the project's OCPs the stage
-            Hessians are indefinite at the solution (the input weights are small against the
-            curvature of the thrust map weighted by the multipliers), so the clipped exact Hessian
-            converges no faster than Gauss-Newton (see the README).
-        hessian_margin: Smallest eigenvalue of a convexified exact stage Hessian.
+            gap multipliers; multiple shooting only: second derivatives through condensed
+            collocation's Newton solve are not formed). The exact stage Hessians are indefinite
+            here (the input weights are small against the thrust map's curvature times the
+            multipliers) but the QP is convex on the dynamics' null space near a solution: they are
+            passed unmodified to HPIPM's classical Riccati recursion (which needs only R + B'PB
+            positive definite; clipping their eigenvalues instead stalls the convergence), and an
+            iteration whose QP HPIPM does not solve is taken again with the Gauss-Newton Hessian.
+        prepare_threads: Threads that evaluate the stage linearisations of a preparation (OpenMP;
+            above 1 the glue is compiled with ``-fopenmp``). Worth it where the stages are costly
+            (condensed collocation's Newton solves); an OpenMP pool must not be forked, so keep 1
+            in processes that fork workers after solving.
         rti_correction: RTI only, hard bounds only: when the nonlinear successor ``F(x0, u0)`` of
             the fed-back input violates a hard state bound (or a path constraint) by more than this,
             the step takes a second SQP iteration (linearise at the corrected point, solve again)
@@ -92,8 +95,8 @@ class SqpOptions:
     qp_mode: HpipmMode = HpipmMode.BALANCE
     qp_warm_start: int = 0
     hessian: str = "gauss-newton"
-    hessian_margin: float = 1e-6
     rti_correction: float | None = 1e-8
+    prepare_threads: int = 1
     cold_start: str = "ipopt"
     hpipm: str = "auto"
     compile: CompileOptions = field(default_factory=CompileOptions)
@@ -104,8 +107,8 @@ class SqpOptions:
             raise ConfigError(f"solver.hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
         if self.rti_correction is not None and not self.rti_correction >= 0:
             raise ConfigError(f"solver.rti_correction must be >= 0 (0: off), got {self.rti_correction!r}")
-        if not self.hessian_margin >= 0:
-            raise ConfigError(f"solver.hessian_margin must be >= 0, got {self.hessian_margin!r}")
+        if not 1 <= self.prepare_threads <= 8:
+            raise ConfigError(f"solver.prepare_threads must be 1 to 8, got {self.prepare_threads!r}")
         if self.cold_start not in ("ipopt", "sqp"):
             raise ConfigError(f"cold_start must be 'ipopt' or 'sqp', got {self.cold_start!r}")
         if self.max_iter < 1 or self.qp_iter_max < 1 or not self.tol > 0 or not self.qp_tol > 0:
@@ -135,9 +138,12 @@ class HpipmOcpQp:
         self.nc = 0 if st.path is None else st.path.size1_out(0)
         #: The HPIPM/BLASFEO this QP is compiled against.
         self.hpipm: HpipmLibrary = resolve_hpipm(options.hpipm)
-        funcs = _stage_functions(nlp, options.hessian, options.hessian_margin)
+        funcs = _stage_functions(nlp, options.hessian)
         t0 = time.perf_counter()
-        lib = build(_name(nlp), funcs, options.compile, extra_c=self._glue(), hpipm=self.hpipm)
+        compile_opts = options.compile
+        if options.prepare_threads > 1:
+            compile_opts = dataclasses.replace(compile_opts, flags=(*compile_opts.flags, "-fopenmp"))
+        lib = build(_name(nlp), funcs, compile_opts, extra_c=self._glue(), hpipm=self.hpipm)
         if lib is None:
             raise SolverError(
                 "the structured QP code could not be compiled (see the warning above); "
@@ -148,19 +154,23 @@ class HpipmOcpQp:
         self._lib = ctypes.CDLL(str(lib.path))
         dp = ctypes.POINTER(ctypes.c_double)
         self._lib.cmpc_create.restype = ctypes.c_void_p
-        self._lib.cmpc_create.argtypes = [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int]
+        self._lib.cmpc_create.argtypes = [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int]
         self._lib.cmpc_prepare.restype = ctypes.c_int
         self._lib.cmpc_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
         self._lib.cmpc_feedback.restype = ctypes.c_int
         self._lib.cmpc_feedback.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
         self._lib.cmpc_free.argtypes = [ctypes.c_void_p]
-        self._lib.cmpc_gn_fallbacks.argtypes = [ctypes.c_void_p]
+        self._lib.cmpc_set_theta.argtypes = [ctypes.c_void_p, ctypes.c_double]
         self._lib.cmpc_first_violation.restype = ctypes.c_double
         self._lib.cmpc_first_violation.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
         self._lib.cmpc_project_first.restype = ctypes.c_double
         self._lib.cmpc_project_first.argtypes = [ctypes.c_void_p, dp, dp, ctypes.c_double, ctypes.c_int]
         self._handle = self._lib.cmpc_create(
-            options.qp_tol, options.qp_iter_max, _MODE_ID[options.qp_mode], options.qp_warm_start
+            options.qp_tol,
+            options.qp_iter_max,
+            _MODE_ID[options.qp_mode],
+            options.qp_warm_start,
+            options.prepare_threads,
         )
         if not self._handle:
             raise SolverError("HPIPM workspace could not be allocated")
@@ -214,6 +224,12 @@ class HpipmOcpQp:
         p = self._p
         u = p["U"] if u0 is None else np.ascontiguousarray(u0, dtype=float).ctypes.data_as(type(p["U"]))
         return float(self._lib.cmpc_first_violation(self._handle, p["x0"], u, p["xf"], p["B0"]))
+
+    def set_curvature_weight(self, theta: float) -> None:
+        """Exact-Hessian builds: the prepared QP's Hessian becomes ``2 J' W J + theta Hc`` (reloaded
+        into HPIPM without evaluating the stages again); later preparations use the same weight."""
+        if self.options.hessian == "exact":
+            self._lib.cmpc_set_theta(self._handle, float(theta))
 
     def project_first(self, tol: float, max_iter: int = 4) -> float:
         """Move ``U[0]`` the least that brings the nonlinear successor ``F(x0, U[0])`` back inside
@@ -271,6 +287,18 @@ class SqpSolver:
         self._lo, self._hi = ocp.x_min[ocp.bounded_states], ocp.x_max[ocp.bounded_states]
         self._hard = ocp.soft is None
         self._ipopt: IpoptSolver | None = None
+        #: Iterations whose exact-Hessian QP failed and were taken with the Gauss-Newton Hessian.
+        self.gauss_newton_fallbacks = 0
+        lay = nlp.w_layout
+        slack = "s" in lay.names()
+        #: Where X, U, the slacks and the gap multipliers sit in the NLP's vectors (built once).
+        self._indices = (
+            lay.index("x"),
+            lay.index("u"),
+            lay.index("s") if slack else None,
+            lay.stages("s") if slack else None,
+            nlp.g_layout.index("gap"),
+        )
 
     @property
     def _cold(self) -> IpoptSolver | None:
@@ -311,6 +339,23 @@ class SqpSolver:
         t = time.perf_counter() - t0
         return self._solution(p, status, iters, qp_iters, step, t, t)
 
+    def _feedback(self) -> int:
+        """Solve the prepared QP; with the exact Hessian, a QP HPIPM does not solve (the reduced
+        Hessian is not positive definite away from a solution) is solved again with the curvature
+        weighted 0.5, then 0 (Gauss-Newton), at the same linearisation (counted in
+        :attr:`gauss_newton_fallbacks`)."""
+        qp = self.qp
+        status = qp.feedback()
+        if status != 0 and self.options.hessian == "exact" and qp.stats[0] != LINEARISATION_FAILED:
+            self.gauss_newton_fallbacks += 1
+            for theta in (0.5, 0.0):
+                qp.set_curvature_weight(theta)
+                status = qp.feedback()
+                if status == 0:
+                    break
+            qp.set_curvature_weight(1.0)
+        return status
+
     def _load(self, w: np.ndarray, lam_g: np.ndarray | None = None) -> None:
         """Load a primal point and, when given, the NLP's constraint multipliers (the gap
         multipliers, HPIPM's ``pi = -lam_g``, are those the exact Hessian is formed with; without
@@ -329,7 +374,7 @@ class SqpSolver:
         qp_iters, step = 0, np.inf
         for it in range(1, max_iter + 1):
             qp.prepare()
-            status = qp.feedback()
+            status = self._feedback()
             qp_iters += int(qp.stats[1])
             if status != 0:
                 return status, it, qp_iters, step
@@ -353,14 +398,15 @@ class SqpSolver:
         with_gaps: bool = True,
     ) -> NlpSolution:
         nlp, qp = self.nlp, self.qp
+        ix, iu, islack, slack_stages, igap = self._indices
         w = np.zeros(nlp.w_layout.size)
-        nlp.w_layout.set(w, "x", qp.X)
-        nlp.w_layout.set(w, "u", qp.U)
-        if "s" in nlp.w_layout.names():
-            xs = qp.X[nlp.w_layout.stages("s")][:, nlp.ocp.bounded_states]
-            nlp.w_layout.set(w, "s", np.maximum(0.0, np.maximum(self._lo - xs, xs - self._hi)))
+        w[ix] = qp.X
+        w[iu] = qp.U
+        if islack is not None:
+            xs = qp.X[slack_stages][:, nlp.ocp.bounded_states]
+            w[islack] = np.maximum(0.0, np.maximum(self._lo - xs, xs - self._hi))
         lam_g = np.zeros(nlp.g_layout.size)
-        nlp.g_layout.set(lam_g, "gap", -qp.PI)
+        lam_g[igap] = -qp.PI
         finite = bool(np.isfinite(w).all())
         ok = status == 0 and finite
         text = {
@@ -461,7 +507,7 @@ class RtiSolver(SqpSolver):
             qp.prepare()
         qp.x0[:] = self.nlp.p_layout.get(p, "x0")[0]
         self._prepared = False
-        status = qp.feedback()
+        status = self._feedback()
         iters, qp_iters = 1, int(qp.stats[1])
         if status == 0:
             qp.X += qp.dX
@@ -494,10 +540,10 @@ class RtiSolver(SqpSolver):
         return np.concatenate([lay.get(p, "x_ref").ravel(), lay.get(p, "u_ref").ravel()])
 
 
-def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton", margin: float = 1e-6) -> list[ca.Function]:
+def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Function]:
     """``stage_qp`` and ``term_qp`` (see ``c/ocp_sqp.c``): SX when the stage functions expand to SX
-    (multiple shooting) and the Hessian is Gauss-Newton, MX otherwise (condensed collocation's
-    Newton solve; the exact Hessian's ``convexify``).
+    (multiple shooting), MX otherwise (condensed collocation's Newton solve). With the exact
+    Hessian, ``stage_qp`` has a ninth output, the curvature ``Hc``, apart from ``2 J' W J``.
 
     The exact Hessian of stage k is that of the Lagrangian ``f + lam_g' g`` of the NLP, whose gap
     constraints ``x_{k+1} - F(x_k, u_k)`` have multipliers ``lam_g = -pi_k`` (HPIPM's ``pi``): the
@@ -535,28 +581,18 @@ def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton", margin: float = 1e
             C, D = ca.jacobian(c, x), ca.jacobian(c, u)
         else:
             c, C, D = sym(0, 1), sym(0, nx), sym(0, nu)
-    H = H_gn = 2 * ca.mtimes(Jr.T, ca.mtimes(ca.diag(W), Jr))
-    if hessian == "exact":
-        H = H + ca.hessian(ca.dot(pi, xf), ca.vertcat(x, u))[0]
+    H = 2 * ca.mtimes(Jr.T, ca.mtimes(ca.diag(W), Jr))
     g = 2 * ca.mtimes(Jr.T, W * r)
     outs = [A, B, xf - xn, H, g, C, D, c]
+    if hessian == "exact":  # the curvature apart: the glue forms H + theta Hc (theta < 1: the fallback)
+        outs.append(ca.hessian(ca.dot(pi, xf), ca.vertcat(x, u))[0])
     stage = ca.Function("stage_qp", [x, u, xn, pk, pi], [ca.densify(o) for o in outs])
-    if hessian == "exact":
-        args = [ca.MX.sym(n, stage.sparsity_in(i)) for i, n in enumerate(stage.name_in())]
-        out = list(stage(*args))
-        # CasADi's default of 200 eigenvalue iterations fails on some stage Hessians here; where
-        # 2000 fail too, the glue linearises that stage with stage_qp_gn.
-        clip = {"strategy": "eigen-clip", "margin": float(margin), "max_iter_eig": 2000}
-        out[3] = ca.convexify(ca.densify(out[3]), clip)
-        gn = ca.Function("stage_qp_gn", [x, u, xn, pk, pi], [ca.densify(o) for o in [A, B, xf - xn, H_gn, g, C, D, c]])
-        stage = ca.Function("stage_qp", args, out)
     xr = sym.sym("x_ref", nx)
     WN = ca.DM(st.terminal_weights)
     term = ca.Function("term_qp", [x, xr], [ca.densify(ca.diag(2 * WN)), ca.densify(2 * WN * (x - xr))])
     c_next = st.path(x, u) if st.path is not None else sym(0, 1)
     check = ca.Function("first_check", [x, u], [ca.densify(st.F(x, u)), ca.densify(c_next)])
-    funcs = [stage, term, check, _project_step(nx, nu)]
-    return funcs if hessian != "exact" else [*funcs, gn]
+    return [stage, term, check, _project_step(nx, nu)]
 
 
 def _project_step(nx: int, nu: int) -> ca.Function:

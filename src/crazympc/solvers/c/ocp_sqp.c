@@ -19,6 +19,19 @@
 #include <hpipm_d_ocp_qp_ipm.h>
 
 #define CMPC_NZ (CMPC_NX + CMPC_NU)
+#define CMPC_MAX_THREADS 8
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+/* One stage's linearisation, as stage_qp writes it. */
+typedef struct {
+  double A[CMPC_NX * CMPC_NX], B[CMPC_NX * CMPC_NU], b[CMPC_NX], H[CMPC_NZ * CMPC_NZ], g[CMPC_NZ];
+  double C[CMPC_NC * CMPC_NX + 1], D[CMPC_NC * CMPC_NU + 1], c[CMPC_NC + 1];
+#if CMPC_EXACT_HESSIAN
+  double Hc[CMPC_NZ * CMPC_NZ]; /* the dynamics' curvature: the exact Hessian is H + theta Hc */
+#endif
+} cmpc_stage_t;
 
 typedef struct {
   struct d_ocp_qp_dim dim;
@@ -31,11 +44,18 @@ typedef struct {
   casadi_real **sres;
   casadi_int *iw;
   casadi_real *w;
+  /* Per-thread work of the stage evaluations (thread 0 uses the ones above), and their outputs. */
+  int threads;
+  const casadi_real **targ[CMPC_MAX_THREADS];
+  casadi_real **tres[CMPC_MAX_THREADS];
+  casadi_int *tiw[CMPC_MAX_THREADS];
+  casadi_real *tw[CMPC_MAX_THREADS];
+  cmpc_stage_t stage[CMPC_N];
   double xbar0[CMPC_NX];
   double gapmax;
   double xf[CMPC_NX], cf[CMPC_NC + 1], B0[CMPC_NX * CMPC_NU];
-  int gn_fallbacks; /* stages linearised with the Gauss-Newton Hessian after a failed convexification */
-  double A[CMPC_NX * CMPC_NX], B[CMPC_NX * CMPC_NU], b[CMPC_NX], H[CMPC_NZ * CMPC_NZ], g[CMPC_NZ], C[CMPC_NC * CMPC_NX + 1], D[CMPC_NC * CMPC_NU + 1], c[CMPC_NC + 1];
+  double theta; /* exact-Hessian builds: the weight of the curvature in the QP's Hessian (1: exact, 0: Gauss-Newton) */
+  double g[CMPC_NZ]; /* the terminal gradient */
   double Q[CMPC_NX * CMPC_NX], S[CMPC_NU * CMPC_NX], R[CMPC_NU * CMPC_NU];
   double lo[CMPC_NX + CMPC_NC + 1], hi[CMPC_NX + CMPC_NC + 1];
   int idx[CMPC_NX + CMPC_NC + CMPC_NU + 1];
@@ -58,7 +78,7 @@ static void cmpc_grow_work(casadi_int *sz, cmpc_work_fn work) {
     if (n[i] > sz[i]) sz[i] = n[i];
 }
 
-void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start) {
+void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int threads) {
   cmpc_t *m = (cmpc_t *)calloc(1, sizeof(cmpc_t));
   if (!m) return NULL;
   int nx[CMPC_N + 1], nu[CMPC_N + 1], nbx[CMPC_N + 1], nbu[CMPC_N + 1], ng[CMPC_N + 1], ns[CMPC_N + 1];
@@ -100,6 +120,15 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start) {
   int one = 1; /* the gap multipliers pi in every mode (speed_abs skips them by default): the exact
                  Hessian and the reported duals need them */
   d_ocp_qp_ipm_arg_set_comp_dual_sol_eq(&one, &m->arg);
+#if CMPC_EXACT_HESSIAN
+  {
+    /* The exact Hessian is indefinite stage by stage (positive definite only on the dynamics' null
+       space near a solution): the classical Riccati recursion needs R + B' P B positive definite at
+       each stage, the square-root one (the presets' choice) the whole stage Hessian. */
+    int classical = 0;
+    d_ocp_qp_ipm_arg_set_ric_alg(&classical, &m->arg);
+  }
+#endif
   m->mem_ws = malloc(d_ocp_qp_ipm_ws_memsize(&m->dim, &m->arg));
   d_ocp_qp_ipm_ws_create(&m->dim, &m->arg, &m->ws, m->mem_ws);
 
@@ -109,14 +138,20 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start) {
   cmpc_grow_work(sz, term_qp_work);
   cmpc_grow_work(sz, first_check_work);
   cmpc_grow_work(sz, project_step_work);
-#if CMPC_EXACT_HESSIAN
-  cmpc_grow_work(sz, stage_qp_gn_work);
-#endif
   casadi_int sz_arg = sz[0], sz_res = sz[1], sz_iw = sz[2], sz_w = sz[3];
   m->sarg = (const casadi_real **)malloc(sizeof(casadi_real *) * (sz_arg + 1));
   m->sres = (casadi_real **)malloc(sizeof(casadi_real *) * (sz_res + 1));
   m->iw = (casadi_int *)malloc(sizeof(casadi_int) * (sz_iw + 1));
   m->w = (casadi_real *)malloc(sizeof(casadi_real) * (sz_w + 1));
+  m->threads = threads < 1 ? 1 : (threads > CMPC_MAX_THREADS ? CMPC_MAX_THREADS : threads);
+  m->theta = 1.0;
+  m->targ[0] = m->sarg; m->tres[0] = m->sres; m->tiw[0] = m->iw; m->tw[0] = m->w;
+  for (int t = 1; t < m->threads; ++t) {
+    m->targ[t] = (const casadi_real **)malloc(sizeof(casadi_real *) * (sz_arg + 1));
+    m->tres[t] = (casadi_real **)malloc(sizeof(casadi_real *) * (sz_res + 1));
+    m->tiw[t] = (casadi_int *)malloc(sizeof(casadi_int) * (sz_iw + 1));
+    m->tw[t] = (casadi_real *)malloc(sizeof(casadi_real) * (sz_w + 1));
+  }
 
   /* Constant data: bound indices, slack penalties. */
   for (int k = 0; k <= CMPC_N; ++k) {
@@ -157,50 +192,72 @@ void cmpc_free(void *handle) {
   if (!m) return;
   free(m->mem_dim); free(m->mem_qp); free(m->mem_sol); free(m->mem_arg); free(m->mem_ws);
   free(m->sarg); free(m->sres); free(m->iw); free(m->w);
+  for (int t = 1; t < m->threads; ++t) { free(m->targ[t]); free(m->tres[t]); free(m->tiw[t]); free(m->tw[t]); }
   free(m);
 }
 
 /* Linearise around X (CMPC_N+1 x CMPC_NX), U (CMPC_N x CMPC_NU) with stage parameters P (CMPC_N x CMPC_NP) and PN (CMPC_NPN),
  * and gap multipliers LAM (CMPC_N x CMPC_NX: the exact Hessian's; a Gauss-Newton stage_qp ignores them).
  * Returns 0, or 1 when a generated function fails (non-finite data is caught by HPIPM). */
+/* Stage k's Hessian (the Gauss-Newton one plus theta times the curvature) into HPIPM's Q, S, R. */
+static void cmpc_load_hessian(cmpc_t *m, int k) {
+  const cmpc_stage_t *st = &m->stage[k];
+  double H[CMPC_NZ * CMPC_NZ];
+  for (int i = 0; i < CMPC_NZ * CMPC_NZ; ++i) H[i] = st->H[i];
+#if CMPC_EXACT_HESSIAN
+  for (int i = 0; i < CMPC_NZ * CMPC_NZ; ++i) H[i] += m->theta * st->Hc[i];
+#endif
+  for (int j = 0; j < CMPC_NX; ++j)
+    for (int i = 0; i < CMPC_NX; ++i) m->Q[i + CMPC_NX * j] = H[i + CMPC_NZ * j];
+  for (int j = 0; j < CMPC_NX; ++j)
+    for (int i = 0; i < CMPC_NU; ++i) m->S[i + CMPC_NU * j] = H[CMPC_NX + i + CMPC_NZ * j];
+  for (int j = 0; j < CMPC_NU; ++j)
+    for (int i = 0; i < CMPC_NU; ++i) m->R[i + CMPC_NU * j] = H[CMPC_NX + i + CMPC_NZ * (CMPC_NX + j)];
+  d_ocp_qp_set_Q(k, m->Q, &m->qp);
+  d_ocp_qp_set_S(k, m->S, &m->qp);
+  d_ocp_qp_set_R(k, m->R, &m->qp);
+}
+
 int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN, const double *LAM) {
   cmpc_t *m = (cmpc_t *)handle;
   memcpy(m->xbar0, X, sizeof(double) * CMPC_NX);
   m->gapmax = 0.0;
-  m->gn_fallbacks = 0;
+  /* The stage linearisations are independent: evaluated on m->threads threads (OpenMP, when the
+     glue is compiled with it), then loaded into HPIPM in order. */
+  int fail = 0;
+#pragma omp parallel for num_threads(m->threads) if (m->threads > 1) schedule(static) reduction(| : fail)
+  for (int k = 0; k < CMPC_N; ++k) {
+#ifdef _OPENMP
+    int t = omp_get_thread_num();
+#else
+    int t = 0;
+#endif
+    const casadi_real **arg = m->targ[t];
+    casadi_real **res = m->tres[t];
+    cmpc_stage_t *st = &m->stage[k];
+    arg[0] = X + k * CMPC_NX; arg[1] = U + k * CMPC_NU; arg[2] = X + (k + 1) * CMPC_NX; arg[3] = P + k * CMPC_NP; arg[4] = LAM + k * CMPC_NX;
+    res[0] = st->A; res[1] = st->B; res[2] = st->b; res[3] = st->H; res[4] = st->g;
+    res[5] = st->C; res[6] = st->D; res[7] = st->c;
+#if CMPC_EXACT_HESSIAN
+    res[8] = st->Hc;
+#endif
+    if (stage_qp(arg, res, m->tiw[t], m->tw[t], 0)) fail = 1;
+  }
+  if (fail) return 1;
   for (int k = 0; k < CMPC_N; ++k) {
     const double *x = X + k * CMPC_NX, *u = U + k * CMPC_NU;
-    m->sarg[0] = x; m->sarg[1] = u; m->sarg[2] = X + (k + 1) * CMPC_NX; m->sarg[3] = P + k * CMPC_NP; m->sarg[4] = LAM + k * CMPC_NX;
-    m->sres[0] = m->A; m->sres[1] = m->B; m->sres[2] = m->b; m->sres[3] = m->H; m->sres[4] = m->g;
-    m->sres[5] = m->C; m->sres[6] = m->D; m->sres[7] = m->c;
-#if CMPC_EXACT_HESSIAN
-    /* The exact Hessian's convexification can fail to converge: that stage falls back to Gauss-Newton. */
-    if (stage_qp(m->sarg, m->sres, m->iw, m->w, 0)) {
-      m->gn_fallbacks++;
-      if (stage_qp_gn(m->sarg, m->sres, m->iw, m->w, 0)) return 1;
-    }
-#else
-    if (stage_qp(m->sarg, m->sres, m->iw, m->w, 0)) return 1;
-#endif
-    for (int j = 0; j < CMPC_NX; ++j)
-      for (int i = 0; i < CMPC_NX; ++i) m->Q[i + CMPC_NX * j] = m->H[i + CMPC_NZ * j];
-    for (int j = 0; j < CMPC_NX; ++j)
-      for (int i = 0; i < CMPC_NU; ++i) m->S[i + CMPC_NU * j] = m->H[CMPC_NX + i + CMPC_NZ * j];
-    for (int j = 0; j < CMPC_NU; ++j)
-      for (int i = 0; i < CMPC_NU; ++i) m->R[i + CMPC_NU * j] = m->H[CMPC_NX + i + CMPC_NZ * (CMPC_NX + j)];
-    d_ocp_qp_set_A(k, m->A, &m->qp);
-    d_ocp_qp_set_B(k, m->B, &m->qp);
-    if (k == 0) memcpy(m->B0, m->B, sizeof(m->B0));
-    d_ocp_qp_set_b(k, m->b, &m->qp);
+    cmpc_stage_t *st = &m->stage[k];
+    cmpc_load_hessian(m, k);
+    d_ocp_qp_set_A(k, st->A, &m->qp);
+    d_ocp_qp_set_B(k, st->B, &m->qp);
+    if (k == 0) memcpy(m->B0, st->B, sizeof(m->B0));
+    d_ocp_qp_set_b(k, st->b, &m->qp);
     for (int i = 0; i < CMPC_NX; ++i) {
-      double a = m->b[i] < 0 ? -m->b[i] : m->b[i];
+      double a = st->b[i] < 0 ? -st->b[i] : st->b[i];
       if (!(a <= m->gapmax)) m->gapmax = a; /* also catches NaN */
     }
-    d_ocp_qp_set_Q(k, m->Q, &m->qp);
-    d_ocp_qp_set_S(k, m->S, &m->qp);
-    d_ocp_qp_set_R(k, m->R, &m->qp);
-    d_ocp_qp_set_q(k, m->g, &m->qp);
-    d_ocp_qp_set_r(k, m->g + CMPC_NX, &m->qp);
+    d_ocp_qp_set_q(k, st->g, &m->qp);
+    d_ocp_qp_set_r(k, st->g + CMPC_NX, &m->qp);
     for (int i = 0; i < CMPC_NU; ++i) { m->lo[i] = CMPC_UMIN[i] - u[i]; m->hi[i] = CMPC_UMAX[i] - u[i]; }
     d_ocp_qp_set_lbu(k, m->lo, &m->qp);
     d_ocp_qp_set_ubu(k, m->hi, &m->qp);
@@ -210,9 +267,9 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
       d_ocp_qp_set_ubx(k, m->hi, &m->qp);
     }
     if (CMPC_NC > 0) {
-      d_ocp_qp_set_C(k, m->C, &m->qp);
-      d_ocp_qp_set_D(k, m->D, &m->qp);
-      for (int i = 0; i < CMPC_NC; ++i) { m->lo[i] = CMPC_CMIN[i] - m->c[i]; m->hi[i] = CMPC_CMAX[i] - m->c[i]; }
+      d_ocp_qp_set_C(k, st->C, &m->qp);
+      d_ocp_qp_set_D(k, st->D, &m->qp);
+      for (int i = 0; i < CMPC_NC; ++i) { m->lo[i] = CMPC_CMIN[i] - st->c[i]; m->hi[i] = CMPC_CMAX[i] - st->c[i]; }
       d_ocp_qp_set_lg(k, m->lo, &m->qp);
       d_ocp_qp_set_ug(k, m->hi, &m->qp);
     }
@@ -293,7 +350,13 @@ double cmpc_project_first(void *handle, const double *x0, double *u0, double tol
   return v;
 }
 
-int cmpc_gn_fallbacks(void *handle) { return ((cmpc_t *)handle)->gn_fallbacks; }
+/* Exact-Hessian builds: weight theta of the curvature in the prepared QP's Hessian, reloaded into
+ * HPIPM without evaluating the stages again (the fallback when the exact QP is not solved). */
+void cmpc_set_theta(void *handle, double theta) {
+  cmpc_t *m = (cmpc_t *)handle;
+  m->theta = theta;
+  for (int k = 0; k < CMPC_N; ++k) cmpc_load_hessian(m, k);
+}
 
 int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double *PI, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
