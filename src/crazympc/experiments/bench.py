@@ -54,9 +54,9 @@ CASES = (
 #: plain ``sqp``/``rti`` take the configuration's default, ``auto`` (acados' vectorised build when
 #: installed by ``crazympc hpipm fetch``, else CasADi's): ``rti@casadi`` keeps the portable one beside it.
 BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "rti", "rti@casadi")
-#: FATROP does not converge on the multiple-shooting NLPs here (see the README): its closed loop is
-#: skipped there, its open-loop solves are still measured.
-SKIP_CLOSED_LOOP = {("fatrop", Method.DMS)}
+#: (backend, method) pairs whose closed loop is skipped (open-loop solves still measured). Empty
+#: since FATROP solves multiple shooting in the lifted form (solvers/fatrop.py).
+SKIP_CLOSED_LOOP: set[tuple[str, Method]] = set()
 
 
 @dataclass

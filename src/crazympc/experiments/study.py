@@ -52,9 +52,9 @@ REPORT_TABLE_II = {
     "dc": {"timestep_s": 0.05, "min_deviation_m": 0.05, "integrator": "Collocation", "degree": "2"},
     "dms": {"timestep_s": 0.05, "min_deviation_m": 0.05, "integrator": "Explicit RK4", "degree": "3"},
 }
-#: FATROP does not converge on the multiple-shooting NLPs (README, "Known limits"): it is run on
-#: collocation only.
-SKIPPED = {("fatrop", "dms"): "FATROP does not converge on the multiple-shooting NLPs"}
+#: (backend, method) pairs not run, with the reason. Empty since FATROP solves multiple shooting
+#: in the lifted form (solvers/fatrop.py).
+SKIPPED: dict[tuple[str, str], str] = {}
 #: The report's method on the paper DMS set-point task: its NLPs are infeasible from about step 104
 #: (1.04 s) and IPOPT with its defaults then needs 130-210 iterations, 0.6-1.0 s, to declare each of
 #: them infeasible (measured, steps 104-111); the baseline is a speed reference, so it flies the
