@@ -50,10 +50,15 @@ CASES = (
     BenchCase("dms N=20 h=0.05 (fair)", Method.DMS, "fair", 2.0, 1.5),
     BenchCase("dc GL2 N=20 h=0.05", Method.DC, "paper", 2.0, 1.5),
 )
-#: ``name@library`` runs a structured backend against one HPIPM/BLASFEO build (``solver.hpipm``);
-#: plain ``sqp``/``rti`` take the configuration's default, ``auto`` (acados' vectorised build when
-#: installed by ``crazympc hpipm fetch``, else CasADi's): ``rti@casadi`` keeps the portable one beside it.
-BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "rti", "rti@casadi")
+#: Benchmarked variants of the backends beside the backends themselves (``sqp`` and ``rti`` take
+#: the configuration's defaults: Gauss-Newton, one thread, ``solver.hpipm = auto``, i.e. acados'
+#: vectorised HPIPM when ``crazympc hpipm fetch`` installed it, else CasADi's).
+VARIANTS = {
+    "sqp-exact": ("sqp", ["solver.hessian='exact'"]),  # multiple shooting only
+    "rti@casadi": ("rti", ["solver.hpipm='casadi'"]),  # the portable HPIPM build
+    "rti-2threads": ("rti", ["solver.prepare_threads=2"]),  # the stage evaluations on two threads
+}
+BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "sqp-exact", "rti", "rti@casadi", "rti-2threads")
 #: (backend, method) pairs whose closed loop is skipped (open-loop solves still measured). Empty
 #: since FATROP solves multiple shooting in the lifted form (solvers/fatrop.py).
 SKIP_CLOSED_LOOP: set[tuple[str, Method]] = set()
@@ -74,14 +79,12 @@ def _stats(values: list[float]) -> dict[str, float | None]:
 
 
 def backend_overrides(method: Method, backend: str) -> list[str]:
-    """The ``--set`` overrides that select ``backend`` (``baseline``: the report's method, which
-    keeps the IPOPT settings; ``rti@casadi``: rti on CasADi's HPIPM); sqp and rti take collocation
-    in its condensed form."""
-    backend, _, library = backend.partition("@")
-    over = [] if backend == "baseline" else [f"solver.backend={backend}"]
-    if library:
-        over.append(f"solver.hpipm={library}")
-    if backend in ("sqp", "rti") and method is Method.DC:
+    """The ``--set`` overrides that select ``backend``: a backend, ``baseline`` (the report's
+    method, which keeps the IPOPT settings) or one of :data:`VARIANTS`; sqp and rti take
+    collocation in its condensed form."""
+    name, extra = VARIANTS.get(backend, (backend, []))
+    over = [] if name == "baseline" else [f"solver.backend={name}", *extra]
+    if name in ("sqp", "rti") and method is Method.DC:
         over.append("transcription.condensed=true")
     return over
 

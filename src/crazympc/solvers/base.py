@@ -94,28 +94,36 @@ def call_nlpsol(
     violation: ViolationMeter,
     args: dict,
     accept: Callable[[str], bool] = lambda status: True,
+    bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+    to_caller: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None,
 ) -> NlpSolution:
     """Call a CasADi ``nlpsol`` function once and wrap its output (shared by IPOPT and FATROP).
 
     Args:
         solver: The nlpsol function.
-        nlp: Its NLP.
+        nlp: Its NLP (the caller's: the solution is reported in its layout).
         violation: Measures the violation of the returned point.
         args: ``x0``, ``p`` and optional multiplier guesses; the bounds are added here.
         accept: Whether a status the solver reports as success is accepted.
+        bounds: ``(lbw, ubw, lbg, ubg)`` of the problem the solver was built for, when it is not
+            ``nlp`` itself (FATROP's lifted form), with ``to_caller`` mapping its ``(w, lam_w,
+            lam_g)`` back to ``nlp``'s layout.
     """
+    lbw, ubw, lbg, ubg = bounds if bounds is not None else (nlp.lbw, nlp.ubw, nlp.lbg, nlp.ubg)
     t0 = time.perf_counter()
-    out = solver(lbx=nlp.lbw, ubx=nlp.ubw, lbg=nlp.lbg, ubg=nlp.ubg, **args)
+    out = solver(lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg, **args)
     t_wall = time.perf_counter() - t0
     st = solver.stats()
-    w = np.asarray(out["x"]).ravel()
+    w, lam_w, lam_g = (np.asarray(out[k]).ravel() for k in ("x", "lam_x", "lam_g"))
+    if to_caller is not None:
+        w, lam_w, lam_g = to_caller(w, lam_w, lam_g)
     status = str(st.get("return_status", st.get("unified_return_status", "")))
     finite = bool(np.isfinite(w).all())
     return NlpSolution(
         nlp=nlp,
         w=w,
-        lam_w=np.asarray(out["lam_x"]).ravel(),
-        lam_g=np.asarray(out["lam_g"]).ravel(),
+        lam_w=lam_w,
+        lam_g=lam_g,
         cost=float(out["f"]),
         success=bool(st["success"]) and accept(status) and finite,
         status=status if finite else f"{status} (non-finite solution)",

@@ -21,13 +21,12 @@ the lifted gap, to which the KKT condition in ``z_k`` equates the multiplier of 
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from crazympc.solvers.base import NlpSolution, ViolationMeter
+from crazympc.solvers.base import NlpSolution, ViolationMeter, call_nlpsol
 from crazympc.transcription.base import Nlp
 
 
@@ -183,32 +182,16 @@ class FatropSolver:
     ) -> NlpSolution:
         L = self._lifted
         w0 = np.asarray(w0, dtype=float).ravel()
-        if L is not None:
-            x0 = np.empty(L.lbw.size)
-            x0[L.w_keep] = w0
-            x0[L.z_index] = w0[L.z_from]
-        else:
-            x0 = w0
-        lbw, ubw, lbg, ubg = self._bounds
-        t0 = time.perf_counter()
-        out = self._solver(x0=x0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
-        t_wall = time.perf_counter() - t0
-        st = self._solver.stats()
-        w, lam_w, lam_g = (np.asarray(out[k]).ravel() for k in ("x", "lam_x", "lam_g"))
-        if L is not None:
-            w, lam_w, lam_g = w[L.w_keep], lam_w[L.w_keep], lam_g[L.g_keep]
-        status = str(st.get("return_status", st.get("unified_return_status", "")))
-        finite = bool(np.isfinite(w).all())
-        return NlpSolution(
-            nlp=self.nlp,
-            w=w,
-            lam_w=lam_w,
-            lam_g=lam_g,
-            cost=float(out["f"]),
-            success=bool(st["success"]) and finite,
-            status=status if finite else f"{status} (non-finite solution)",
-            iterations=int(st.get("iter_count", -1)),
-            t_solver=float(st.get("t_wall_total", t_wall)),
-            t_wall=t_wall,
-            max_violation=self._violation(w, p) if finite else float("inf"),
+        if L is None:
+            return call_nlpsol(self._solver, self.nlp, self._violation, {"x0": w0, "p": p})
+        x0 = np.empty(L.lbw.size)
+        x0[L.w_keep] = w0
+        x0[L.z_index] = w0[L.z_from]
+        return call_nlpsol(
+            self._solver,
+            self.nlp,
+            self._violation,
+            {"x0": x0, "p": p},
+            bounds=self._bounds,
+            to_caller=lambda w, lam_w, lam_g: (w[L.w_keep], lam_w[L.w_keep], lam_g[L.g_keep]),
         )
