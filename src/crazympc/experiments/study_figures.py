@@ -122,11 +122,15 @@ def fig_solve_time_vs_N(open_loop_csv: Path, out: Path, h_values, backends) -> P
     for ax, h in zip(axes[0], h_values, strict=True):
         _solve_time_axes(ax, rows, "N", "h_s", h, backends)
         ax.set_xscale("log", base=2)
+        Ns = sorted({int(float(r["N"])) for r in rows})
+        ax.set_xticks(Ns, [str(n) for n in Ns])
+        ax.minorticks_off()
         ax.set_xlabel("horizon length N")
         ax.set_title(f"h = {h:g} s")
     axes[0][0].set_ylabel("solve time per NLP, ms (median, min-max)")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, bbox_to_anchor=(0.5, -0.16))
+    # Below the axes' labels: one row per five entries.
+    fig.legend(handles, labels, loc="upper center", ncol=5, fontsize=8, bbox_to_anchor=(0.5, 0.0))
     fig.suptitle("Fig. 3: solve time vs horizon length (first set-point NLP; x: some repeats failed)")
     return _save(fig, out / "fig3_solve_time_vs_N.png")
 

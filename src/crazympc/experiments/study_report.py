@@ -163,9 +163,11 @@ def conclude(ol_rows: list[dict[str, str]], cl_rows: list[dict[str, str]], plan:
     for backend in plan.backends:
         a = _find(cl_rows, preset="fair", task="setpoint", method="dms", backend=backend)
         b = _find(cl_rows, preset="fair", task="setpoint", method="dc", backend=backend)
-        if a and b and num(a["step_ms_mean"]) and num(b["step_ms_mean"]):
-            ratio = float(a["step_ms_mean"]) / float(b["step_ms_mean"])
-            (held if ratio > 1 else failed).append(f"{backend} (DMS/DC mean step time {ratio:.2f})")
+        # Medians: a mean is dominated by the cold first step (for sqp and rti it includes building
+        # the IPOPT instance of the cold start), which says nothing about the method.
+        if a and b and num(a["step_ms_median"]) and num(b["step_ms_median"]):
+            ratio = float(a["step_ms_median"]) / float(b["step_ms_median"])
+            (held if ratio > 1 else failed).append(f"{backend} (DMS/DC median step time {ratio:.2f})")
     if held or failed:
         verdict = "does not survive" if not held else "survives only partly" if failed else "survives"
         out.append(
