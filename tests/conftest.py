@@ -42,3 +42,19 @@ def seed_ocp(dynamics: Dynamics, soft: bool = False, **kw) -> Ocp:
     )
     args.update(kw)
     return Ocp(**args)
+
+
+def tiny_study_plan(N_grid: tuple[int, ...] = (5, 10)):
+    """The smallest study worth running: IPOPT on the fair hover task, h = 0.05 s, one repeat."""
+    from crazympc.experiments.study import StudyPlan
+
+    return StudyPlan(
+        quick=True,
+        N_grid=N_grid,
+        h_for_N=(0.05,),
+        h_grid=(),
+        repeats=1,
+        backends=("ipopt",),
+        presets=("fair",),
+        tasks=("hover",),
+    )

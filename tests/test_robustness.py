@@ -127,18 +127,10 @@ def test_cli_errors_are_one_line(tmp_path):
 
 
 def test_a_sweep_inside_a_study_folder_joins_the_study_report(tmp_path):
-    from crazympc.experiments.study import StudyPlan, run_study
+    from crazympc.experiments.study import run_study
+    from tests.conftest import tiny_study_plan
 
-    plan = StudyPlan(
-        quick=True,
-        N_grid=(5,),
-        h_for_N=(0.05,),
-        h_grid=(),
-        repeats=1,
-        backends=("ipopt",),
-        presets=("fair",),
-        tasks=("hover",),
-    )
+    plan = tiny_study_plan(N_grid=(5,))
     run_study(plan, tmp_path)
     assert "Robustness" not in (tmp_path / "report.md").read_text()
     run_sweep(tmp_path / "robustness", trials=1, controllers=["nmpc-dms"], workers=1)

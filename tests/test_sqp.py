@@ -145,9 +145,8 @@ def _plant_excursion(correction, tmp_path):
     nlp, ctrl = build_for_backend(cfg, "rti")
     x0, x_ref = task_states(cfg)
     loop = run_closed_loop(ctrl, build_plant(cfg), x0, x_ref, LoopOptions(tol=cfg.task.tol, max_time=1.2))
-    x = np.asarray(loop.x)
-    lo, hi = nlp.ocp.x_min[:13], nlp.ocp.x_max[:13]
-    return max(0.0, np.max(lo - x), np.max(x - hi)), ctrl.solver.corrections, loop.steps_to_converge
+    excursion = loop.bound_excursion(nlp.ocp.x_min, nlp.ocp.x_max)
+    return excursion, ctrl.solver.corrections, loop.steps_to_converge
 
 
 @pytest.mark.slow

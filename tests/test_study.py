@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 from crazympc.cli import app
 from crazympc.experiments.study import ClosedLoopUnit, OpenLoopUnit, StudyPlan, run_study, units_dir
 from crazympc.experiments.study_tables import closed_loop_table, open_loop_table, read_csv, speedup_table
+from tests.conftest import tiny_study_plan
 
 FIGURES = [
     "fig3_solve_time_vs_N",
@@ -120,21 +121,8 @@ def test_quick_study_reproduces_the_model_facts(quick_study):
     assert "only collocation reached 0.05 m" in md  # the conclusion follows the data
 
 
-def _tiny_plan() -> StudyPlan:
-    return StudyPlan(
-        quick=True,
-        N_grid=(5, 10),
-        h_for_N=(0.05,),
-        h_grid=(),
-        repeats=1,
-        backends=("ipopt",),
-        presets=("fair",),
-        tasks=("hover",),
-    )
-
-
 def test_interrupted_study_resumes_without_rerunning_finished_experiments(tmp_path):
-    plan = _tiny_plan()
+    plan = tiny_study_plan()
     n_units = len(plan.units())
     assert n_units == 6  # 2 open-loop grids x 2 methods + 2 closed-loop runs
     done = []
@@ -160,7 +148,7 @@ def test_interrupted_study_resumes_without_rerunning_finished_experiments(tmp_pa
 
 
 def test_changed_plan_reruns_only_experiments_whose_spec_differs(tmp_path):
-    plan = _tiny_plan()
+    plan = tiny_study_plan()
     run_study(plan, tmp_path)
     more = StudyPlan(**{**plan.__dict__, "repeats": 2})
     outcome = run_study(more, tmp_path, resume=True)
@@ -169,7 +157,7 @@ def test_changed_plan_reruns_only_experiments_whose_spec_differs(tmp_path):
 
 
 def test_existing_study_needs_resume_or_overwrite(tmp_path):
-    run_study(_tiny_plan(), tmp_path)
+    run_study(tiny_study_plan(), tmp_path)
     result = CliRunner().invoke(app, ["study", "--quick", "--out", str(tmp_path)])
     assert result.exit_code == 2
     assert "--resume" in result.output and "Traceback" not in result.output

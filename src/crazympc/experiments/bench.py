@@ -202,19 +202,14 @@ def _measure(case: BenchCase, backend: str, quick: bool, repeats: int, loops: in
                 "iterations_median": float(np.median(pooled("iterations"))) if loop.steps > 1 else None,
                 "max_violation_applied": float(np.nanmax(viol)) if len(viol) and np.isfinite(viol).any() else None,
                 "inside_box": loop.inside_box(nlp.ocp.x_min, nlp.ocp.x_max),
-                "plant_bound_excursion": _excursion(loop.x, nlp.ocp.x_min, nlp.ocp.x_max),
+                "plant_bound_excursion": loop.bound_excursion(nlp.ocp.x_min, nlp.ocp.x_max),
                 # RTI steps whose first input was corrected back inside a hard bound, all loops together:
                 "rti_corrections": getattr(getattr(ctrl, "solver", None), "corrections", None),
+                # exact-Hessian iterations taken again with the curvature weighted down, all loops:
+                "gauss_newton_fallbacks": getattr(getattr(ctrl, "solver", None), "gauss_newton_fallbacks", None),
             }
         )
         return out
-
-
-def _excursion(states: list[np.ndarray], x_min: np.ndarray, x_max: np.ndarray) -> float:
-    """How far the plant's states went outside the state box (0 inside)."""
-    x = np.asarray(states)
-    n = x.shape[1]
-    return float(max(0.0, np.max(x_min[:n] - x), np.max(x - x_max[:n])))
 
 
 def _ratios(rows: list[BenchRow]) -> None:

@@ -146,11 +146,15 @@ class ClosedLoopResult:
         k = self.steps_to_converge
         return k is not None and max(self.deviation[k:]) <= self.tol
 
+    def bound_excursion(self, x_min: np.ndarray, x_max: np.ndarray) -> float:
+        """How far any plant state went outside [x_min, x_max] (0 inside; model-only states aside)."""
+        x = np.asarray(self.x)
+        lo, hi = np.asarray(x_min)[: STATE.size], np.asarray(x_max)[: STATE.size]
+        return float(max(0.0, np.max(lo - x), np.max(x - hi)))
+
     def inside_box(self, x_min: np.ndarray, x_max: np.ndarray, margin: float = 1e-6) -> bool:
         """Whether every plant state stayed inside [x_min - margin, x_max + margin]."""
-        x = np.asarray(self.x)
-        lo, hi = np.asarray(x_min)[: STATE.size], np.asarray(x_max)[: STATE.size]  # model-only states aside
-        return bool(np.all(x >= lo - margin) and np.all(x <= hi + margin))
+        return self.bound_excursion(x_min, x_max) <= margin
 
     def step_ms(self) -> np.ndarray:
         """Computation per step, ms: the latency until the input was known plus the preparation for

@@ -162,9 +162,9 @@ class HpipmOcpQp:
         self._lib.cmpc_free.argtypes = [ctypes.c_void_p]
         self._lib.cmpc_set_theta.argtypes = [ctypes.c_void_p, ctypes.c_double]
         self._lib.cmpc_first_violation.restype = ctypes.c_double
-        self._lib.cmpc_first_violation.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
+        self._lib.cmpc_first_violation.argtypes = [ctypes.c_void_p, dp, dp, dp]
         self._lib.cmpc_project_first.restype = ctypes.c_double
-        self._lib.cmpc_project_first.argtypes = [ctypes.c_void_p, dp, dp, ctypes.c_double, ctypes.c_int]
+        self._lib.cmpc_project_first.argtypes = [ctypes.c_void_p, dp, dp, dp, ctypes.c_double, ctypes.c_int]
         self._handle = self._lib.cmpc_create(
             options.qp_tol,
             options.qp_iter_max,
@@ -186,11 +186,10 @@ class HpipmOcpQp:
         #: Gap multipliers the exact Hessian is formed with (the last QP's, or shifted ones).
         self.LAM = np.zeros((N, nx))
         self.stats = np.zeros(7)
-        self.xf = np.zeros(nx)
-        self.B0 = np.zeros((nu, nx))  # column-major nx x nu from C: the transpose, row-major
+        self.xf = np.zeros(nx)  # the nonlinear successor of the first input (bound check)
         self._linearised = False
         ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731 - bound once, reused every call
-        names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "stats", "xf", "B0")
+        names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "stats", "xf")
         self._p = {k: ptr(getattr(self, k)) for k in names}
 
     def __del__(self) -> None:
@@ -217,13 +216,11 @@ class HpipmOcpQp:
         self._linearised = self._lib.cmpc_prepare(self._handle, p["X"], p["U"], p["P"], p["PN"], p["LAM"]) == 0
         return self._linearised
 
-    def first_violation(self, u0: np.ndarray | None = None) -> float:
+    def first_violation(self) -> float:
         """Largest violation of the hard state bounds and path constraints by the nonlinear
-        successor ``F(x0, u0)`` (default ``U[0]``), 0 inside; the successor is left in :attr:`xf`
-        and the first stage's input Jacobian (at the linearisation point) in ``B0.T``."""
+        successor ``F(x0, U[0])``, 0 inside; the successor is left in :attr:`xf`."""
         p = self._p
-        u = p["U"] if u0 is None else np.ascontiguousarray(u0, dtype=float).ctypes.data_as(type(p["U"]))
-        return float(self._lib.cmpc_first_violation(self._handle, p["x0"], u, p["xf"], p["B0"]))
+        return float(self._lib.cmpc_first_violation(self._handle, p["x0"], p["U"], p["xf"]))
 
     def set_curvature_weight(self, theta: float) -> None:
         """Exact-Hessian builds: the prepared QP's Hessian becomes ``2 J' W J + theta Hc`` (reloaded
@@ -235,7 +232,7 @@ class HpipmOcpQp:
         """Move ``U[0]`` the least that brings the nonlinear successor ``F(x0, U[0])`` back inside
         the hard state bounds it leaves (see ``c/ocp_sqp.c``); returns the violation left."""
         p = self._p
-        return float(self._lib.cmpc_project_first(self._handle, p["x0"], p["U"], tol, max_iter))
+        return float(self._lib.cmpc_project_first(self._handle, p["x0"], p["U"], p["xf"], tol, max_iter))
 
     def feedback(self) -> int:
         """Solve the prepared QP for the current x0; returns HPIPM's status (0: solved)."""
@@ -530,8 +527,7 @@ class RtiSolver(SqpSolver):
         are checked but not corrected."""
         qp = self.qp
         qp.project_first(tol)
-        qp.first_violation()
-        qp.X[1] = qp.xf
+        qp.X[1] = qp.xf  # the successor of the corrected input
         self.corrections += 1
 
     def _references(self, p: np.ndarray) -> np.ndarray:

@@ -292,10 +292,9 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
 /* Largest violation of the hard state bounds (and path constraints) by the nonlinear successor
  * F(x0, u0) of the first stage, 0 when inside; 1e300 when the evaluation fails. The QP bounds the
  * linearised successor only: this is what the real-time iteration's correction checks. Copies the
- * successor to xf (CMPC_NX) and the first stage's B (column-major CMPC_NX x CMPC_NU) to B0. */
-double cmpc_first_violation(void *handle, const double *x0, const double *u0, double *xf, double *B0) {
+ * successor to xf (CMPC_NX). */
+double cmpc_first_violation(void *handle, const double *x0, const double *u0, double *xf) {
   cmpc_t *m = (cmpc_t *)handle;
-  memcpy(B0, m->B0, sizeof(m->B0));
   m->sarg[0] = x0; m->sarg[1] = u0;
   m->sres[0] = m->xf; m->sres[1] = m->cf;
   if (first_check(m->sarg, m->sres, m->iw, m->w, 0)) return 1e300;
@@ -314,15 +313,15 @@ double cmpc_first_violation(void *handle, const double *x0, const double *u0, do
   return v;
 }
 
-/* Move u0 (in place) the least that brings the nonlinear successor F(x0, u0) back inside the hard
+/* Move u0 (in place) the least that brings the nonlinear successor F(x0, u0) (left in xf) back inside the hard
  * state bounds (Gauss-Newton steps with the first stage's B on the components that left a bound,
  * which are then held on it; inputs that saturate stay at their bound). Returns the violation left. */
-double cmpc_project_first(void *handle, const double *x0, double *u0, double tol, int max_iter) {
+double cmpc_project_first(void *handle, const double *x0, double *u0, double *xf, double tol, int max_iter) {
   cmpc_t *m = (cmpc_t *)handle;
-  double xf[CMPC_NX], B0[CMPC_NX * CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU], du[CMPC_NU];
+  double r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU], du[CMPC_NU];
   for (int i = 0; i < CMPC_NX; ++i) rows[i] = 0.0;
   for (int i = 0; i < CMPC_NU; ++i) frozen[i] = 0.0;
-  double v = cmpc_first_violation(handle, x0, u0, xf, B0);
+  double v = cmpc_first_violation(handle, x0, u0, xf);
   for (int it = 0; it < max_iter && v > tol; ++it) {
     int any = 0;
     for (int i = 0; i < CMPC_NX; ++i) r[i] = 0.0;
@@ -333,7 +332,7 @@ double cmpc_project_first(void *handle, const double *x0, double *u0, double tol
       if (rows[j] != 0.0) { r[j] = t - x; any = 1; }
     }
     if (!any) break; /* only path constraints (collocation points) violated: not corrected here */
-    m->sarg[0] = B0; m->sarg[1] = r; m->sarg[2] = rows; m->sarg[3] = frozen;
+    m->sarg[0] = m->B0; m->sarg[1] = r; m->sarg[2] = rows; m->sarg[3] = frozen;
     m->sres[0] = du;
     if (project_step(m->sarg, m->sres, m->iw, m->w, 0)) break;
     int free = 0;
@@ -344,7 +343,7 @@ double cmpc_project_first(void *handle, const double *x0, double *u0, double tol
       if (frozen[i] == 0.0) free = 1;
       u0[i] = u;
     }
-    v = cmpc_first_violation(handle, x0, u0, xf, B0);
+    v = cmpc_first_violation(handle, x0, u0, xf);
     if (!free) break;
   }
   return v;
