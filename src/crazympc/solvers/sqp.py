@@ -161,10 +161,8 @@ class HpipmOcpQp:
         self._lib.cmpc_feedback.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
         self._lib.cmpc_free.argtypes = [ctypes.c_void_p]
         self._lib.cmpc_set_theta.argtypes = [ctypes.c_void_p, ctypes.c_double]
-        self._lib.cmpc_first_violation.restype = ctypes.c_double
-        self._lib.cmpc_first_violation.argtypes = [ctypes.c_void_p, dp, dp, dp]
-        self._lib.cmpc_project_first.restype = ctypes.c_double
-        self._lib.cmpc_project_first.argtypes = [ctypes.c_void_p, dp, dp, dp, ctypes.c_double, ctypes.c_int]
+        self._lib.cmpc_step.restype = ctypes.c_int
+        self._lib.cmpc_step.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, ctypes.c_double, dp]
         self._handle = self._lib.cmpc_create(
             options.qp_tol,
             options.qp_iter_max,
@@ -185,12 +183,15 @@ class HpipmOcpQp:
         self.PI = np.zeros((N, nx))
         #: Gap multipliers the exact Hessian is formed with (the last QP's, or shifted ones).
         self.LAM = np.zeros((N, nx))
-        self.stats = np.zeros(7)
-        self.xf = np.zeros(nx)  # the nonlinear successor of the first input (bound check)
+        #: HPIPM's status, iterations and residuals, the largest gap at the linearisation point,
+        #: then (:meth:`step`) corrected, Hessian fallback, bound violation of the iterate, step size.
+        self.stats = np.zeros(11)
         self._linearised = False
         ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731 - bound once, reused every call
-        names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "stats", "xf")
+        names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "stats")
         self._p = {k: ptr(getattr(self, k)) for k in names}
+        lay = nlp.p_layout
+        self._p_index = (lay.index("x0")[0], lay.index("x_ref"), lay.index("u_ref"))
 
     def __del__(self) -> None:
         handle = getattr(self, "_handle", None)
@@ -200,12 +201,12 @@ class HpipmOcpQp:
 
     def set_parameters(self, p: np.ndarray) -> None:
         """Load x0 and the references from an NLP parameter vector."""
-        lay = self.nlp.p_layout
-        xr, ur = lay.get(p, "x_ref"), lay.get(p, "u_ref")
-        self.x0[:] = lay.get(p, "x0")[0]
+        ix0, ixr, iur = self._p_index
+        xr = p[ixr]
+        self.x0[:] = p[ix0]
         self.P[:, : self.nx] = xr[:-1]
         self.P[:, self.nx : 2 * self.nx] = xr[1:]
-        self.P[:, 2 * self.nx :] = ur
+        self.P[:, 2 * self.nx :] = p[iur]
         self.PN[:] = xr[-1]
 
     def prepare(self) -> bool:
@@ -216,23 +217,11 @@ class HpipmOcpQp:
         self._linearised = self._lib.cmpc_prepare(self._handle, p["X"], p["U"], p["P"], p["PN"], p["LAM"]) == 0
         return self._linearised
 
-    def first_violation(self) -> float:
-        """Largest violation of the hard state bounds and path constraints by the nonlinear
-        successor ``F(x0, U[0])``, 0 inside; the successor is left in :attr:`xf`."""
-        p = self._p
-        return float(self._lib.cmpc_first_violation(self._handle, p["x0"], p["U"], p["xf"]))
-
     def set_curvature_weight(self, theta: float) -> None:
         """Exact-Hessian builds: the prepared QP's Hessian becomes ``2 J' W J + theta Hc`` (reloaded
         into HPIPM without evaluating the stages again); later preparations use the same weight."""
         if self.options.hessian == "exact":
             self._lib.cmpc_set_theta(self._handle, float(theta))
-
-    def project_first(self, tol: float, max_iter: int = 4) -> float:
-        """Move ``U[0]`` the least that brings the nonlinear successor ``F(x0, U[0])`` back inside
-        the hard state bounds it leaves (see ``c/ocp_sqp.c``); returns the violation left."""
-        p = self._p
-        return float(self._lib.cmpc_project_first(self._handle, p["x0"], p["U"], p["xf"], tol, max_iter))
 
     def feedback(self) -> int:
         """Solve the prepared QP for the current x0; returns HPIPM's status (0: solved)."""
@@ -241,6 +230,21 @@ class HpipmOcpQp:
             return LINEARISATION_FAILED
         p = self._p
         return int(self._lib.cmpc_feedback(self._handle, p["x0"], p["dX"], p["dU"], p["PI"], p["stats"]))
+
+    def step(self, correction: float = 0.0) -> int:
+        """One full step in one call: solve the prepared QP for the current x0 (exact-Hessian builds:
+        again with the curvature weighted 0.5, then 0, when HPIPM does not solve it) and, when
+        solved, update X, U and LAM in place; with ``correction > 0`` and hard bounds, correct
+        ``U[0]`` as :meth:`project_first` when the nonlinear successor of the first input leaves a
+        hard bound by more than ``correction``. ``stats[7:11]``: corrected (0/1), Hessian fallback
+        (0/1), the iterate's bound violation, the largest step component. Returns HPIPM's status.
+        dX, dU and PI are not written."""
+        if not self._linearised:
+            self.stats[:2] = (LINEARISATION_FAILED, 0)
+            self.stats[7:] = (0.0, 0.0, np.inf, 0.0)
+            return LINEARISATION_FAILED
+        p = self._p
+        return int(self._lib.cmpc_step(self._handle, p["x0"], p["X"], p["U"], p["LAM"], correction, p["stats"]))
 
     def _glue(self) -> str:
         ocp, st = self.nlp.ocp, self.nlp.shooting
@@ -286,6 +290,8 @@ class SqpSolver:
         self._ipopt: IpoptSolver | None = None
         #: Iterations whose exact-Hessian QP failed and were taken with the Gauss-Newton Hessian.
         self.gauss_newton_fallbacks = 0
+        #: RTI steps whose first input was corrected back inside a hard bound (``rti_correction``).
+        self.corrections = 0
         lay = nlp.w_layout
         slack = "s" in lay.names()
         #: Where X, U, the slacks and the gap multipliers sit in the NLP's vectors (built once).
@@ -336,49 +342,40 @@ class SqpSolver:
         t = time.perf_counter() - t0
         return self._solution(p, status, iters, qp_iters, step, t, t)
 
-    def _feedback(self) -> int:
-        """Solve the prepared QP; with the exact Hessian, a QP HPIPM does not solve (the reduced
-        Hessian is not positive definite away from a solution) is solved again with the curvature
-        weighted 0.5, then 0 (Gauss-Newton), at the same linearisation (counted in
-        :attr:`gauss_newton_fallbacks`)."""
+    def _step(self, correction: float = 0.0) -> int:
+        """Solve the prepared QP and take the full step (one call, :meth:`HpipmOcpQp.step`). With the
+        exact Hessian, a QP HPIPM does not solve (the reduced Hessian is not positive definite away
+        from a solution) is solved again with the curvature weighted 0.5, then 0 (Gauss-Newton), at
+        the same linearisation (counted in :attr:`gauss_newton_fallbacks`); the RTI correction of
+        the first input is counted in :attr:`corrections`."""
         qp = self.qp
-        status = qp.feedback()
-        if status != 0 and self.options.hessian == "exact" and qp.stats[0] != LINEARISATION_FAILED:
-            self.gauss_newton_fallbacks += 1
-            for theta in (0.5, 0.0):
-                qp.set_curvature_weight(theta)
-                status = qp.feedback()
-                if status == 0:
-                    break
-            qp.set_curvature_weight(1.0)
+        status = qp.step(correction)
+        self.gauss_newton_fallbacks += int(qp.stats[8])
+        self.corrections += int(qp.stats[7])
         return status
 
     def _load(self, w: np.ndarray, lam_g: np.ndarray | None = None) -> None:
         """Load a primal point and, when given, the NLP's constraint multipliers (the gap
         multipliers, HPIPM's ``pi = -lam_g``, are those the exact Hessian is formed with; without
         them the multipliers are zero: the first exact-Hessian step is a Gauss-Newton step)."""
-        lay = self.nlp.w_layout
-        self.qp.X[:] = lay.get(w, "x")
-        self.qp.U[:] = lay.get(w, "u")
+        ix, iu, _, _, igap = self._indices
+        self.qp.X[:] = w[ix]
+        self.qp.U[:] = w[iu]
         if lam_g is None:
             self.qp.LAM[:] = 0.0
         else:
-            self.qp.LAM[:] = -self.nlp.g_layout.get(lam_g, "gap")
-        self.qp.PI[:] = self.qp.LAM
+            self.qp.LAM[:] = -lam_g[igap]
 
     def _iterate(self, max_iter: int) -> tuple[int, int, int, float]:
         qp, tol = self.qp, self.options.tol
         qp_iters, step = 0, np.inf
         for it in range(1, max_iter + 1):
             qp.prepare()
-            status = self._feedback()
+            status = self._step()  # full step; the QP's multipliers are the next iterate's
             qp_iters += int(qp.stats[1])
             if status != 0:
                 return status, it, qp_iters, step
-            qp.X += qp.dX
-            qp.U += qp.dU
-            qp.LAM[:] = qp.PI  # the QP's multipliers are the next iterate's (full step)
-            step = max(np.abs(qp.dX).max(), np.abs(qp.dU).max())
+            step = float(qp.stats[10])
             if step < tol:
                 return 0, it, qp_iters, step
         return -1, max_iter, qp_iters, step
@@ -393,7 +390,10 @@ class SqpSolver:
         t_solver: float,
         t_wall: float,
         with_gaps: bool = True,
+        violation: float | None = None,
     ) -> NlpSolution:
+        """The NLP solution of the current iterate; ``violation``: its bound violation when known
+        (``stats[9]`` after :meth:`HpipmOcpQp.step`), else computed here."""
         nlp, qp = self.nlp, self.qp
         ix, iu, islack, slack_stages, igap = self._indices
         w = np.zeros(nlp.w_layout.size)
@@ -403,7 +403,7 @@ class SqpSolver:
             xs = qp.X[slack_stages][:, nlp.ocp.bounded_states]
             w[islack] = np.maximum(0.0, np.maximum(self._lo - xs, xs - self._hi))
         lam_g = np.zeros(nlp.g_layout.size)
-        lam_g[igap] = -qp.PI
+        lam_g[igap] = -qp.LAM  # the gap multipliers of the iterate (the last QP's after a step)
         finite = bool(np.isfinite(w).all())
         ok = status == 0 and finite
         text = {
@@ -425,20 +425,22 @@ class SqpSolver:
             iterations=iters,
             t_solver=t_solver,
             t_wall=t_wall,
-            max_violation=self._max_violation(status, with_gaps) if finite else float("inf"),
+            max_violation=self._max_violation(with_gaps, violation) if finite else float("inf"),
             qp_iterations=qp_iters,
             defect=float(qp.stats[6]),
         )
 
-    def _max_violation(self, status: int, with_gaps: bool = True) -> float:
+    def _max_violation(self, with_gaps: bool = True, violation: float | None = None) -> float:
         """Bound violation of the iterate (hard state bounds; input bounds are always hard) and,
         with ``with_gaps``, the largest gap at the last linearisation point (for a converged SQP,
         the solution). RTI closes the gaps only to first order; it reports them as ``defect``."""
         qp, ocp = self.qp, self.nlp.ocp
-        viol = max(float(np.max(ocp.u_min - qp.U)), float(np.max(qp.U - ocp.u_max)), 0.0)
-        if self._hard:
-            xs = qp.X[1:, ocp.bounded_states]
-            viol = max(viol, float(np.max(self._lo - xs)), float(np.max(xs - self._hi)))
+        viol = violation
+        if viol is None:
+            viol = max(float(np.max(ocp.u_min - qp.U)), float(np.max(qp.U - ocp.u_max)), 0.0)
+            if self._hard:
+                xs = qp.X[1:, ocp.bounded_states]
+                viol = max(viol, float(np.max(self._lo - xs)), float(np.max(xs - self._hi)))
         return max(viol, float(qp.stats[6])) if with_gaps else viol
 
 
@@ -452,8 +454,11 @@ class RtiSolver(SqpSolver):
         self._prepared = False
         self._prepared_references = np.zeros(0)
         self.t_prepare = 0.0
-        #: Steps that took the correction iteration (see ``SqpOptions.rti_correction``).
-        self.corrections = 0
+        self._x0_index = nlp.p_layout.index("x0")[0]
+        x0_entries = set(self._x0_index.tolist())
+        #: Every entry of the parameter vector but x0: the references a preparation is made for.
+        self._ref_index = np.array([i for i in range(nlp.p_layout.size) if i not in x0_entries])
+        self._correction = (self.options.rti_correction or 0.0) if self._hard else 0.0
 
     def prepare(self, w_guess: np.ndarray, p: np.ndarray, lam_g: np.ndarray | None = None) -> float:
         """Preparation phase: linearise at ``w_guess`` (the shifted solution; ``lam_g`` its shifted
@@ -502,38 +507,24 @@ class RtiSolver(SqpSolver):
             # ones, inside this solve's time, rather than feed back on a QP for the old reference.
             qp.set_parameters(p)
             qp.prepare()
-        qp.x0[:] = self.nlp.p_layout.get(p, "x0")[0]
+        qp.x0[:] = p[self._x0_index]
         self._prepared = False
-        status = self._feedback()
+        # The feedback in one call: solve, full step, and the correction of the first input: the QP
+        # bounds the linearised successor only, so with a hard bound active the plant would overshoot
+        # it by the linearisation error (~1e-4 rad/s on the rate bound); U[0] is moved the least
+        # (Gauss-Newton steps with the first stage's input Jacobian, corrected components held on
+        # their bound, saturated motors held) that brings F(x0, U[0]) back inside, X[1] set to it;
+        # the rest of the plan stays as the QP gave it. Condensed collocation's path constraints
+        # (the collocation-point states) are checked but not corrected.
+        status = self._step(self._correction)
         iters, qp_iters = 1, int(qp.stats[1])
-        if status == 0:
-            qp.X += qp.dX
-            qp.U += qp.dU
-            qp.LAM[:] = qp.PI
-            tol = self.options.rti_correction
-            if self._hard and tol and qp.first_violation() > tol:
-                self._project_first_input(tol)
         t = time.perf_counter() - t0
-        return self._solution(p, status, iters, qp_iters, float("nan"), t, t, with_gaps=False)
-
-    def _project_first_input(self, tol: float) -> None:
-        """Move ``U[0]`` the least (2-norm) that brings the nonlinear successor ``F(x0, U[0])``
-        back inside the hard state bounds it leaves (the QP bounds the linearised successor only,
-        so the plant overshoots an active bound by the linearisation error, ~1e-4 rad/s on the
-        rate bound): Gauss-Newton steps on the violated components with the first stage's input
-        Jacobian, the components once corrected held on their bound, saturated motors held, in
-        the glue (one call). The rest of the plan is left as the QP gave it (its next preparation
-        starts from here). Condensed collocation's path constraints (the collocation-point states)
-        are checked but not corrected."""
-        qp = self.qp
-        qp.project_first(tol)
-        qp.X[1] = qp.xf  # the successor of the corrected input
-        self.corrections += 1
+        viol = None if status == LINEARISATION_FAILED else float(qp.stats[9])
+        return self._solution(p, status, iters, qp_iters, float("nan"), t, t, with_gaps=False, violation=viol)
 
     def _references(self, p: np.ndarray) -> np.ndarray:
         """The state and input references of a parameter vector (everything in it but x0), flat."""
-        lay = self.nlp.p_layout
-        return np.concatenate([lay.get(p, "x_ref").ravel(), lay.get(p, "u_ref").ravel()])
+        return p[self._ref_index]
 
 
 def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Function]:
@@ -586,8 +577,11 @@ def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Functio
     xr = sym.sym("x_ref", nx)
     WN = ca.DM(st.terminal_weights)
     term = ca.Function("term_qp", [x, xr], [ca.densify(ca.diag(2 * WN)), ca.densify(2 * WN * (x - xr))])
-    c_next = st.path(x, u) if st.path is not None else sym(0, 1)
-    check = ca.Function("first_check", [x, u], [ca.densify(st.F(x, u)), ca.densify(c_next)])
+    if st.successor is not None:
+        x_next, c_next = st.successor(x, u)
+    else:
+        x_next, c_next = st.F(x, u), st.path(x, u) if st.path is not None else sym(0, 1)
+    check = ca.Function("first_check", [x, u], [ca.densify(x_next), ca.densify(c_next)])
     return [stage, term, check, _project_step(nx, nu)]
 
 

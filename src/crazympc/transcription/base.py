@@ -133,6 +133,8 @@ class ShootingStructure:
             written by the transcription when automatic differentiation of F would be wasteful
             (condensed collocation: sensitivities by the implicit function theorem, one
             factorisation per interval).
+        successor: Optional ``(x, u) -> (x_next, c)`` in one evaluation (condensed collocation: one
+            Newton solve for both, where ``F`` and ``path`` would take one each); ``None``: F and path.
     """
 
     F: ca.Function
@@ -143,6 +145,7 @@ class ShootingStructure:
     c_min: np.ndarray | None = None
     c_max: np.ndarray | None = None
     linearization: ca.Function | None = None
+    successor: ca.Function | None = None
 
 
 @dataclass
@@ -199,10 +202,11 @@ class Nlp:
         xr = _checked(xr, (nx,) if xr.ndim == 1 else (self.N + 1, nx), "x_ref")
         ur = self.ocp.dynamics.hover_input() if u_ref is None else np.asarray(u_ref, dtype=float)
         ur = _checked(ur, (nu,) if ur.ndim == 1 else (self.N, nu), "u_ref")
-        p = np.zeros(self.p_layout.size)
-        self.p_layout.set(p, "x0", x0[None, :])
-        self.p_layout.set(p, "x_ref", xr)
-        self.p_layout.set(p, "u_ref", ur)
+        lay = self.p_layout
+        p = np.zeros(lay.size)
+        p[lay.index("x0")] = x0  # one scatter each; a single block broadcasts over the stages
+        p[lay.index("x_ref")] = xr
+        p[lay.index("u_ref")] = ur
         return p
 
     def initial_guess(self, x0: np.ndarray, u_guess: np.ndarray | None = None) -> np.ndarray:

@@ -156,6 +156,7 @@ class DirectCollocation:
             path=ca.Function("path", [x, u], [ca.vec(xc[idx, :])], ["x", "u"], ["c"]),
             c_min=np.tile(ocp.x_min[idx], d),
             c_max=np.tile(ocp.x_max[idx], d),
+            successor=ca.Function("successor", [x, u], [xf, ca.vec(xc[idx, :])], ["x", "u"], ["xf", "c"]),
         )
 
     def _linearization(self, ocp: Ocp, step: ca.Function, col: CollocationScheme) -> ca.Function:

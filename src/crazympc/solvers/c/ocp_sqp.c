@@ -9,7 +9,8 @@
  *       (the least du, frozen inputs held, with B[rows] du = r[rows]: a regularised normal-equation solve)
  * and is preceded by #defines of the dimensions and bound data (see crazympc/solvers/sqp.py).
  * It linearises the OCP around (X, U) (preparation), then solves the QP in deviations with
- * HPIPM's Riccati-based interior point method once the initial state is known (feedback).
+ * HPIPM's Riccati-based interior point method once the initial state is known (feedback);
+ * cmpc_step does the feedback, the full step and the RTI bound correction in one call.
  */
 #include <stdlib.h>
 #include <string.h>
@@ -60,6 +61,7 @@ typedef struct {
   double lo[CMPC_NX + CMPC_NC + 1], hi[CMPC_NX + CMPC_NC + 1];
   int idx[CMPC_NX + CMPC_NC + CMPC_NU + 1];
   double Z[CMPC_NBX + CMPC_NC + 1], zlin[CMPC_NBX + CMPC_NC + 1], zero[CMPC_NBX + CMPC_NC + CMPC_NX + 1];
+  double dX[(CMPC_N + 1) * CMPC_NX], dU[CMPC_N * CMPC_NU], PI[CMPC_N * CMPC_NX]; /* cmpc_step's QP solution */
 } cmpc_t;
 
 static int cmpc_nbx(int k) { return k == 0 ? CMPC_NX : CMPC_NBX; }
@@ -291,14 +293,12 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
  * max_res_ineq, max_res_comp, largest gap at the linearisation point]. Returns HPIPM's status (0: solved). */
 /* Largest violation of the hard state bounds (and path constraints) by the nonlinear successor
  * F(x0, u0) of the first stage, 0 when inside; 1e300 when the evaluation fails. The QP bounds the
- * linearised successor only: this is what the real-time iteration's correction checks. Copies the
- * successor to xf (CMPC_NX). */
-double cmpc_first_violation(void *handle, const double *x0, const double *u0, double *xf) {
-  cmpc_t *m = (cmpc_t *)handle;
+ * linearised successor only: this is what the real-time iteration's correction checks. Leaves the
+ * successor in m->xf. */
+static double cmpc_first_violation(cmpc_t *m, const double *x0, const double *u0) {
   m->sarg[0] = x0; m->sarg[1] = u0;
   m->sres[0] = m->xf; m->sres[1] = m->cf;
   if (first_check(m->sarg, m->sres, m->iw, m->w, 0)) return 1e300;
-  memcpy(xf, m->xf, sizeof(m->xf));
   double v = 0.0;
   for (int i = 0; i < CMPC_NBX; ++i) {
     double x = m->xf[CMPC_IDXBX[i]], lo = CMPC_XMIN[i] - x, hi = x - CMPC_XMAX[i];
@@ -313,15 +313,15 @@ double cmpc_first_violation(void *handle, const double *x0, const double *u0, do
   return v;
 }
 
-/* Move u0 (in place) the least that brings the nonlinear successor F(x0, u0) (left in xf) back inside the hard
+/* Move u0 (in place) the least that brings the nonlinear successor F(x0, u0) (left in m->xf) back inside the hard
  * state bounds (Gauss-Newton steps with the first stage's B on the components that left a bound,
  * which are then held on it; inputs that saturate stay at their bound). Returns the violation left. */
-double cmpc_project_first(void *handle, const double *x0, double *u0, double *xf, double tol, int max_iter) {
-  cmpc_t *m = (cmpc_t *)handle;
+static double cmpc_project_first(cmpc_t *m, const double *x0, double *u0, double tol, int max_iter) {
+  const double *xf = m->xf;
   double r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU], du[CMPC_NU];
   for (int i = 0; i < CMPC_NX; ++i) rows[i] = 0.0;
   for (int i = 0; i < CMPC_NU; ++i) frozen[i] = 0.0;
-  double v = cmpc_first_violation(handle, x0, u0, xf);
+  double v = cmpc_first_violation(m, x0, u0);
   for (int it = 0; it < max_iter && v > tol; ++it) {
     int any = 0;
     for (int i = 0; i < CMPC_NX; ++i) r[i] = 0.0;
@@ -343,7 +343,7 @@ double cmpc_project_first(void *handle, const double *x0, double *u0, double *xf
       if (frozen[i] == 0.0) free = 1;
       u0[i] = u;
     }
-    v = cmpc_first_violation(handle, x0, u0, xf);
+    v = cmpc_first_violation(m, x0, u0);
     if (!free) break;
   }
   return v;
@@ -378,3 +378,75 @@ int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double
   stats[6] = m->gapmax;
   return status;
 }
+
+/* Largest violation of the input bounds by U and, with hard state bounds, of the state bounds by
+ * X[1..N] (x0 is fixed by the QP), 0 inside; NaN counts as a violation (1e300). */
+static double cmpc_iterate_violation(const double *X, const double *U) {
+  double v = 0.0;
+  for (int k = 0; k < CMPC_N; ++k)
+    for (int i = 0; i < CMPC_NU; ++i) {
+      double u = U[k * CMPC_NU + i], lo = CMPC_UMIN[i] - u, hi = u - CMPC_UMAX[i];
+      if (u != u) return 1e300;
+      if (lo > v) v = lo;
+      if (hi > v) v = hi;
+    }
+  if (CMPC_SOFT) return v;
+  for (int k = 1; k <= CMPC_N; ++k)
+    for (int i = 0; i < CMPC_NBX; ++i) {
+      double x = X[k * CMPC_NX + CMPC_IDXBX[i]], lo = CMPC_XMIN[i] - x, hi = x - CMPC_XMAX[i];
+      if (x != x) return 1e300;
+      if (lo > v) v = lo;
+      if (hi > v) v = hi;
+    }
+  return v;
+}
+
+/* One full SQP step in one call (the feedback phase of a real-time iteration): fix x0 and solve the prepared QP (an
+ * exact-Hessian build whose QP is not solved solves it again with the curvature weighted 0.5, then
+ * 0); when solved, take the full step in place (X += dX, U += dU, LAM = pi) and, when tol > 0 and
+ * the nonlinear successor F(x0, U[0]) leaves a hard state bound by more than tol, correct U[0]
+ * (cmpc_project_first) and set X[1] to the corrected successor. Unsolved: X, U, LAM untouched.
+ * stats as cmpc_feedback's (7 entries), then [7] 1 when U[0] was corrected, [8] 1 when the
+ * Hessian fell back, [9] the iterate's bound violation (cmpc_iterate_violation), [10] the largest
+ * |dX|, |dU| of the step (0 when unsolved). Returns the status. */
+int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM, double tol, double *stats) {
+  cmpc_t *m = (cmpc_t *)handle;
+  int status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, stats);
+  stats[7] = 0.0;
+  stats[8] = 0.0;
+#if CMPC_EXACT_HESSIAN
+  if (status != 0) {
+    stats[8] = 1.0;
+    double thetas[2] = {0.5, 0.0};
+    for (int t = 0; t < 2 && status != 0; ++t) {
+      cmpc_set_theta(handle, thetas[t]);
+      status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, stats);
+    }
+    cmpc_set_theta(handle, 1.0);
+  }
+#endif
+  stats[10] = 0.0;
+  if (status == 0) {
+    double step = 0.0;
+    for (int i = 0; i < (CMPC_N + 1) * CMPC_NX; ++i) {
+      X[i] += m->dX[i];
+      double a = m->dX[i] < 0 ? -m->dX[i] : m->dX[i];
+      if (!(a <= step)) step = a;
+    }
+    for (int i = 0; i < CMPC_N * CMPC_NU; ++i) {
+      U[i] += m->dU[i];
+      double a = m->dU[i] < 0 ? -m->dU[i] : m->dU[i];
+      if (!(a <= step)) step = a;
+    }
+    stats[10] = step;
+    memcpy(LAM, m->PI, sizeof(m->PI));
+    if (!CMPC_SOFT && tol > 0.0 && cmpc_first_violation(m, x0, U) > tol) {
+      cmpc_project_first(m, x0, U, tol, 4);
+      memcpy(X + CMPC_NX, m->xf, sizeof(m->xf));
+      stats[7] = 1.0;
+    }
+  }
+  stats[9] = cmpc_iterate_violation(X, U);
+  return status;
+}
+
