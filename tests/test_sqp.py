@@ -14,7 +14,7 @@ from crazympc.errors import ConfigError
 from crazympc.runner import simulate
 from crazympc.solvers.codegen import CompileOptions
 from crazympc.solvers.ipopt import IpoptOptions, IpoptSolver
-from crazympc.solvers.sqp import RtiSolver, SqpOptions, SqpSolver
+from crazympc.solvers.sqp import LINEARISATION_FAILED, HpipmOcpQp, RtiSolver, SqpOptions, SqpSolver
 from crazympc.transcription import DirectCollocation, MultipleShooting
 from tests.conftest import seed_ocp
 
@@ -180,3 +180,35 @@ def test_threaded_preparation_gives_the_same_qp(seed_dynamics, cache):
     np.testing.assert_array_equal(du2, du1)
     with pytest.raises(ConfigError, match="prepare_threads must be 1 to 8"):
         SqpOptions(prepare_threads=0)
+
+
+def test_the_glue_s_implicit_integrator_gives_the_qp_of_the_implicit_function_theorem(seed_dynamics, cache):
+    # Condensed collocation with the Gauss-Newton Hessian: the glue solves the collocation equations
+    # and their sensitivities itself (Newton, BLASFEO LU); the same QP as CasADi's linearisation
+    # through its Newton solve (ShootingStructure.linearization), away from any solution.
+    nlp = DirectCollocation(N=20, h=0.05, condensed=True).transcribe(seed_ocp(seed_dynamics))
+    casadi_path = dataclasses.replace(nlp, shooting=dataclasses.replace(nlp.shooting, implicit=None))
+    rng = np.random.default_rng(1)
+    X = X0 + 0.05 * rng.standard_normal((21, 13))
+    X[:, 10:] *= 0.2  # rates inside the 0.5 rad/s bound
+    U = seed_dynamics.hover_input() + 0.5 * rng.standard_normal((20, 4))
+    steps = []
+    for problem in (nlp, casadi_path):
+        qp = HpipmOcpQp(problem, SqpOptions(compile=cache))
+        qp.set_parameters(problem.parameters(X0, X_REF))
+        qp.X[:], qp.U[:], qp.x0[:] = X, U, X[0] + 0.01
+        assert qp.prepare() and qp.feedback() == 0
+        steps.append((qp.dX.copy(), qp.dU.copy(), qp.PI.copy(), qp.stats[6]))
+    (dXa, dUa, PIa, gapa), (dXb, dUb, PIb, gapb) = steps
+    assert gapa > 1.0  # far from a solution: the gaps are large
+    np.testing.assert_allclose(gapa, gapb, rtol=1e-12)
+    np.testing.assert_allclose(dXa, dXb, atol=1e-9)
+    np.testing.assert_allclose(dUa, dUb, atol=1e-9)
+    np.testing.assert_allclose(PIa, PIb, atol=1e-7 * np.abs(PIb).max())  # HPIPM solves to 1e-8
+    # A state the Newton solve cannot handle fails the linearisation; it is reported, never solved.
+    qp = HpipmOcpQp(nlp, SqpOptions(compile=cache))
+    qp.set_parameters(nlp.parameters(X0, X_REF))
+    qp.X[:], qp.U[:] = X, U
+    qp.X[3, 7] = np.nan
+    assert not qp.prepare()
+    assert qp.step() == LINEARISATION_FAILED

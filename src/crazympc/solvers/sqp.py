@@ -263,6 +263,7 @@ class HpipmOcpQp:
             f"#define CMPC_SOFT_L2 {0.0 if soft is None else soft.l2!r}",
             f"#define CMPC_HPIPM_SPLIT_SOFT {int(self.hpipm.split_soft_dims)}",
             f"#define CMPC_EXACT_HESSIAN {int(self.options.hessian == 'exact')}",
+            *_irk_defines(st, self.options.hessian),
             f"static const int CMPC_IDXBX[] = {{{', '.join(str(int(i)) for i in self.idxbx)}}};",
             f"static const double CMPC_XMIN[] = {_c_array(ocp.x_min[self.idxbx])};",
             f"static const double CMPC_XMAX[] = {_c_array(ocp.x_max[self.idxbx])};",
@@ -527,6 +528,61 @@ class RtiSolver(SqpSolver):
         return p[self._ref_index]
 
 
+def _uses_implicit(st, hessian: str) -> bool:
+    """Whether the glue solves the stage's implicit integrator itself (condensed collocation with the
+    Gauss-Newton Hessian; the exact Hessian's curvature is formed through ``linearization``)."""
+    return st.implicit is not None and hessian == "gauss-newton"
+
+
+def _irk_defines(st, hessian: str) -> list[str]:
+    if not _uses_implicit(st, hessian):
+        return ["#define CMPC_IRK 0"]
+    imp = st.implicit
+    return [
+        "#define CMPC_IRK 1",
+        f"#define CMPC_NZC {imp.nz}",
+        f"#define CMPC_NR {len(st.weights)}",
+        f"#define CMPC_IRK_TOL {imp.tol!r}",
+        f"#define CMPC_IRK_MAX_ITER {int(imp.max_iter)}",
+    ]
+
+
+def _implicit_functions(nlp: Nlp) -> list[ca.Function]:
+    """The pieces of an implicit stage the glue evaluates around its Newton solve (see
+    ``c/ocp_sqp.c``): ``irk_guess``, ``irk_newton`` (G and its z-Jacobian), ``irk_sens`` (its
+    (x, u)-Jacobian), ``stage_post`` (the QP data from z and ``S = dz/d(x, u)`` by the chain rule,
+    the cost as the weighted residual ``sqrt(2 W) r`` and its Jacobian, whose Gram matrix, the
+    Gauss-Newton Hessian, the glue forms with BLASFEO) and ``irk_out``.
+
+    Raises:
+        ConfigError: the successor, cost residual or path constraints are not affine in z.
+    """
+    st, imp = nlp.shooting, nlp.shooting.implicit
+    nx, nu, nz = nlp.ocp.nx, nlp.ocp.nu, imp.nz
+    x, u, xn, z = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("x_next", nx), ca.SX.sym("z", nz)
+    pk, S = ca.SX.sym("p", 2 * nx + nu), ca.SX.sym("S", nz, nx + nu)
+    w = ca.vertcat(x, u)
+    G = imp.G(x, z, u)
+    xf, r, c = imp.end(x, z), imp.residual(x, u, z, pk), imp.path(z)
+    for name, e in (("successor", xf), ("cost residual", r), ("path constraints", c)):
+        if ca.depends_on(ca.jacobian(e, z), z):
+            raise ConfigError(f"the implicit stage's {name} must be affine in the collocation states")
+
+    def total(e):  # d e / d(x, u) along z(x, u): e is affine in z
+        return ca.jacobian(e, w) + ca.mtimes(ca.jacobian(e, z), S)
+
+    scale = np.sqrt(2 * np.asarray(st.weights, dtype=float))
+    dxf, Jc = total(xf), total(c)
+    outs = [dxf[:, :nx], dxf[:, nx:], xf - xn, scale * total(r), scale * r, Jc[:, :nx], Jc[:, nx:], c]
+    return [
+        ca.Function("irk_guess", [x, u], [ca.densify(imp.guess(x, u))]),
+        ca.Function("irk_newton", [x, z, u], [ca.densify(G), ca.densify(ca.jacobian(G, z))]),
+        ca.Function("irk_sens", [x, z, u], [ca.densify(ca.jacobian(G, w))]),
+        ca.Function("stage_post", [x, u, xn, pk, z, S], [ca.densify(o) for o in outs]),
+        ca.Function("irk_out", [x, z], [ca.densify(xf), ca.densify(c)]),
+    ]
+
+
 def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Function]:
     """``stage_qp`` and ``term_qp`` (see ``c/ocp_sqp.c``): SX when the stage functions expand to SX
     (multiple shooting), MX otherwise (condensed collocation's Newton solve). With the exact
@@ -541,6 +597,12 @@ def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Functio
         ConfigError: the exact Hessian on a transcription without an explicit F.
     """
     st = nlp.shooting
+    nx, nu = nlp.ocp.nx, nlp.ocp.nu
+    xs, xrs = ca.SX.sym("x", nx), ca.SX.sym("x_ref", nx)
+    WN = ca.DM(st.terminal_weights)
+    term = ca.Function("term_qp", [xs, xrs], [ca.densify(ca.diag(2 * WN)), ca.densify(2 * WN * (xs - xrs))])
+    if _uses_implicit(st, hessian):
+        return [*_implicit_functions(nlp), term, _project_step(nx, nu)]
     expands = all(f.is_a("SXFunction") for f in (st.F, st.residual))
     if hessian == "exact" and (st.linearization is not None or not expands):
         raise ConfigError(
@@ -548,7 +610,6 @@ def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Functio
             "gives its sensitivities through a Newton solve: use solver.hessian = 'gauss-newton'"
         )
     sym = ca.SX if expands else ca.MX
-    nx, nu = nlp.ocp.nx, nlp.ocp.nu
     x, u, xn = sym.sym("x", nx), sym.sym("u", nu), sym.sym("x_next", nx)
     pk = sym.sym("p", 2 * nx + nu)
     pi = sym.sym("pi", nx)
@@ -574,9 +635,6 @@ def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Functio
     if hessian == "exact":  # the curvature apart: the glue forms H + theta Hc (theta < 1: the fallback)
         outs.append(ca.hessian(ca.dot(pi, xf), ca.vertcat(x, u))[0])
     stage = ca.Function("stage_qp", [x, u, xn, pk, pi], [ca.densify(o) for o in outs])
-    xr = sym.sym("x_ref", nx)
-    WN = ca.DM(st.terminal_weights)
-    term = ca.Function("term_qp", [x, xr], [ca.densify(ca.diag(2 * WN)), ca.densify(2 * WN * (x - xr))])
     if st.successor is not None:
         x_next, c_next = st.successor(x, u)
     else:

@@ -113,6 +113,36 @@ class VectorLayout:
 
 
 @dataclass(frozen=True)
+class ImplicitStage:
+    """An interval whose successor is defined implicitly (condensed collocation), as SX functions
+    the structured solvers' glue evaluates around its own Newton solve and factorisation: the
+    unknowns ``z`` (the collocation states, ``nz``) solve ``G(x, z, u) = 0``; the successor, the
+    cost residual and the path constraints are affine in ``z``.
+
+    Attributes:
+        G: ``(x, z, u) -> G`` (nz,), the collocation equations.
+        guess: ``(x, u) -> z0``, where Newton's method starts.
+        end: ``(x, z) -> x_next``.
+        residual: ``(x, u, z, p_k) -> r`` (the stage cost is ``|r|^2_W``).
+        path: ``(z) -> c``.
+        tol: Newton's method stops when ``max |G| <= tol``.
+        max_iter: ... or after this many steps (not converged: the linearisation fails).
+    """
+
+    G: ca.Function
+    guess: ca.Function
+    end: ca.Function
+    residual: ca.Function
+    path: ca.Function
+    tol: float = 1e-10
+    max_iter: int = 20
+
+    @property
+    def nz(self) -> int:
+        return self.G.size1_in(1)
+
+
+@dataclass(frozen=True)
 class ShootingStructure:
     """The stage-wise pieces of a shooting-type NLP (states at the nodes only), for the structured
     SQP and real-time-iteration solvers.
@@ -135,6 +165,9 @@ class ShootingStructure:
             factorisation per interval).
         successor: Optional ``(x, u) -> (x_next, c)`` in one evaluation (condensed collocation: one
             Newton solve for both, where ``F`` and ``path`` would take one each); ``None``: F and path.
+        implicit: Optional :class:`ImplicitStage` (condensed collocation): lets the glue solve the
+            collocation equations and their sensitivities itself (one LU factorisation per Newton
+            step and one for the sensitivities, with BLASFEO) instead of through ``linearization``.
     """
 
     F: ca.Function
@@ -146,6 +179,7 @@ class ShootingStructure:
     c_max: np.ndarray | None = None
     linearization: ca.Function | None = None
     successor: ca.Function | None = None
+    implicit: ImplicitStage | None = None
 
 
 @dataclass

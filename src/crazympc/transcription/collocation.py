@@ -17,7 +17,7 @@ import numpy as np
 
 from crazympc.integrators import CollocationFamily, CollocationScheme
 from crazympc.ocp import Ocp
-from crazympc.transcription.base import Nlp, NlpBuilder, ShootingStructure, check_grid
+from crazympc.transcription.base import ImplicitStage, Nlp, NlpBuilder, ShootingStructure, check_grid
 
 
 @dataclass(frozen=True)
@@ -157,6 +157,28 @@ class DirectCollocation:
             c_min=np.tile(ocp.x_min[idx], d),
             c_max=np.tile(ocp.x_max[idx], d),
             successor=ca.Function("successor", [x, u], [xf, ca.vec(xc[idx, :])], ["x", "u"], ["xf", "c"]),
+            implicit=self._implicit(ocp, col),
+        )
+
+    def _implicit(self, ocp: Ocp, col: CollocationScheme) -> ImplicitStage:
+        """The interval's pieces for the glue's own Newton solve (see :class:`ImplicitStage`): the
+        same equations, Euler guess and tolerance as :meth:`CollocationScheme.implicit_step`."""
+        nx, nu, d, h = ocp.nx, ocp.nu, self.degree, self.h
+        idx = ocp.bounded_states.tolist()
+        res = col.residual(ocp.dynamics.f, h)
+        x, u, z, pk = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("z", nx * d), ca.SX.sym("p", 2 * nx + nu)
+        Z = ca.reshape(z, nx, d)
+        G, xf = res(x, Z, u)
+        f0 = ocp.dynamics.f(x, u)
+        guess = ca.vertcat(*[x + (float(t) * h) * f0 for t in col.tau])
+        refs = [(1 - col.tau[j]) * pk[:nx] + col.tau[j] * pk[nx : 2 * nx] for j in range(d)]
+        r = ca.vertcat(*[Z[:, j] - refs[j] for j in range(d)], u - pk[2 * nx :])
+        return ImplicitStage(
+            G=ca.Function("irk_G", [x, z, u], [ca.vec(G)], ["x", "z", "u"], ["G"]),
+            guess=ca.Function("irk_guess", [x, u], [guess], ["x", "u"], ["z"]),
+            end=ca.Function("irk_end", [x, z], [xf], ["x", "z"], ["xf"]),
+            residual=ca.Function("irk_residual", [x, u, z, pk], [r], ["x", "u", "z", "p"], ["r"]),
+            path=ca.Function("irk_path", [z], [ca.vec(Z[idx, :])], ["z"], ["c"]),
         )
 
     def _linearization(self, ocp: Ocp, step: ca.Function, col: CollocationScheme) -> ca.Function:

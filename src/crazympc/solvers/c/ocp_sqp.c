@@ -8,6 +8,13 @@
  *   project_step(B[CMPC_NX*CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU]) -> du[CMPC_NU]
  *       (the least du, frozen inputs held, with B[rows] du = r[rows]: a regularised normal-equation solve)
  * and is preceded by #defines of the dimensions and bound data (see crazympc/solvers/sqp.py).
+ * Builds with CMPC_IRK (condensed collocation) define instead of stage_qp and first_check the
+ * pieces of an implicit interval, z = the CMPC_NZC collocation unknowns:
+ *   irk_guess(x, u) -> z0;  irk_newton(x, z, u) -> G[CMPC_NZC], Gz[CMPC_NZC*CMPC_NZC];  irk_sens(x, z, u) -> Gw[CMPC_NZC*CMPC_NZ]
+ *   stage_post(x, u, x_next, p, z, S[CMPC_NZC*CMPC_NZ]) -> A, B, b, Js[CMPC_NR*CMPC_NZ], rs[CMPC_NR], C, D, c
+ *       (S = dz/d(x, u); rs = sqrt(2 W) r the weighted cost residual, Js its Jacobian: H = Js' Js, g = Js' rs)
+ *   irk_out(x, z) -> x_next, c
+ * and the glue solves G(x, z, u) = 0 by Newton's method and S = -Gz^-1 Gw with BLASFEO's LU.
  * It linearises the OCP around (X, U) (preparation), then solves the QP in deviations with
  * HPIPM's Riccati-based interior point method once the initial state is known (feedback);
  * cmpc_step does the feedback, the full step and the RTI bound correction in one call.
@@ -23,6 +30,21 @@
 #define CMPC_MAX_THREADS 8
 #ifdef _OPENMP
 #include <omp.h>
+#endif
+#ifndef CMPC_IRK
+#define CMPC_IRK 0
+#endif
+#if CMPC_IRK
+#include <blasfeo_d_aux.h>
+#include <blasfeo_d_blasfeo_api.h>
+/* One thread's work of the implicit interval: Gz packed and factorised (P Gz = L U), right-hand sides. */
+typedef struct {
+  struct blasfeo_dmat J, LU, rhs, sol, Jt, H, zero; /* zero: never written (the product's C term) */
+  void *mem;
+  double Js[CMPC_NR * CMPC_NZ], rs[CMPC_NR];
+  int ipiv[CMPC_NZC];
+  double z[CMPC_NZC], G[CMPC_NZC], Gz[CMPC_NZC * CMPC_NZC], Gw[CMPC_NZC * CMPC_NZ], S[CMPC_NZC * CMPC_NZ];
+} cmpc_irk_t;
 #endif
 
 /* One stage's linearisation, as stage_qp writes it. */
@@ -62,6 +84,9 @@ typedef struct {
   int idx[CMPC_NX + CMPC_NC + CMPC_NU + 1];
   double Z[CMPC_NBX + CMPC_NC + 1], zlin[CMPC_NBX + CMPC_NC + 1], zero[CMPC_NBX + CMPC_NC + CMPC_NX + 1];
   double dX[(CMPC_N + 1) * CMPC_NX], dU[CMPC_N * CMPC_NU], PI[CMPC_N * CMPC_NX]; /* cmpc_step's QP solution */
+#if CMPC_IRK
+  cmpc_irk_t irk[CMPC_MAX_THREADS];
+#endif
 } cmpc_t;
 
 static int cmpc_nbx(int k) { return k == 0 ? CMPC_NX : CMPC_NBX; }
@@ -136,9 +161,17 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
 
   /* Work sizes: the largest over every generated function the glue calls. */
   casadi_int sz[4] = {0, 0, 0, 0};
+#if CMPC_IRK
+  cmpc_grow_work(sz, irk_guess_work);
+  cmpc_grow_work(sz, irk_newton_work);
+  cmpc_grow_work(sz, irk_sens_work);
+  cmpc_grow_work(sz, stage_post_work);
+  cmpc_grow_work(sz, irk_out_work);
+#else
   cmpc_grow_work(sz, stage_qp_work);
-  cmpc_grow_work(sz, term_qp_work);
   cmpc_grow_work(sz, first_check_work);
+#endif
+  cmpc_grow_work(sz, term_qp_work);
   cmpc_grow_work(sz, project_step_work);
   casadi_int sz_arg = sz[0], sz_res = sz[1], sz_iw = sz[2], sz_w = sz[3];
   m->sarg = (const casadi_real **)malloc(sizeof(casadi_real *) * (sz_arg + 1));
@@ -154,6 +187,23 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
     m->tiw[t] = (casadi_int *)malloc(sizeof(casadi_int) * (sz_iw + 1));
     m->tw[t] = (casadi_real *)malloc(sizeof(casadi_real) * (sz_w + 1));
   }
+#if CMPC_IRK
+  for (int t = 0; t < m->threads; ++t) {
+    cmpc_irk_t *w = &m->irk[t];
+    int sq = blasfeo_memsize_dmat(CMPC_NZC, CMPC_NZC), rect = blasfeo_memsize_dmat(CMPC_NZC, CMPC_NZ);
+    int jt = blasfeo_memsize_dmat(CMPC_NZ, CMPC_NR), hh = blasfeo_memsize_dmat(CMPC_NZ, CMPC_NZ);
+    w->mem = calloc(1, 2 * sq + 2 * rect + jt + 2 * hh + 64);
+    if (!w->mem) return NULL;
+    char *a = (char *)(((size_t)w->mem + 63) / 64 * 64); /* BLASFEO wants 64-byte aligned memory */
+    blasfeo_create_dmat(CMPC_NZC, CMPC_NZC, &w->J, a);
+    blasfeo_create_dmat(CMPC_NZC, CMPC_NZC, &w->LU, a + sq);
+    blasfeo_create_dmat(CMPC_NZC, CMPC_NZ, &w->rhs, a + 2 * sq);
+    blasfeo_create_dmat(CMPC_NZC, CMPC_NZ, &w->sol, a + 2 * sq + rect);
+    blasfeo_create_dmat(CMPC_NZ, CMPC_NR, &w->Jt, a + 2 * sq + 2 * rect);
+    blasfeo_create_dmat(CMPC_NZ, CMPC_NZ, &w->H, a + 2 * sq + 2 * rect + jt);
+    blasfeo_create_dmat(CMPC_NZ, CMPC_NZ, &w->zero, a + 2 * sq + 2 * rect + jt + hh);
+  }
+#endif
 
   /* Constant data: bound indices, slack penalties. */
   for (int k = 0; k <= CMPC_N; ++k) {
@@ -195,6 +245,9 @@ void cmpc_free(void *handle) {
   free(m->mem_dim); free(m->mem_qp); free(m->mem_sol); free(m->mem_arg); free(m->mem_ws);
   free(m->sarg); free(m->sres); free(m->iw); free(m->w);
   for (int t = 1; t < m->threads; ++t) { free(m->targ[t]); free(m->tres[t]); free(m->tiw[t]); free(m->tw[t]); }
+#if CMPC_IRK
+  for (int t = 0; t < m->threads; ++t) free(m->irk[t].mem);
+#endif
   free(m);
 }
 
@@ -220,6 +273,97 @@ static void cmpc_load_hessian(cmpc_t *m, int k) {
   d_ocp_qp_set_R(k, m->R, &m->qp);
 }
 
+#if CMPC_IRK
+/* Solve the first n columns of Gz Y = R in place (R: CMPC_NZC x n, column-major) with the LU in w. */
+static void cmpc_irk_lu_solve(cmpc_irk_t *w, int n, double *R) {
+  blasfeo_pack_dmat(CMPC_NZC, n, R, CMPC_NZC, &w->rhs, 0, 0);
+  blasfeo_drowpe(CMPC_NZC, w->ipiv, &w->rhs);
+  blasfeo_dtrsm_llnu(CMPC_NZC, n, 1.0, &w->LU, 0, 0, &w->rhs, 0, 0, &w->sol, 0, 0);
+  blasfeo_dtrsm_lunn(CMPC_NZC, n, 1.0, &w->LU, 0, 0, &w->sol, 0, 0, &w->rhs, 0, 0);
+  blasfeo_unpack_dmat(CMPC_NZC, n, &w->rhs, 0, 0, R, CMPC_NZC);
+}
+
+/* The collocation equations G(x, z, u) = 0 of one interval solved for z (in w->z) by Newton's method
+ * from the Euler guess, to max |G| <= CMPC_IRK_TOL in at most CMPC_IRK_MAX_ITER steps; the LU of Gz at
+ * the solution is left in w (the sensitivities' factorisation). Returns 0, or 1 when an evaluation fails
+ * or Newton's method does not converge. */
+static int cmpc_irk_solve(cmpc_t *m, int t, const double *x, const double *u) {
+  cmpc_irk_t *w = &m->irk[t];
+  const casadi_real **arg = m->targ[t];
+  casadi_real **res = m->tres[t];
+  arg[0] = x; arg[1] = u; res[0] = w->z;
+  if (irk_guess(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
+  for (int it = 0;; ++it) {
+    arg[0] = x; arg[1] = w->z; arg[2] = u; res[0] = w->G; res[1] = w->Gz;
+    if (irk_newton(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
+    double nrm = 0.0;
+    for (int i = 0; i < CMPC_NZC; ++i) {
+      double a = w->G[i] < 0 ? -w->G[i] : w->G[i];
+      if (!(a <= nrm)) nrm = a; /* also catches NaN */
+    }
+    blasfeo_pack_dmat(CMPC_NZC, CMPC_NZC, w->Gz, CMPC_NZC, &w->J, 0, 0);
+    blasfeo_dgetrf_rp(CMPC_NZC, CMPC_NZC, &w->J, 0, 0, &w->LU, 0, 0, w->ipiv);
+    if (nrm <= CMPC_IRK_TOL) return 0;
+    if (!(nrm < 1e300) || it >= CMPC_IRK_MAX_ITER) return 1;
+    cmpc_irk_lu_solve(w, 1, w->G); /* the Newton step */
+    for (int i = 0; i < CMPC_NZC; ++i) w->z[i] -= w->G[i];
+  }
+}
+#endif
+
+/* Stage k's linearisation into m->stage[k] (thread t's work). Returns 0, or 1 on a failure. */
+static int cmpc_stage_eval(cmpc_t *m, int t, int k, const double *X, const double *U, const double *P, const double *LAM) {
+  const casadi_real **arg = m->targ[t];
+  casadi_real **res = m->tres[t];
+  cmpc_stage_t *st = &m->stage[k];
+  const double *x = X + k * CMPC_NX, *u = U + k * CMPC_NU;
+#if CMPC_IRK
+  (void)LAM;
+  cmpc_irk_t *w = &m->irk[t];
+  if (cmpc_irk_solve(m, t, x, u)) return 1;
+  arg[0] = x; arg[1] = w->z; arg[2] = u; res[0] = w->Gw;
+  if (irk_sens(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
+  cmpc_irk_lu_solve(w, CMPC_NZ, w->Gw); /* Gz^-1 Gw: the sensitivities are its negative */
+  for (int i = 0; i < CMPC_NZC * CMPC_NZ; ++i) w->S[i] = -w->Gw[i];
+  arg[0] = x; arg[1] = u; arg[2] = X + (k + 1) * CMPC_NX; arg[3] = P + k * CMPC_NP; arg[4] = w->z; arg[5] = w->S;
+  res[0] = st->A; res[1] = st->B; res[2] = st->b; res[3] = w->Js; res[4] = w->rs;
+  res[5] = st->C; res[6] = st->D; res[7] = st->c;
+  if (stage_post(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
+  /* The Gauss-Newton Hessian Js' Js (BLASFEO) and the gradient Js' rs. */
+  blasfeo_pack_tran_dmat(CMPC_NR, CMPC_NZ, w->Js, CMPC_NR, &w->Jt, 0, 0);
+  blasfeo_dgemm_nt(CMPC_NZ, CMPC_NZ, CMPC_NR, 1.0, &w->Jt, 0, 0, &w->Jt, 0, 0, 0.0, &w->zero, 0, 0, &w->H, 0, 0);
+  blasfeo_unpack_dmat(CMPC_NZ, CMPC_NZ, &w->H, 0, 0, st->H, CMPC_NZ);
+  for (int j = 0; j < CMPC_NZ; ++j) {
+    double a = 0.0;
+    for (int i = 0; i < CMPC_NR; ++i) a += w->Js[i + CMPC_NR * j] * w->rs[i];
+    st->g[j] = a;
+  }
+  return 0;
+#else
+  arg[0] = x; arg[1] = u; arg[2] = X + (k + 1) * CMPC_NX; arg[3] = P + k * CMPC_NP; arg[4] = LAM + k * CMPC_NX;
+  res[0] = st->A; res[1] = st->B; res[2] = st->b; res[3] = st->H; res[4] = st->g;
+  res[5] = st->C; res[6] = st->D; res[7] = st->c;
+#if CMPC_EXACT_HESSIAN
+  res[8] = st->Hc;
+#endif
+  return stage_qp(arg, res, m->tiw[t], m->tw[t], 0) != 0;
+#endif
+}
+
+/* The nonlinear successor F(x, u) and the path constraints c(x, u) into m->xf, m->cf (thread 0's work). */
+static int cmpc_successor(cmpc_t *m, const double *x, const double *u) {
+#if CMPC_IRK
+  if (cmpc_irk_solve(m, 0, x, u)) return 1;
+  m->sarg[0] = x; m->sarg[1] = m->irk[0].z;
+  m->sres[0] = m->xf; m->sres[1] = m->cf;
+  return irk_out(m->sarg, m->sres, m->iw, m->w, 0) != 0;
+#else
+  m->sarg[0] = x; m->sarg[1] = u;
+  m->sres[0] = m->xf; m->sres[1] = m->cf;
+  return first_check(m->sarg, m->sres, m->iw, m->w, 0) != 0;
+#endif
+}
+
 int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN, const double *LAM) {
   cmpc_t *m = (cmpc_t *)handle;
   memcpy(m->xbar0, X, sizeof(double) * CMPC_NX);
@@ -234,16 +378,7 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
 #else
     int t = 0;
 #endif
-    const casadi_real **arg = m->targ[t];
-    casadi_real **res = m->tres[t];
-    cmpc_stage_t *st = &m->stage[k];
-    arg[0] = X + k * CMPC_NX; arg[1] = U + k * CMPC_NU; arg[2] = X + (k + 1) * CMPC_NX; arg[3] = P + k * CMPC_NP; arg[4] = LAM + k * CMPC_NX;
-    res[0] = st->A; res[1] = st->B; res[2] = st->b; res[3] = st->H; res[4] = st->g;
-    res[5] = st->C; res[6] = st->D; res[7] = st->c;
-#if CMPC_EXACT_HESSIAN
-    res[8] = st->Hc;
-#endif
-    if (stage_qp(arg, res, m->tiw[t], m->tw[t], 0)) fail = 1;
+    if (cmpc_stage_eval(m, t, k, X, U, P, LAM)) fail = 1;
   }
   if (fail) return 1;
   for (int k = 0; k < CMPC_N; ++k) {
@@ -296,9 +431,7 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
  * linearised successor only: this is what the real-time iteration's correction checks. Leaves the
  * successor in m->xf. */
 static double cmpc_first_violation(cmpc_t *m, const double *x0, const double *u0) {
-  m->sarg[0] = x0; m->sarg[1] = u0;
-  m->sres[0] = m->xf; m->sres[1] = m->cf;
-  if (first_check(m->sarg, m->sres, m->iw, m->w, 0)) return 1e300;
+  if (cmpc_successor(m, x0, u0)) return 1e300;
   double v = 0.0;
   for (int i = 0; i < CMPC_NBX; ++i) {
     double x = m->xf[CMPC_IDXBX[i]], lo = CMPC_XMIN[i] - x, hi = x - CMPC_XMAX[i];
