@@ -115,7 +115,7 @@ def test_sqp_on_condensed_collocation_agrees_with_ipopt_on_full_collocation(seed
     np.testing.assert_allclose(sol.x, ref.x, atol=1e-5)
 
 
-def test_exact_hessian_sqp_agrees_with_ipopt_and_needs_an_explicit_integrator(seed_dynamics, cache):
+def test_exact_hessian_sqp_agrees_with_ipopt_and_needs_second_derivatives(seed_dynamics, cache):
     nlp = MultipleShooting(N=20, h=0.05).transcribe(seed_ocp(seed_dynamics))
     p = nlp.parameters(X0, hover_state((0.1, -0.1, 0.1)))
     ref = IpoptSolver(nlp, IpoptOptions(tol=1e-10)).solve(p, nlp.initial_guess(X0))
@@ -126,11 +126,85 @@ def test_exact_hessian_sqp_agrees_with_ipopt_and_needs_an_explicit_integrator(se
     np.testing.assert_allclose(sol.u, ref.u, atol=1e-5)
     lam_ref, lam = nlp.g_layout.get(ref.lam_g, "gap"), nlp.g_layout.get(sol.lam_g, "gap")
     np.testing.assert_allclose(lam, lam_ref, atol=1e-5 * np.abs(lam_ref).max())
+    # A shooting structure with an implicit integrator but without its curvature:
     cond = DirectCollocation(N=5, h=0.05, condensed=True).transcribe(seed_ocp(seed_dynamics))
-    with pytest.raises(ConfigError, match="needs an explicit integrator"):
+    cond = dataclasses.replace(cond, shooting=dataclasses.replace(cond.shooting, exact_linearization=None))
+    with pytest.raises(ConfigError, match="needs second derivatives of the dynamics"):
         SqpSolver(cond, dataclasses.replace(opts, cold_start="ipopt"))
     with pytest.raises(ConfigError, match=r"solver\.hessian must be"):
         SqpOptions(hessian="bfgs")
+
+
+def test_condensed_collocation_curvature_is_the_hessian_of_the_stage_lagrangian(seed_dynamics):
+    # The exact Hessian 2 Jr' W Jr + Hc against central differences of the stage Lagrangian's
+    # gradient Jr' 2 W r + dxf' pi + Jc' nu (first derivatives only), at a point off hover with
+    # arbitrary multipliers: Hc carries the curvature of the residuals, end state and path
+    # constraints through the Newton solve.
+    ocp = seed_ocp(seed_dynamics)
+    st = DirectCollocation(N=5, h=0.05, condensed=True).transcribe(ocp).shooting
+    rng = np.random.default_rng(0)
+    x = hover_state((0.1, 0.2, 0.3))
+    x[7:13] += rng.normal(0.0, 0.3, 6)
+    u = seed_dynamics.hover_input() * (1 + 0.1 * rng.normal(size=4))
+    pk = np.r_[X_REF, X_REF, seed_dynamics.hover_input()]
+    pi, nu = rng.normal(size=13), rng.normal(size=st.path.size1_out(0))
+
+    def gradient(w):
+        _, dxf, r, Jr, _, Jc = (np.array(v) for v in st.linearization(w[:13], w[13:], pk))
+        return Jr.T @ (2 * st.weights * r.ravel()) + dxf.T @ pi + Jc.T @ nu
+
+    out = [np.array(v) for v in st.exact_linearization(x, u, pk, pi, nu)]
+    for a, b in zip(out[:6], st.linearization(x, u, pk), strict=True):
+        np.testing.assert_array_equal(a, np.array(b))  # the same linearisation, plus Hc
+    Jr, Hc = out[3], out[6]
+    H = 2 * Jr.T @ np.diag(st.weights) @ Jr + Hc
+    w, eps = np.r_[x, u], 1e-6
+    H_fd = np.column_stack([(gradient(w + eps * e) - gradient(w - eps * e)) / (2 * eps) for e in np.eye(17)])
+    assert np.abs(Hc).max() > 1.0  # a real curvature, not rounding
+    np.testing.assert_allclose(H, H_fd, atol=1e-6 * np.abs(H).max())
+    np.testing.assert_allclose(Hc, Hc.T, atol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("soft", [False, True])
+def test_exact_hessian_sqp_on_condensed_collocation_agrees_with_ipopt_on_full_collocation(seed_dynamics, cache, soft):
+    # The 0.71 m step saturates the 0.5 rad/s rate bound at 88 collocation-point constraints (hard).
+    ocp = seed_ocp(seed_dynamics, soft=soft)
+    full = DirectCollocation(N=20, h=0.05).transcribe(ocp)
+    ref = IpoptSolver(full, IpoptOptions(tol=1e-10)).solve(full.parameters(X0, X_REF), full.initial_guess(X0))
+    cond = DirectCollocation(N=20, h=0.05, condensed=True).transcribe(ocp)
+    p, guess = cond.parameters(X0, X_REF), cond.initial_guess(X0)
+    opts = SqpOptions(compile=cache, hessian="exact", cold_start="sqp", max_iter=100)
+    exact = SqpSolver(cond, opts)
+    sol = exact.solve(p, guess)
+    gn = SqpSolver(cond, dataclasses.replace(opts, hessian="gauss-newton")).solve(p, guess)
+    assert ref.success and sol.success and gn.success
+    np.testing.assert_allclose(sol.x, ref.x, atol=1e-5)
+    np.testing.assert_allclose(sol.u, ref.u, atol=1e-5)
+    # Saturated rates at a node and at both collocation points of the interval before it are
+    # linearly dependent (x_k+1 = sum_r D_r Z_r, sum_r D_r = 1): the multipliers are not unique,
+    # and the two solvers' differ by ~2e-4 of the largest (gap) and ~5 % (path).
+    lam_ref, lam = full.g_layout.get(ref.lam_g, "continuity"), cond.g_layout.get(sol.lam_g, "gap")
+    np.testing.assert_allclose(lam, lam_ref, atol=1e-3 * np.abs(lam_ref).max())
+    nu = exact.qp.NU_C
+    assert (np.abs(nu) > 1.0).sum() >= 20  # the path constraints are active: the nu plumbing is exercised
+    if not soft:
+        np.testing.assert_array_equal(cond.g_layout.get(sol.lam_g, "path"), nu)
+        xc = full.w_layout.get(ref.lam_w, "xc")[:, ocp.bounded_states, :]  # (N, bounded, d)
+        nu_ref = xc.transpose(0, 2, 1).reshape(cond.N, -1)  # point by point, like c
+        np.testing.assert_allclose(nu, nu_ref, atol=0.1 * np.abs(nu_ref).max())
+    # IPOPT's multipliers on the condensed NLP, loaded as a cold start does (hard: the path rows;
+    # soft: the soft_upper + soft_lower rows of the collocation points), are the SQP's:
+    cold = IpoptSolver(cond, IpoptOptions(tol=1e-10)).solve(p, guess)
+    exact._load(cold.w, cold.lam_g)
+    big = np.abs(nu) > 1e-2 * np.abs(nu).max()
+    np.testing.assert_array_equal(np.sign(exact.qp.LAM_C[big]), np.sign(nu[big]))
+    np.testing.assert_allclose(exact.qp.LAM_C, nu, atol=0.1 * np.abs(nu).max())
+    # ... and the solution's lam_g gives them back (what the controller shifts to the next step):
+    exact._load(sol.w, sol.lam_g)
+    np.testing.assert_allclose(exact.qp.LAM_C, nu, atol=1e-12)
+    # Newton-type convergence against Gauss-Newton's linear one (measured: 7 against 22):
+    assert 2 * sol.iterations < gn.iterations
 
 
 def _plant_excursion(correction, tmp_path):

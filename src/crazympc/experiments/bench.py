@@ -54,7 +54,7 @@ CASES = (
 #: the configuration's defaults: Gauss-Newton, one thread, ``solver.hpipm = auto``, i.e. acados'
 #: vectorised HPIPM when ``crazympc hpipm fetch`` installed it, else CasADi's).
 VARIANTS = {
-    "sqp-exact": ("sqp", ["solver.hessian='exact'"]),  # multiple shooting only
+    "sqp-exact": ("sqp", ["solver.hessian='exact'"]),  # multiple shooting and condensed collocation
     "rti@casadi": ("rti", ["solver.hpipm='casadi'"]),  # the portable HPIPM build
     "rti-2threads": ("rti", ["solver.prepare_threads=2"]),  # the stage evaluations on two threads
 }

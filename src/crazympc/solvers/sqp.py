@@ -64,8 +64,12 @@ class SqpOptions:
         qp_warm_start: HPIPM warm start from its previous solution: 0 none, 1 primal, 2 primal-dual.
         hessian: ``gauss-newton`` (``2 J^T W J`` of the cost residuals: no multipliers, always
             positive semi-definite) or ``exact`` (plus the curvature of the dynamics weighted by the
-            gap multipliers; multiple shooting only: second derivatives through condensed
-            collocation's Newton solve are not formed). The exact stage Hessians are indefinite
+            gap multipliers; for condensed collocation also that of the cost residuals and path
+            constraints (the collocation-point states) through the Newton solve, weighted by the
+            residuals and the path multipliers, by the adjoint of the collocation equations; see
+            :func:`_stage_functions`). The path multipliers are HPIPM's ``lam_ug - lam_lg``, the
+            NLP's ``lam_g`` of the path rows (soft bounds: of the ``soft_upper`` plus
+            ``soft_lower`` rows of the collocation points). The exact stage Hessians are indefinite
             here (the input weights are small against the thrust map's curvature times the
             multipliers) but the QP is convex on the dynamics' null space near a solution: they are
             passed unmodified to HPIPM's classical Riccati recursion (which needs only R + B'PB
@@ -156,9 +160,9 @@ class HpipmOcpQp:
         self._lib.cmpc_create.restype = ctypes.c_void_p
         self._lib.cmpc_create.argtypes = [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int]
         self._lib.cmpc_prepare.restype = ctypes.c_int
-        self._lib.cmpc_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
+        self._lib.cmpc_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp, dp]
         self._lib.cmpc_feedback.restype = ctypes.c_int
-        self._lib.cmpc_feedback.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
+        self._lib.cmpc_feedback.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp, dp]
         self._lib.cmpc_free.argtypes = [ctypes.c_void_p]
         self._lib.cmpc_set_theta.argtypes = [ctypes.c_void_p, ctypes.c_double]
         self._lib.cmpc_first_violation.restype = ctypes.c_double
@@ -185,11 +189,15 @@ class HpipmOcpQp:
         self.PI = np.zeros((N, nx))
         #: Gap multipliers the exact Hessian is formed with (the last QP's, or shifted ones).
         self.LAM = np.zeros((N, nx))
+        #: The QP's path-constraint multipliers (``lam_ug - lam_lg``, stages 0..N-1; the NLP's
+        #: ``lam_g`` of the path constraints), and those the exact Hessian is formed with.
+        self.NU_C = np.zeros((N, self.nc))
+        self.LAM_C = np.zeros((N, self.nc))
         self.stats = np.zeros(7)
         self.xf = np.zeros(nx)  # the nonlinear successor of the first input (bound check)
         self._linearised = False
         ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731 - bound once, reused every call
-        names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "stats", "xf")
+        names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "NU_C", "LAM_C", "stats", "xf")
         self._p = {k: ptr(getattr(self, k)) for k in names}
 
     def __del__(self) -> None:
@@ -213,7 +221,8 @@ class HpipmOcpQp:
         exact Hessian's convexification): the next :meth:`feedback` then reports
         :data:`LINEARISATION_FAILED` without solving."""
         p = self._p
-        self._linearised = self._lib.cmpc_prepare(self._handle, p["X"], p["U"], p["P"], p["PN"], p["LAM"]) == 0
+        args = (p["X"], p["U"], p["P"], p["PN"], p["LAM"], p["LAM_C"])
+        self._linearised = self._lib.cmpc_prepare(self._handle, *args) == 0
         return self._linearised
 
     def first_violation(self) -> float:
@@ -240,7 +249,7 @@ class HpipmOcpQp:
             self.stats[:2] = (LINEARISATION_FAILED, 0)
             return LINEARISATION_FAILED
         p = self._p
-        return int(self._lib.cmpc_feedback(self._handle, p["x0"], p["dX"], p["dU"], p["PI"], p["stats"]))
+        return int(self._lib.cmpc_feedback(self._handle, p["x0"], p["dX"], p["dU"], p["PI"], p["NU_C"], p["stats"]))
 
     def _glue(self) -> str:
         ocp, st = self.nlp.ocp, self.nlp.shooting
@@ -259,6 +268,7 @@ class HpipmOcpQp:
             f"#define CMPC_SOFT_L2 {0.0 if soft is None else soft.l2!r}",
             f"#define CMPC_HPIPM_SPLIT_SOFT {int(self.hpipm.split_soft_dims)}",
             f"#define CMPC_EXACT_HESSIAN {int(self.options.hessian == 'exact')}",
+            f"#define CMPC_PATH_MULTIPLIERS {int(self.options.hessian == 'exact' and self.nc > 0)}",
             f"static const int CMPC_IDXBX[] = {{{', '.join(str(int(i)) for i in self.idxbx)}}};",
             f"static const double CMPC_XMIN[] = {_c_array(ocp.x_min[self.idxbx])};",
             f"static const double CMPC_XMAX[] = {_c_array(ocp.x_max[self.idxbx])};",
@@ -296,6 +306,8 @@ class SqpSolver:
             lay.stages("s") if slack else None,
             nlp.g_layout.index("gap"),
         )
+        #: Where the path-constraint multipliers sit in the NLP's ``lam_g`` (see :func:`_path_rows`).
+        self._path = _path_rows(nlp, self.qp.nc)
 
     @property
     def _cold(self) -> IpoptSolver | None:
@@ -355,16 +367,24 @@ class SqpSolver:
 
     def _load(self, w: np.ndarray, lam_g: np.ndarray | None = None) -> None:
         """Load a primal point and, when given, the NLP's constraint multipliers (the gap
-        multipliers, HPIPM's ``pi = -lam_g``, are those the exact Hessian is formed with; without
-        them the multipliers are zero: the first exact-Hessian step is a Gauss-Newton step)."""
+        multipliers, HPIPM's ``pi = -lam_g``, and the path-constraint multipliers ``nu = lam_g``
+        are those the exact Hessian is formed with; without them the multipliers are zero: the
+        first exact-Hessian step is a Gauss-Newton step)."""
+        qp = self.qp
         lay = self.nlp.w_layout
-        self.qp.X[:] = lay.get(w, "x")
-        self.qp.U[:] = lay.get(w, "u")
+        qp.X[:] = lay.get(w, "x")
+        qp.U[:] = lay.get(w, "u")
         if lam_g is None:
-            self.qp.LAM[:] = 0.0
+            qp.LAM[:] = 0.0
+            qp.LAM_C[:] = 0.0
         else:
-            self.qp.LAM[:] = -self.nlp.g_layout.get(lam_g, "gap")
-        self.qp.PI[:] = self.qp.LAM
+            qp.LAM[:] = -self.nlp.g_layout.get(lam_g, "gap")
+            flat = qp.LAM_C.reshape(-1)
+            flat[:] = 0.0
+            for rows, pos, _ in self._path:
+                np.add.at(flat, pos, lam_g[rows])
+        qp.PI[:] = qp.LAM
+        qp.NU_C[:] = qp.LAM_C
 
     def _iterate(self, max_iter: int) -> tuple[int, int, int, float]:
         qp, tol = self.qp, self.options.tol
@@ -378,6 +398,7 @@ class SqpSolver:
             qp.X += qp.dX
             qp.U += qp.dU
             qp.LAM[:] = qp.PI  # the QP's multipliers are the next iterate's (full step)
+            qp.LAM_C[:] = qp.NU_C
             step = max(np.abs(qp.dX).max(), np.abs(qp.dU).max())
             if step < tol:
                 return 0, it, qp_iters, step
@@ -404,6 +425,9 @@ class SqpSolver:
             w[islack] = np.maximum(0.0, np.maximum(self._lo - xs, xs - self._hi))
         lam_g = np.zeros(nlp.g_layout.size)
         lam_g[igap] = -qp.PI
+        nu = qp.NU_C.reshape(-1)
+        for rows, pos, side in self._path:  # a soft bound's multiplier on the side it acts
+            lam_g[rows] = nu[pos] if side == 0 else (np.maximum(nu[pos], 0.0) if side > 0 else np.minimum(nu[pos], 0.0))
         finite = bool(np.isfinite(w).all())
         ok = status == 0 and finite
         text = {
@@ -510,6 +534,7 @@ class RtiSolver(SqpSolver):
             qp.X += qp.dX
             qp.U += qp.dU
             qp.LAM[:] = qp.PI
+            qp.LAM_C[:] = qp.NU_C
             tol = self.options.rti_correction
             if self._hard and tol and qp.first_violation() > tol:
                 self._project_first_input(tol)
@@ -539,31 +564,45 @@ class RtiSolver(SqpSolver):
 def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Function]:
     """``stage_qp`` and ``term_qp`` (see ``c/ocp_sqp.c``): SX when the stage functions expand to SX
     (multiple shooting), MX otherwise (condensed collocation's Newton solve). With the exact
-    Hessian, ``stage_qp`` has a ninth output, the curvature ``Hc``, apart from ``2 J' W J``.
+    Hessian, ``stage_qp`` has a ninth output, the curvature ``Hc``, apart from ``2 J' W J``, and,
+    when the NLP has path constraints, a sixth input, their multipliers ``nu``.
 
     The exact Hessian of stage k is that of the Lagrangian ``f + lam_g' g`` of the NLP, whose gap
-    constraints ``x_{k+1} - F(x_k, u_k)`` have multipliers ``lam_g = -pi_k`` (HPIPM's ``pi``): the
-    cost's ``2 J' W J`` (exact: the cost residuals are affine in (x, u)) plus ``sum_i pi_k,i
-    d2 F_i / d(x, u)2``.
+    constraints ``x_{k+1} - F(x_k, u_k)`` have multipliers ``lam_g = -pi_k`` (HPIPM's ``pi``) and
+    whose path constraints ``c(x_k, u_k)`` have ``lam_g = nu_k`` (HPIPM's ``lam_ug - lam_lg``): the
+    cost's ``2 J' W J`` (exact for multiple shooting: the cost residuals are affine in (x, u)) plus
+    ``sum_i pi_k,i d2 F_i / d(x, u)2 + sum_i nu_k,i d2 c_i / d(x, u)2``; for condensed collocation,
+    whose residuals are affine in the collocation states but not in (x, u), the transcription's
+    ``exact_linearization`` gives all of the curvature beyond ``2 J' W J`` through the adjoint of
+    its Newton solve.
 
     Raises:
-        ConfigError: the exact Hessian on a transcription without an explicit F.
+        ConfigError: the exact Hessian on a transcription that gives neither an explicit F nor
+            its curvature.
     """
     st = nlp.shooting
     expands = all(f.is_a("SXFunction") for f in (st.F, st.residual))
-    if hessian == "exact" and (st.linearization is not None or not expands):
+    exact = hessian == "exact"
+    if exact and (st.exact_linearization is None if st.linearization is not None else not expands):
         raise ConfigError(
-            f"solver.hessian = 'exact' needs an explicit integrator (multiple shooting); the {nlp.description} "
-            "gives its sensitivities through a Newton solve: use solver.hessian = 'gauss-newton'"
+            f"solver.hessian = 'exact' needs second derivatives of the dynamics (an explicit integrator, "
+            f"or the curvature of an implicit one); the {nlp.description} gives neither: "
+            "use solver.hessian = 'gauss-newton'"
         )
     sym = ca.SX if expands else ca.MX
     nx, nu = nlp.ocp.nx, nlp.ocp.nu
+    nc = 0 if st.path is None else st.path.size1_out(0)
     x, u, xn = sym.sym("x", nx), sym.sym("u", nu), sym.sym("x_next", nx)
     pk = sym.sym("p", 2 * nx + nu)
     pi = sym.sym("pi", nx)
+    lam_c = sym.sym("nu", nc)
     W = ca.DM(st.weights)
-    if st.linearization is not None:
+    Hc = None
+    if st.linearization is not None and exact:
+        xf, dF, r, Jr, c, Jc, Hc = st.exact_linearization(x, u, pk, pi, lam_c)
+    elif st.linearization is not None:
         xf, dF, r, Jr, c, Jc = st.linearization(x, u, pk)
+    if st.linearization is not None:
         A, B = dF[:, :nx], dF[:, nx:]
         C, D = Jc[:, :nx], Jc[:, nx:]
     else:
@@ -580,15 +619,49 @@ def _stage_functions(nlp: Nlp, hessian: str = "gauss-newton") -> list[ca.Functio
     H = 2 * ca.mtimes(Jr.T, ca.mtimes(ca.diag(W), Jr))
     g = 2 * ca.mtimes(Jr.T, W * r)
     outs = [A, B, xf - xn, H, g, C, D, c]
-    if hessian == "exact":  # the curvature apart: the glue forms H + theta Hc (theta < 1: the fallback)
-        outs.append(ca.hessian(ca.dot(pi, xf), ca.vertcat(x, u))[0])
-    stage = ca.Function("stage_qp", [x, u, xn, pk, pi], [ca.densify(o) for o in outs])
+    if exact:  # the curvature apart: the glue forms H + theta Hc (theta < 1: the fallback)
+        if Hc is None:
+            lag = ca.dot(pi, xf) + ca.dot(lam_c, c) if nc else ca.dot(pi, xf)
+            Hc = ca.hessian(lag, ca.vertcat(x, u))[0]
+        outs.append(Hc)
+    ins = [x, u, xn, pk, pi, lam_c] if exact and nc else [x, u, xn, pk, pi]
+    stage = ca.Function("stage_qp", ins, [ca.densify(o) for o in outs])
     xr = sym.sym("x_ref", nx)
     WN = ca.DM(st.terminal_weights)
     term = ca.Function("term_qp", [x, xr], [ca.densify(ca.diag(2 * WN)), ca.densify(2 * WN * (x - xr))])
     c_next = st.path(x, u) if st.path is not None else sym(0, 1)
     check = ca.Function("first_check", [x, u], [ca.densify(st.F(x, u)), ca.densify(c_next)])
     return [stage, term, check, _project_step(nx, nu)]
+
+
+def _path_rows(nlp: Nlp, nc: int) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """Where the path constraints' multipliers ``nu`` (:attr:`HpipmOcpQp.NU_C`, flat) sit in the
+    NLP's ``lam_g``: groups ``(rows of lam_g, positions in nu, side)``. Hard bounds: the ``path``
+    rows, side 0 (``nu = lam_g``). Soft bounds (condensed collocation's ``soft_upper`` /
+    ``soft_lower`` rows of its collocation points, which the transcription lists first at each
+    stage, point by point): side +1 / -1, ``nu = lam_g[upper] + lam_g[lower]`` (the lower rows'
+    multipliers are <= 0), and a solution's ``nu`` goes back to the side its sign belongs to."""
+    if nc == 0:
+        return []
+    lay = nlp.g_layout
+    if "path" in lay.names():
+        return [(lay.index("path").ravel(), np.arange(nlp.N * nc), 0)]
+    ocp = nlp.ocp
+    idx = ocp.bounded_states
+    nbx, groups = len(idx), []
+    for name, side, bound in (("soft_upper", 1, ocp.x_max), ("soft_lower", -1, ocp.x_min)):
+        if name not in lay.names():  # no finite bound on this side
+            continue
+        sel = np.flatnonzero(np.isfinite(bound[idx]))
+        rows, pos = [], []
+        for blk in lay.of(name):
+            if blk.stage >= nlp.N:
+                continue
+            for j in range(nc // nbx):  # the collocation points, first in each stage's block
+                rows.append(blk.start + j * len(sel) + np.arange(len(sel)))
+                pos.append(blk.stage * nc + j * nbx + sel)
+        groups.append((np.concatenate(rows), np.concatenate(pos), side))
+    return groups
 
 
 def _project_step(nx: int, nu: int) -> ca.Function:

@@ -133,6 +133,10 @@ class ShootingStructure:
             written by the transcription when automatic differentiation of F would be wasteful
             (condensed collocation: sensitivities by the implicit function theorem, one
             factorisation per interval).
+        exact_linearization: Optional ``(x, u, p_k, pi, nu) -> (the six above, Hc)`` for the exact
+            Hessian where F has no explicit expression: ``Hc`` is the Hessian in (x, u) of the stage
+            Lagrangian's terms beyond ``2 Jr' W Jr``, with gap multipliers ``pi`` (the Lagrangian
+            term ``+ pi' F``) and path multipliers ``nu`` (``+ nu' c``).
     """
 
     F: ca.Function
@@ -143,6 +147,7 @@ class ShootingStructure:
     c_min: np.ndarray | None = None
     c_max: np.ndarray | None = None
     linearization: ca.Function | None = None
+    exact_linearization: ca.Function | None = None
 
 
 @dataclass

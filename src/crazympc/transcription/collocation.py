@@ -149,6 +149,7 @@ class DirectCollocation:
         weights = wgt * np.r_[np.concatenate([col.B[j] * ocp.Q for j in range(d)]), col.B.sum() * ocp.R]
         return ShootingStructure(
             linearization=self._linearization(ocp, step, col),
+            exact_linearization=self._linearization(ocp, step, col, weights[: nx * d]),
             F=ca.Function("F", [x, u], [xf], ["x", "u"], ["xf"]),
             residual=ca.Function("residual", [x, u, pk], [r], ["x", "u", "p"], ["r"]),
             weights=weights,
@@ -158,11 +159,22 @@ class DirectCollocation:
             c_max=np.tile(ocp.x_max[idx], d),
         )
 
-    def _linearization(self, ocp: Ocp, step: ca.Function, col: CollocationScheme) -> ca.Function:
+    def _linearization(
+        self, ocp: Ocp, step: ca.Function, col: CollocationScheme, weights: np.ndarray | None = None
+    ) -> ca.Function:
         """Sensitivities of one interval by the implicit function theorem: with the collocation
         residual G(x, xc, u) = 0 solved, d xc / d(x, u) = -G_xc^{-1} G_(x,u) (one sparse QR of G_xc per
         interval, shared by all 17 directions), then the end state, cost residual and path
-        constraints follow linearly from xc."""
+        constraints follow linearly from xc.
+
+        With ``weights`` (the cost weights of the collocation-point residuals, (13 d,)) the function
+        has two more inputs, the gap multipliers ``pi`` (13,) and the path multipliers ``nu`` (one per
+        path constraint), and one more output, the curvature ``Hc`` (17, 17): the Hessian in (x, u)
+        of ``a' xc(x, u)`` with the weights held, ``a = d(|r|^2_W + pi' xf + nu' c) / d xc`` (the
+        stage Lagrangian's exact Hessian is ``2 Jr' W Jr + Hc``: xf and c are linear in (x, xc), r
+        affine in (xc, u)). Differentiating G(x, xc(x, u), u) = 0 twice gives ``Hc = T' (d2 mu' G /
+        d(xc, u)2) T`` with the adjoint ``G_xc' mu = -a`` (a second QR, of the transpose) and ``T =
+        d(xc, u) / d(x, u)``; G is affine in x, so only the (xc, u) block of its Hessian is formed."""
         nx, nu, d = ocp.nx, ocp.nu, self.degree
         idx = ocp.bounded_states.tolist()
         res = col.residual(ocp.dynamics.f, self.h)
@@ -183,4 +195,25 @@ class DirectCollocation:
         Jr = ca.vertcat(*Sj, ca.horzcat(ca.MX(nu, nx), ca.MX.eye(nu)))
         c = ca.vertcat(*[xc[idx, j] for j in range(d)])
         Jc = ca.vertcat(*[Sj[j][idx, :] for j in range(d)])
-        return ca.Function("linearization", [x, u, pk], [xf, dxf, r, Jr, c, Jc])
+        if weights is None:
+            return ca.Function("linearization", [x, u, pk], [xf, dxf, r, Jr, c, Jc])
+        # The exact Hessian's curvature: the adjoint of the collocation equations, then the
+        # second-order term of G in SX (sparse: only f's Hessian at each collocation point).
+        pi, nuc = ca.MX.sym("pi", nx), ca.MX.sym("nu", len(idx) * d)
+        E = np.zeros((nx, len(idx)))  # scatters one point's path multipliers onto its bounded rows
+        E[idx, range(len(idx))] = 1.0
+        a = ca.vertcat(
+            *[
+                2 * ca.DM(weights[j * nx : (j + 1) * nx]) * r[j * nx : (j + 1) * nx]
+                + col.D[j + 1] * pi
+                + ca.mtimes(ca.DM(E), nuc[j * len(idx) : (j + 1) * len(idx)])
+                for j in range(d)
+            ]
+        )
+        mu = -ca.solve(Gz.T, a, "qr")
+        mus = ca.SX.sym("mu", nx * d)
+        HG, _ = ca.hessian(ca.dot(mus, G), ca.vertcat(xcs, us))
+        curvature = ca.Function("collocation_curvature", [xs, xcs, us, mus], [HG])
+        T = ca.vertcat(S, ca.horzcat(ca.MX(nu, nx), ca.MX.eye(nu)))  # d(xc, u) / d(x, u)
+        Hc = ca.mtimes([T.T, curvature(x, ca.vec(xc), u, mu), T])
+        return ca.Function("linearization_exact", [x, u, pk, pi, nuc], [xf, dxf, r, Jr, c, Jc, Hc])

@@ -1,8 +1,10 @@
 /* crazympc: structured SQP / real-time-iteration QP glue around HPIPM.
  *
  * This file is appended to CasADi-generated code that defines, for one problem,
- *   stage_qp(x[CMPC_NX], u[CMPC_NU], x_next[CMPC_NX], p[CMPC_NP], pi[CMPC_NX]) -> A[CMPC_NX*CMPC_NX], B[CMPC_NX*CMPC_NU], b[CMPC_NX], H[CMPC_NZ*CMPC_NZ], g[CMPC_NZ],
- *                                                C[CMPC_NC*CMPC_NX], D[CMPC_NC*CMPC_NU], c[CMPC_NC]        (dense, column-major)
+ *   stage_qp(x[CMPC_NX], u[CMPC_NU], x_next[CMPC_NX], p[CMPC_NP], pi[CMPC_NX] [, nu[CMPC_NC]])
+ *       -> A[CMPC_NX*CMPC_NX], B[CMPC_NX*CMPC_NU], b[CMPC_NX], H[CMPC_NZ*CMPC_NZ], g[CMPC_NZ],
+ *          C[CMPC_NC*CMPC_NX], D[CMPC_NC*CMPC_NU], c[CMPC_NC] [, Hc[CMPC_NZ*CMPC_NZ]]        (dense, column-major)
+ *       (Hc with CMPC_EXACT_HESSIAN; the path multipliers nu with CMPC_PATH_MULTIPLIERS)
  *   term_qp(x[CMPC_NX], pN[CMPC_NPN])                   -> HN[CMPC_NX*CMPC_NX], gN[CMPC_NX]
  *   first_check(x[CMPC_NX], u[CMPC_NU])                 -> x_next[CMPC_NX], c[CMPC_NC]    (the nonlinear successor)
  *   project_step(B[CMPC_NX*CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU]) -> du[CMPC_NU]
@@ -196,9 +198,6 @@ void cmpc_free(void *handle) {
   free(m);
 }
 
-/* Linearise around X (CMPC_N+1 x CMPC_NX), U (CMPC_N x CMPC_NU) with stage parameters P (CMPC_N x CMPC_NP) and PN (CMPC_NPN),
- * and gap multipliers LAM (CMPC_N x CMPC_NX: the exact Hessian's; a Gauss-Newton stage_qp ignores them).
- * Returns 0, or 1 when a generated function fails (non-finite data is caught by HPIPM). */
 /* Stage k's Hessian (the Gauss-Newton one plus theta times the curvature) into HPIPM's Q, S, R. */
 static void cmpc_load_hessian(cmpc_t *m, int k) {
   const cmpc_stage_t *st = &m->stage[k];
@@ -218,7 +217,12 @@ static void cmpc_load_hessian(cmpc_t *m, int k) {
   d_ocp_qp_set_R(k, m->R, &m->qp);
 }
 
-int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN, const double *LAM) {
+/* Linearise around X (CMPC_N+1 x CMPC_NX), U (CMPC_N x CMPC_NU) with stage parameters P (CMPC_N x CMPC_NP) and PN (CMPC_NPN),
+ * gap multipliers LAM (CMPC_N x CMPC_NX) and path-constraint multipliers LAMC (CMPC_N x CMPC_NC): the exact
+ * Hessian's; a Gauss-Newton stage_qp ignores LAM, and only a CMPC_PATH_MULTIPLIERS build reads LAMC.
+ * Returns 0, or 1 when a generated function fails (non-finite data is caught by HPIPM). */
+int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN, const double *LAM,
+                 const double *LAMC) {
   cmpc_t *m = (cmpc_t *)handle;
   memcpy(m->xbar0, X, sizeof(double) * CMPC_NX);
   m->gapmax = 0.0;
@@ -236,6 +240,11 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
     casadi_real **res = m->tres[t];
     cmpc_stage_t *st = &m->stage[k];
     arg[0] = X + k * CMPC_NX; arg[1] = U + k * CMPC_NU; arg[2] = X + (k + 1) * CMPC_NX; arg[3] = P + k * CMPC_NP; arg[4] = LAM + k * CMPC_NX;
+#if CMPC_PATH_MULTIPLIERS
+    arg[5] = LAMC + k * CMPC_NC;
+#else
+    (void)LAMC;
+#endif
     res[0] = st->A; res[1] = st->B; res[2] = st->b; res[3] = st->H; res[4] = st->g;
     res[5] = st->C; res[6] = st->D; res[7] = st->c;
 #if CMPC_EXACT_HESSIAN
@@ -286,9 +295,6 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
   return 0;
 }
 
-/* Fix the initial state and solve the prepared QP. Outputs the steps dX, dU, the gap
- * multipliers PI (CMPC_N x CMPC_NX) and stats = [status, iterations, max_res_stat, max_res_eq,
- * max_res_ineq, max_res_comp, largest gap at the linearisation point]. Returns HPIPM's status (0: solved). */
 /* Largest violation of the hard state bounds (and path constraints) by the nonlinear successor
  * F(x0, u0) of the first stage, 0 when inside; 1e300 when the evaluation fails. The QP bounds the
  * linearised successor only: this is what the real-time iteration's correction checks. Copies the
@@ -357,7 +363,12 @@ void cmpc_set_theta(void *handle, double theta) {
   for (int k = 0; k < CMPC_N; ++k) cmpc_load_hessian(m, k);
 }
 
-int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double *PI, double *stats) {
+/* Fix the initial state and solve the prepared QP. Outputs the steps dX, dU, the gap
+ * multipliers PI (CMPC_N x CMPC_NX), the path-constraint multipliers NUC (CMPC_N x CMPC_NC: lam_ug - lam_lg
+ * of the general constraints of stages 0..N-1, also when they are soft: HPIPM keeps the slacks'
+ * multipliers apart) and stats = [status, iterations, max_res_stat, max_res_eq, max_res_ineq,
+ * max_res_comp, largest gap at the linearisation point]. Returns HPIPM's status (0: solved). */
+int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double *PI, double *NUC, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
   for (int i = 0; i < CMPC_NX; ++i) m->lo[i] = x0[i] - m->xbar0[i];
   d_ocp_qp_set_lbx(0, m->lo, &m->qp);
@@ -369,6 +380,14 @@ int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double
   for (int k = 0; k <= CMPC_N; ++k) d_ocp_qp_sol_get_x(k, &m->sol, dX + k * CMPC_NX);
   for (int k = 0; k < CMPC_N; ++k) d_ocp_qp_sol_get_u(k, &m->sol, dU + k * CMPC_NU);
   for (int k = 0; k < CMPC_N; ++k) d_ocp_qp_sol_get_pi(k, &m->sol, PI + k * CMPC_NX);
+  if (CMPC_NC > 0) {
+    double lam_lg[CMPC_NC + 1], lam_ug[CMPC_NC + 1];
+    for (int k = 0; k < CMPC_N; ++k) {
+      d_ocp_qp_sol_get_lam_lg(k, &m->sol, lam_lg);
+      d_ocp_qp_sol_get_lam_ug(k, &m->sol, lam_ug);
+      for (int i = 0; i < CMPC_NC; ++i) NUC[k * CMPC_NC + i] = lam_ug[i] - lam_lg[i];
+    }
+  }
   stats[0] = status;
   stats[1] = iter;
   d_ocp_qp_ipm_get_max_res_stat(&m->ws, stats + 2);
