@@ -155,7 +155,7 @@ def test_condensed_collocation_curvature_is_the_hessian_of_the_stage_lagrangian(
 
     out = [np.array(v) for v in st.exact_linearization(x, u, pk, pi, nu)]
     for a, b in zip(out[:6], st.linearization(x, u, pk), strict=True):
-        np.testing.assert_array_equal(a, np.array(b))  # the same linearisation, plus Hc
+        np.testing.assert_allclose(a, np.array(b), atol=1e-12 * max(1.0, np.abs(a).max()))  # the same, plus Hc
     Jr, Hc = out[3], out[6]
     H = 2 * Jr.T @ np.diag(st.weights) @ Jr + Hc
     w, eps = np.r_[x, u], 1e-6

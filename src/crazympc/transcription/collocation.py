@@ -149,7 +149,7 @@ class DirectCollocation:
         weights = wgt * np.r_[np.concatenate([col.B[j] * ocp.Q for j in range(d)]), col.B.sum() * ocp.R]
         return ShootingStructure(
             linearization=self._linearization(ocp, step, col),
-            exact_linearization=self._linearization(ocp, step, col, weights[: nx * d]),
+            exact_linearization=self._exact_linearization(ocp, step, col, weights[: nx * d]),
             F=ca.Function("F", [x, u], [xf], ["x", "u"], ["xf"]),
             residual=ca.Function("residual", [x, u, pk], [r], ["x", "u", "p"], ["r"]),
             weights=weights,
@@ -159,22 +159,11 @@ class DirectCollocation:
             c_max=np.tile(ocp.x_max[idx], d),
         )
 
-    def _linearization(
-        self, ocp: Ocp, step: ca.Function, col: CollocationScheme, weights: np.ndarray | None = None
-    ) -> ca.Function:
+    def _linearization(self, ocp: Ocp, step: ca.Function, col: CollocationScheme) -> ca.Function:
         """Sensitivities of one interval by the implicit function theorem: with the collocation
         residual G(x, xc, u) = 0 solved, d xc / d(x, u) = -G_xc^{-1} G_(x,u) (one sparse QR of G_xc per
         interval, shared by all 17 directions), then the end state, cost residual and path
-        constraints follow linearly from xc.
-
-        With ``weights`` (the cost weights of the collocation-point residuals, (13 d,)) the function
-        has two more inputs, the gap multipliers ``pi`` (13,) and the path multipliers ``nu`` (one per
-        path constraint), and one more output, the curvature ``Hc`` (17, 17): the Hessian in (x, u)
-        of ``a' xc(x, u)`` with the weights held, ``a = d(|r|^2_W + pi' xf + nu' c) / d xc`` (the
-        stage Lagrangian's exact Hessian is ``2 Jr' W Jr + Hc``: xf and c are linear in (x, xc), r
-        affine in (xc, u)). Differentiating G(x, xc(x, u), u) = 0 twice gives ``Hc = T' (d2 mu' G /
-        d(xc, u)2) T`` with the adjoint ``G_xc' mu = -a`` (a second QR, of the transpose) and ``T =
-        d(xc, u) / d(x, u)``; G is affine in x, so only the (xc, u) block of its Hessian is formed."""
+        constraints follow linearly from xc."""
         nx, nu, d = ocp.nx, ocp.nu, self.degree
         idx = ocp.bounded_states.tolist()
         res = col.residual(ocp.dynamics.f, self.h)
@@ -195,25 +184,63 @@ class DirectCollocation:
         Jr = ca.vertcat(*Sj, ca.horzcat(ca.MX(nu, nx), ca.MX.eye(nu)))
         c = ca.vertcat(*[xc[idx, j] for j in range(d)])
         Jc = ca.vertcat(*[Sj[j][idx, :] for j in range(d)])
-        if weights is None:
-            return ca.Function("linearization", [x, u, pk], [xf, dxf, r, Jr, c, Jc])
-        # The exact Hessian's curvature: the adjoint of the collocation equations, then the
-        # second-order term of G in SX (sparse: only f's Hessian at each collocation point).
-        pi, nuc = ca.MX.sym("pi", nx), ca.MX.sym("nu", len(idx) * d)
-        E = np.zeros((nx, len(idx)))  # scatters one point's path multipliers onto its bounded rows
-        E[idx, range(len(idx))] = 1.0
+        return ca.Function("linearization", [x, u, pk], [xf, dxf, r, Jr, c, Jc])
+
+    def _exact_linearization(
+        self, ocp: Ocp, step: ca.Function, col: CollocationScheme, weights: np.ndarray
+    ) -> ca.Function:
+        """:meth:`_linearization` with the curvature: two more inputs, the gap multipliers ``pi``
+        (13,) and the path multipliers ``nu`` (one per path constraint), and one more output, ``Hc``
+        (17, 17), the Hessian in (x, u) of ``a' xc(x, u)`` with ``a = d(|r|^2_W + pi' xf + nu' c) /
+        d xc`` held (``weights``: W of the collocation-point residuals, (13 d,)). The stage
+        Lagrangian's exact Hessian is ``2 Jr' W Jr + Hc``: xf and c are linear in (x, xc), r affine
+        in (xc, u). Differentiating G(x, xc(x, u), u) = 0 twice gives ``Hc = T' (d2 mu' G /
+        d(xc, u)2) T`` with the adjoint ``G_xc' mu = -a`` and ``T = d(xc, u) / d(x, u)``; G is
+        affine in x, so only the (xc, u) block of its Hessian is formed (f's second derivatives at
+        each collocation point). Everything after the Newton solve but the product ``T' (...) T`` is
+        one SX function, so that the sensitivities and the adjoint share one (symbolic, sparse) QR
+        of G_xc: the 20 intervals of the DC preset take 0.69 ms, against 0.60 ms for
+        :meth:`_linearization` without the curvature and 1.35 ms with a second QR for the adjoint
+        (CasADi's ``qr`` linear solver, 19 µs per interval)."""
+        nx, nu, d = ocp.nx, ocp.nu, self.degree
+        idx = ocp.bounded_states.tolist()
+        nb = len(idx)
+        res = col.residual(ocp.dynamics.f, self.h)
+        xs, us, xcs = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("xc", nx * d)
+        pks, pis, nus = ca.SX.sym("p", 2 * nx + nu), ca.SX.sym("pi", nx), ca.SX.sym("nu", nb * d)
+        G = ca.vec(res(xs, ca.reshape(xcs, nx, d), us)[0])
+        qr = ca.qr_sparse(ca.jacobian(G, xcs))
+        S = -ca.qr_solve(ca.jacobian(G, ca.vertcat(xs, us)), *qr, False)  # d xc / d(x, u)
+        Sj = [S[j * nx : (j + 1) * nx, :] for j in range(d)]
+        xcj = [xcs[j * nx : (j + 1) * nx] for j in range(d)]
+        dxf = col.D[0] * ca.horzcat(ca.SX.eye(nx), ca.SX(nx, nu))
+        for j in range(d):
+            dxf += col.D[j + 1] * Sj[j]
+        refs = [(1 - col.tau[j]) * pks[:nx] + col.tau[j] * pks[nx : 2 * nx] for j in range(d)]
+        r = ca.vertcat(*[xcj[j] - refs[j] for j in range(d)], us - pks[2 * nx :])
+        Jr = ca.vertcat(*Sj, ca.horzcat(ca.SX(nu, nx), ca.SX.eye(nu)))
+        c = ca.vertcat(*[xcj[j][idx] for j in range(d)])
+        Jc = ca.vertcat(*[Sj[j][idx, :] for j in range(d)])
+        E = np.zeros((nx, nb))  # scatters one point's path multipliers onto its bounded rows
+        E[idx, range(nb)] = 1.0
         a = ca.vertcat(
             *[
                 2 * ca.DM(weights[j * nx : (j + 1) * nx]) * r[j * nx : (j + 1) * nx]
-                + col.D[j + 1] * pi
-                + ca.mtimes(ca.DM(E), nuc[j * len(idx) : (j + 1) * len(idx)])
+                + col.D[j + 1] * pis
+                + ca.mtimes(ca.DM(E), nus[j * nb : (j + 1) * nb])
                 for j in range(d)
             ]
         )
-        mu = -ca.solve(Gz.T, a, "qr")
+        mu = -ca.qr_solve(a, *qr, True)
         mus = ca.SX.sym("mu", nx * d)
-        HG, _ = ca.hessian(ca.dot(mus, G), ca.vertcat(xcs, us))
-        curvature = ca.Function("collocation_curvature", [xs, xcs, us, mus], [HG])
+        HG = ca.hessian(ca.dot(mus, G), ca.vertcat(xcs, us))[0]
+        HG = ca.Function("collocation_hessian", [xs, xcs, us, mus], [HG])(xs, xcs, us, mu)
+        outs = [dxf, r, Jr, c, Jc, S, HG]
+        sens = ca.Function("collocation_sensitivities", [xs, xcs, us, pks, pis, nus], outs)
+        x, u, pk = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", 2 * nx + nu)
+        pi, nuc = ca.MX.sym("pi", nx), ca.MX.sym("nu", nb * d)
+        xf, xc = step(x, u)
+        dxf, r, Jr, c, Jc, S, HG = sens(x, ca.vec(xc), u, pk, pi, nuc)
         T = ca.vertcat(S, ca.horzcat(ca.MX(nu, nx), ca.MX.eye(nu)))  # d(xc, u) / d(x, u)
-        Hc = ca.mtimes([T.T, curvature(x, ca.vec(xc), u, mu), T])
+        Hc = ca.mtimes([T.T, HG, T])
         return ca.Function("linearization_exact", [x, u, pk, pi, nuc], [xf, dxf, r, Jr, c, Jc, Hc])
