@@ -168,6 +168,10 @@ class ShootingStructure:
         implicit: Optional :class:`ImplicitStage` (condensed collocation): lets the glue solve the
             collocation equations and their sensitivities itself (one LU factorisation per Newton
             step and one for the sensitivities, with BLASFEO) instead of through ``linearization``.
+        exact_linearization: Optional ``(x, u, p_k, pi, nu) -> (the six above, Hc)`` for the exact
+            Hessian where F has no explicit expression: ``Hc`` is the Hessian in (x, u) of the stage
+            Lagrangian's terms beyond ``2 Jr' W Jr``, with gap multipliers ``pi`` (the Lagrangian
+            term ``+ pi' F``) and path multipliers ``nu`` (``+ nu' c``).
     """
 
     F: ca.Function
@@ -180,6 +184,7 @@ class ShootingStructure:
     linearization: ca.Function | None = None
     successor: ca.Function | None = None
     implicit: ImplicitStage | None = None
+    exact_linearization: ca.Function | None = None
 
 
 @dataclass

@@ -1,8 +1,10 @@
 /* crazympc: structured SQP / real-time-iteration QP glue around HPIPM.
  *
  * This file is appended to CasADi-generated code that defines, for one problem,
- *   stage_qp(x[CMPC_NX], u[CMPC_NU], x_next[CMPC_NX], p[CMPC_NP], pi[CMPC_NX]) -> A[CMPC_NX*CMPC_NX], B[CMPC_NX*CMPC_NU], b[CMPC_NX], H[CMPC_NZ*CMPC_NZ], g[CMPC_NZ],
- *                                                C[CMPC_NC*CMPC_NX], D[CMPC_NC*CMPC_NU], c[CMPC_NC]        (dense, column-major)
+ *   stage_qp(x[CMPC_NX], u[CMPC_NU], x_next[CMPC_NX], p[CMPC_NP], pi[CMPC_NX] [, nu[CMPC_NC]])
+ *       -> A[CMPC_NX*CMPC_NX], B[CMPC_NX*CMPC_NU], b[CMPC_NX], H[CMPC_NZ*CMPC_NZ], g[CMPC_NZ],
+ *          C[CMPC_NC*CMPC_NX], D[CMPC_NC*CMPC_NU], c[CMPC_NC] [, Hc[CMPC_NZ*CMPC_NZ]]        (dense, column-major)
+ *       (Hc with CMPC_EXACT_HESSIAN; the path multipliers nu with CMPC_PATH_MULTIPLIERS)
  *   term_qp(x[CMPC_NX], pN[CMPC_NPN])                   -> HN[CMPC_NX*CMPC_NX], gN[CMPC_NX]
  *   first_check(x[CMPC_NX], u[CMPC_NU])                 -> x_next[CMPC_NX], c[CMPC_NC]    (the nonlinear successor)
  *   project_step(B[CMPC_NX*CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU]) -> du[CMPC_NU]
@@ -83,7 +85,7 @@ typedef struct {
   double lo[CMPC_NX + CMPC_NC + 1], hi[CMPC_NX + CMPC_NC + 1];
   int idx[CMPC_NX + CMPC_NC + CMPC_NU + 1];
   double Z[CMPC_NBX + CMPC_NC + 1], zlin[CMPC_NBX + CMPC_NC + 1], zero[CMPC_NBX + CMPC_NC + CMPC_NX + 1];
-  double dX[(CMPC_N + 1) * CMPC_NX], dU[CMPC_N * CMPC_NU], PI[CMPC_N * CMPC_NX]; /* cmpc_step's QP solution */
+  double dX[(CMPC_N + 1) * CMPC_NX], dU[CMPC_N * CMPC_NU], PI[CMPC_N * CMPC_NX], NUC[CMPC_N * CMPC_NC + 1]; /* cmpc_step's QP solution */
 #if CMPC_IRK
   cmpc_irk_t irk[CMPC_MAX_THREADS];
 #endif
@@ -251,9 +253,6 @@ void cmpc_free(void *handle) {
   free(m);
 }
 
-/* Linearise around X (CMPC_N+1 x CMPC_NX), U (CMPC_N x CMPC_NU) with stage parameters P (CMPC_N x CMPC_NP) and PN (CMPC_NPN),
- * and gap multipliers LAM (CMPC_N x CMPC_NX: the exact Hessian's; a Gauss-Newton stage_qp ignores them).
- * Returns 0, or 1 when a generated function fails (non-finite data is caught by HPIPM). */
 /* Stage k's Hessian (the Gauss-Newton one plus theta times the curvature) into HPIPM's Q, S, R. */
 static void cmpc_load_hessian(cmpc_t *m, int k) {
   const cmpc_stage_t *st = &m->stage[k];
@@ -312,13 +311,15 @@ static int cmpc_irk_solve(cmpc_t *m, int t, const double *x, const double *u) {
 #endif
 
 /* Stage k's linearisation into m->stage[k] (thread t's work). Returns 0, or 1 on a failure. */
-static int cmpc_stage_eval(cmpc_t *m, int t, int k, const double *X, const double *U, const double *P, const double *LAM) {
+static int cmpc_stage_eval(cmpc_t *m, int t, int k, const double *X, const double *U, const double *P, const double *LAM,
+                           const double *LAMC) {
   const casadi_real **arg = m->targ[t];
   casadi_real **res = m->tres[t];
   cmpc_stage_t *st = &m->stage[k];
   const double *x = X + k * CMPC_NX, *u = U + k * CMPC_NU;
 #if CMPC_IRK
   (void)LAM;
+  (void)LAMC;
   cmpc_irk_t *w = &m->irk[t];
   if (cmpc_irk_solve(m, t, x, u)) return 1;
   arg[0] = x; arg[1] = w->z; arg[2] = u; res[0] = w->Gw;
@@ -341,6 +342,11 @@ static int cmpc_stage_eval(cmpc_t *m, int t, int k, const double *X, const doubl
   return 0;
 #else
   arg[0] = x; arg[1] = u; arg[2] = X + (k + 1) * CMPC_NX; arg[3] = P + k * CMPC_NP; arg[4] = LAM + k * CMPC_NX;
+#if CMPC_PATH_MULTIPLIERS
+  arg[5] = LAMC + k * CMPC_NC;
+#else
+  (void)LAMC;
+#endif
   res[0] = st->A; res[1] = st->B; res[2] = st->b; res[3] = st->H; res[4] = st->g;
   res[5] = st->C; res[6] = st->D; res[7] = st->c;
 #if CMPC_EXACT_HESSIAN
@@ -364,7 +370,12 @@ static int cmpc_successor(cmpc_t *m, const double *x, const double *u) {
 #endif
 }
 
-int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN, const double *LAM) {
+/* Linearise around X (CMPC_N+1 x CMPC_NX), U (CMPC_N x CMPC_NU) with stage parameters P (CMPC_N x CMPC_NP) and PN (CMPC_NPN),
+ * gap multipliers LAM (CMPC_N x CMPC_NX) and path-constraint multipliers LAMC (CMPC_N x CMPC_NC): the exact
+ * Hessian's; a Gauss-Newton stage_qp ignores LAM, and only a CMPC_PATH_MULTIPLIERS build reads LAMC.
+ * Returns 0, or 1 when a generated function fails (non-finite data is caught by HPIPM). */
+int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN, const double *LAM,
+                 const double *LAMC) {
   cmpc_t *m = (cmpc_t *)handle;
   memcpy(m->xbar0, X, sizeof(double) * CMPC_NX);
   m->gapmax = 0.0;
@@ -378,7 +389,7 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
 #else
     int t = 0;
 #endif
-    if (cmpc_stage_eval(m, t, k, X, U, P, LAM)) fail = 1;
+    if (cmpc_stage_eval(m, t, k, X, U, P, LAM, LAMC)) fail = 1;
   }
   if (fail) return 1;
   for (int k = 0; k < CMPC_N; ++k) {
@@ -423,9 +434,6 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
   return 0;
 }
 
-/* Fix the initial state and solve the prepared QP. Outputs the steps dX, dU, the gap
- * multipliers PI (CMPC_N x CMPC_NX) and stats = [status, iterations, max_res_stat, max_res_eq,
- * max_res_ineq, max_res_comp, largest gap at the linearisation point]. Returns HPIPM's status (0: solved). */
 /* Largest violation of the hard state bounds (and path constraints) by the nonlinear successor
  * F(x0, u0) of the first stage, 0 when inside; 1e300 when the evaluation fails. The QP bounds the
  * linearised successor only: this is what the real-time iteration's correction checks. Leaves the
@@ -490,7 +498,12 @@ void cmpc_set_theta(void *handle, double theta) {
   for (int k = 0; k < CMPC_N; ++k) cmpc_load_hessian(m, k);
 }
 
-int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double *PI, double *stats) {
+/* Fix the initial state and solve the prepared QP. Outputs the steps dX, dU, the gap
+ * multipliers PI (CMPC_N x CMPC_NX), the path-constraint multipliers NUC (CMPC_N x CMPC_NC: lam_ug - lam_lg
+ * of the general constraints of stages 0..N-1, also when they are soft: HPIPM keeps the slacks'
+ * multipliers apart) and stats = [status, iterations, max_res_stat, max_res_eq, max_res_ineq,
+ * max_res_comp, largest gap at the linearisation point]. Returns HPIPM's status (0: solved). */
+int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double *PI, double *NUC, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
   for (int i = 0; i < CMPC_NX; ++i) m->lo[i] = x0[i] - m->xbar0[i];
   d_ocp_qp_set_lbx(0, m->lo, &m->qp);
@@ -502,6 +515,14 @@ int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double
   for (int k = 0; k <= CMPC_N; ++k) d_ocp_qp_sol_get_x(k, &m->sol, dX + k * CMPC_NX);
   for (int k = 0; k < CMPC_N; ++k) d_ocp_qp_sol_get_u(k, &m->sol, dU + k * CMPC_NU);
   for (int k = 0; k < CMPC_N; ++k) d_ocp_qp_sol_get_pi(k, &m->sol, PI + k * CMPC_NX);
+  if (CMPC_NC > 0) {
+    double lam_lg[CMPC_NC + 1], lam_ug[CMPC_NC + 1];
+    for (int k = 0; k < CMPC_N; ++k) {
+      d_ocp_qp_sol_get_lam_lg(k, &m->sol, lam_lg);
+      d_ocp_qp_sol_get_lam_ug(k, &m->sol, lam_ug);
+      for (int i = 0; i < CMPC_NC; ++i) NUC[k * CMPC_NC + i] = lam_ug[i] - lam_lg[i];
+    }
+  }
   stats[0] = status;
   stats[1] = iter;
   d_ocp_qp_ipm_get_max_res_stat(&m->ws, stats + 2);
@@ -536,15 +557,15 @@ static double cmpc_iterate_violation(const double *X, const double *U) {
 
 /* One full SQP step in one call (the feedback phase of a real-time iteration): fix x0 and solve the prepared QP (an
  * exact-Hessian build whose QP is not solved solves it again with the curvature weighted 0.5, then
- * 0); when solved, take the full step in place (X += dX, U += dU, LAM = pi) and, when tol > 0 and
+ * 0); when solved, take the full step in place (X += dX, U += dU, LAM = pi, LAMC = the path multipliers) and, when tol > 0 and
  * the nonlinear successor F(x0, U[0]) leaves a hard state bound by more than tol, correct U[0]
  * (cmpc_project_first) and set X[1] to the corrected successor. Unsolved: X, U, LAM untouched.
  * stats as cmpc_feedback's (7 entries), then [7] 1 when U[0] was corrected, [8] 1 when the
  * Hessian fell back, [9] the iterate's bound violation (cmpc_iterate_violation), [10] the largest
  * |dX|, |dU| of the step (0 when unsolved). Returns the status. */
-int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM, double tol, double *stats) {
+int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM, double *LAMC, double tol, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
-  int status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, stats);
+  int status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
   stats[7] = 0.0;
   stats[8] = 0.0;
 #if CMPC_EXACT_HESSIAN
@@ -553,7 +574,7 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
     double thetas[2] = {0.5, 0.0};
     for (int t = 0; t < 2 && status != 0; ++t) {
       cmpc_set_theta(handle, thetas[t]);
-      status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, stats);
+      status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
     }
     cmpc_set_theta(handle, 1.0);
   }
@@ -573,6 +594,7 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
     }
     stats[10] = step;
     memcpy(LAM, m->PI, sizeof(m->PI));
+    if (CMPC_NC > 0) memcpy(LAMC, m->NUC, sizeof(double) * CMPC_N * CMPC_NC);
     if (!CMPC_SOFT && tol > 0.0 && cmpc_first_violation(m, x0, U) > tol) {
       cmpc_project_first(m, x0, U, tol, 4);
       memcpy(X + CMPC_NX, m->xf, sizeof(m->xf));
