@@ -61,7 +61,7 @@ def test_layers_file_then_overrides(tmp_path):
         (["ocp.soft_l1=0"], r"ocp.soft_l1 must be positive"),
         (["task.abort_outside=-1"], r"task.abort_outside must be positive"),
         (["ocp.rate_max=-0.5"], r"ocp.rate_max must be positive"),
-        (["solver.qp_mode=fastest"], r"solver.qp_mode must be one of \['speed_abs'"),
+        (["solver.qp_mode=fastest"], r"solver.qp_mode must be one of \['auto', 'speed_abs'"),
         (["transcription.condensed=1"], r"transcription.condensed must be true or false"),
     ],
 )

@@ -141,7 +141,7 @@ class SolverSection:
     fatrop_tol: float = 1e-4
     sqp_max_iter: int = 50
     sqp_tol: float = 1e-7
-    qp_mode: HpipmMode = HpipmMode.SPEED_ABS
+    qp_mode: HpipmMode = HpipmMode.AUTO
     hpipm: str = "auto"
     hessian: str = "gauss-newton"
     rti_correction: float = 1e-8

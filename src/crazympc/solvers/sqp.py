@@ -37,8 +37,14 @@ from crazympc.transcription.base import Nlp
 
 
 class HpipmMode(StrEnum):
-    """HPIPM's interior-point presets (``enum hpipm_mode``)."""
+    """HPIPM's interior-point presets (``enum hpipm_mode``), and ``auto``: ``speed_abs`` with the
+    Gauss-Newton Hessian, ``robust`` with the exact one. (``speed_abs`` stops on the barrier
+    parameter alone, without residuals: with the exact Hessian's ill-conditioned QPs near a
+    solution its steps are accurate to ~1e-5 only, and SQP on the report's h = 0.01 s grid cycled
+    at that level until the iteration limit in 5 of its first 100 closed-loop steps; ``robust``, which
+    stops on the residuals, converged in every one.)"""
 
+    AUTO = "auto"
     SPEED_ABS = "speed_abs"
     SPEED = "speed"
     BALANCE = "balance"
@@ -60,7 +66,7 @@ class SqpOptions:
         tol: Converged when the largest step and the largest constraint violation are below it.
         qp_tol: HPIPM's tolerances (stationarity, equality, inequality, complementarity).
         qp_iter_max: HPIPM iteration limit.
-        qp_mode: HPIPM preset.
+        qp_mode: HPIPM preset (see :class:`HpipmMode`; ``auto`` is resolved here).
         qp_warm_start: HPIPM warm start from its previous solution: 0 none, 1 primal, 2 primal-dual.
         hessian: ``gauss-newton`` (``2 J^T W J`` of the cost residuals: no multipliers, always
             positive semi-definite) or ``exact`` (plus the curvature of the dynamics weighted by the
@@ -106,9 +112,12 @@ class SqpOptions:
     compile: CompileOptions = field(default_factory=CompileOptions)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "qp_mode", HpipmMode(self.qp_mode))
         if self.hessian not in ("gauss-newton", "exact"):
             raise ConfigError(f"solver.hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
+        mode = HpipmMode(self.qp_mode)
+        if mode is HpipmMode.AUTO:
+            mode = HpipmMode.ROBUST if self.hessian == "exact" else HpipmMode.SPEED_ABS
+        object.__setattr__(self, "qp_mode", mode)
         if self.rti_correction is not None and not self.rti_correction >= 0:
             raise ConfigError(f"solver.rti_correction must be >= 0 (0: off), got {self.rti_correction!r}")
         if not 1 <= self.prepare_threads <= 8:
