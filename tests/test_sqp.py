@@ -291,9 +291,9 @@ def test_the_glue_s_implicit_integrator_gives_the_qp_of_the_implicit_function_th
 @pytest.mark.slow
 def test_exact_hessian_sqp_converges_at_every_step_on_the_report_s_grid(tmp_path):
     # h = 0.01 s with the rate bound active: the exact Hessian's QPs near a solution are ill-conditioned;
-    # with qp_mode = auto (robust for the exact Hessian: HPIPM stops on its residuals) every step of
-    # the approach converges (speed_abs, which stops on the barrier parameter alone, left 5 of these
-    # 90 steps cycling at ~1e-5 until the iteration limit).
+    # with qp_mode = auto (speed_abs, then robust once the step is below 1e-3: HPIPM stops on its
+    # residuals) every step of the approach converges (speed_abs throughout, which stops on the barrier
+    # parameter alone, left 5 of these 90 steps cycling at ~1e-5 until the iteration limit).
     from crazympc.config import Method
     from crazympc.experiments.bench import backend_overrides, build_for_backend
     from crazympc.runner import build_plant, task_states
@@ -303,7 +303,8 @@ def test_exact_hessian_sqp_converges_at_every_step_on_the_report_s_grid(tmp_path
     over = [*backend_overrides(Method.DMS, "sqp-exact"), f"solver.cache_dir='{tmp_path}'"]
     cfg = load_config("dms", "setpoint", "paper", overrides=over)
     _, ctrl = build_for_backend(cfg, "sqp-exact")
-    assert ctrl.solver.options.qp_mode is HpipmMode.ROBUST
+    assert ctrl.solver.options.qp_mode is HpipmMode.SPEED_ABS
+    assert ctrl.solver.options.qp_endgame is HpipmMode.ROBUST
     x0, x_ref = task_states(cfg)
     loop = run_closed_loop(ctrl, build_plant(cfg), x0, x_ref, LoopOptions(tol=cfg.task.tol, max_time=0.9))
     assert loop.steps == 90 and loop.failures == 0

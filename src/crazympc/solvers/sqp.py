@@ -37,12 +37,13 @@ from crazympc.transcription.base import Nlp
 
 
 class HpipmMode(StrEnum):
-    """HPIPM's interior-point presets (``enum hpipm_mode``), and ``auto``: ``speed_abs`` with the
-    Gauss-Newton Hessian, ``robust`` with the exact one. (``speed_abs`` stops on the barrier
-    parameter alone, without residuals: with the exact Hessian's ill-conditioned QPs near a
-    solution its steps are accurate to ~1e-5 only, and SQP on the report's h = 0.01 s grid cycled
-    at that level until the iteration limit in 5 of its first 100 closed-loop steps; ``robust``, which
-    stops on the residuals, converged in every one.)"""
+    """HPIPM's interior-point presets (``enum hpipm_mode``), and ``auto``: ``speed_abs``, and with
+    the exact Hessian ``robust`` for the SQP iterations once the step is below
+    ``SqpOptions.endgame_step``. (``speed_abs`` stops on the barrier parameter alone, without
+    residuals: with the exact Hessian's ill-conditioned QPs near a solution its steps are accurate
+    to ~1e-5 only, and SQP on the report's h = 0.01 s grid cycled at that level until the iteration
+    limit in 5 of its first 90 closed-loop steps; ``robust``, which stops on the residuals, converges
+    in every one, but costs more per QP.)"""
 
     AUTO = "auto"
     SPEED_ABS = "speed_abs"
@@ -66,7 +67,11 @@ class SqpOptions:
         tol: Converged when the largest step and the largest constraint violation are below it.
         qp_tol: HPIPM's tolerances (stationarity, equality, inequality, complementarity).
         qp_iter_max: HPIPM iteration limit.
-        qp_mode: HPIPM preset (see :class:`HpipmMode`; ``auto`` is resolved here).
+        qp_mode: HPIPM preset (see :class:`HpipmMode`; ``auto`` is resolved here, into this and
+            ``qp_endgame``).
+        qp_endgame: The preset of an SQP's QPs once its step is below ``endgame_step`` (``None``:
+            ``qp_mode`` throughout; RTI steps always take ``qp_mode``).
+        endgame_step: See ``qp_endgame``.
         qp_warm_start: HPIPM warm start from its previous solution: 0 none, 1 primal, 2 primal-dual.
         hessian: ``gauss-newton`` (``2 J^T W J`` of the cost residuals: no multipliers, always
             positive semi-definite) or ``exact`` (plus the curvature of the dynamics weighted by the
@@ -103,6 +108,8 @@ class SqpOptions:
     qp_tol: float = 1e-8
     qp_iter_max: int = 100
     qp_mode: HpipmMode = HpipmMode.BALANCE
+    qp_endgame: HpipmMode | None = None
+    endgame_step: float = 1e-3
     qp_warm_start: int = 0
     hessian: str = "gauss-newton"
     rti_correction: float | None = 1e-8
@@ -114,10 +121,14 @@ class SqpOptions:
     def __post_init__(self) -> None:
         if self.hessian not in ("gauss-newton", "exact"):
             raise ConfigError(f"solver.hessian must be 'gauss-newton' or 'exact', got {self.hessian!r}")
-        mode = HpipmMode(self.qp_mode)
+        mode, endgame = HpipmMode(self.qp_mode), self.qp_endgame
         if mode is HpipmMode.AUTO:
-            mode = HpipmMode.ROBUST if self.hessian == "exact" else HpipmMode.SPEED_ABS
+            mode, endgame = HpipmMode.SPEED_ABS, HpipmMode.ROBUST if self.hessian == "exact" else None
+        endgame = None if endgame is None else HpipmMode(endgame)
+        if HpipmMode.AUTO in (mode, endgame):
+            raise ConfigError("SqpOptions.qp_endgame cannot be 'auto'; qp_mode = 'auto' chooses it")
         object.__setattr__(self, "qp_mode", mode)
+        object.__setattr__(self, "qp_endgame", endgame)
         if self.rti_correction is not None and not self.rti_correction >= 0:
             raise ConfigError(f"solver.rti_correction must be >= 0 (0: off), got {self.rti_correction!r}")
         if not 1 <= self.prepare_threads <= 8:
@@ -167,7 +178,8 @@ class HpipmOcpQp:
         self._lib = ctypes.CDLL(str(lib.path))
         dp = ctypes.POINTER(ctypes.c_double)
         self._lib.cmpc_create.restype = ctypes.c_void_p
-        self._lib.cmpc_create.argtypes = [ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int]
+        self._lib.cmpc_create.argtypes = [ctypes.c_double, *[ctypes.c_int] * 5]
+        self._lib.cmpc_use_endgame.argtypes = [ctypes.c_void_p, ctypes.c_int]
         self._lib.cmpc_prepare.restype = ctypes.c_int
         self._lib.cmpc_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp, dp]
         self._lib.cmpc_feedback.restype = ctypes.c_int
@@ -182,6 +194,7 @@ class HpipmOcpQp:
             _MODE_ID[options.qp_mode],
             options.qp_warm_start,
             options.prepare_threads,
+            -1 if options.qp_endgame is None else _MODE_ID[options.qp_endgame],
         )
         if not self._handle:
             raise SolverError("HPIPM workspace could not be allocated")
@@ -234,6 +247,10 @@ class HpipmOcpQp:
         args = (p["X"], p["U"], p["P"], p["PN"], p["LAM"], p["LAM_C"])
         self._linearised = self._lib.cmpc_prepare(self._handle, *args) == 0
         return self._linearised
+
+    def use_endgame(self, on: bool) -> None:
+        """Solve the next QPs with ``SqpOptions.qp_endgame`` (``on``) or ``qp_mode``."""
+        self._lib.cmpc_use_endgame(self._handle, int(bool(on)))
 
     def set_curvature_weight(self, theta: float) -> None:
         """Exact-Hessian builds: the prepared QP's Hessian becomes ``2 J' W J + theta Hc`` (reloaded
@@ -399,17 +416,24 @@ class SqpSolver:
 
     def _iterate(self, max_iter: int) -> tuple[int, int, int, float]:
         qp, tol = self.qp, self.options.tol
+        endgame = self.options.qp_endgame is not None
         qp_iters, step = 0, np.inf
-        for it in range(1, max_iter + 1):
-            qp.prepare()
-            status = self._step()  # full step; the QP's multipliers are the next iterate's
-            qp_iters += int(qp.stats[1])
-            if status != 0:
-                return status, it, qp_iters, step
-            step = float(qp.stats[10])
-            if step < tol:
-                return 0, it, qp_iters, step
-        return -1, max_iter, qp_iters, step
+        try:
+            for it in range(1, max_iter + 1):
+                qp.prepare()
+                status = self._step()  # full step; the QP's multipliers are the next iterate's
+                qp_iters += int(qp.stats[1])
+                if status != 0:
+                    return status, it, qp_iters, step
+                step = float(qp.stats[10])
+                if step < tol:
+                    return 0, it, qp_iters, step
+                if endgame and step < self.options.endgame_step:
+                    qp.use_endgame(True)
+            return -1, max_iter, qp_iters, step
+        finally:
+            if endgame:
+                qp.use_endgame(False)
 
     def _solution(
         self,

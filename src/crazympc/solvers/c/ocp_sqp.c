@@ -62,9 +62,14 @@ typedef struct {
   struct d_ocp_qp_dim dim;
   struct d_ocp_qp qp;
   struct d_ocp_qp_sol sol;
-  struct d_ocp_qp_ipm_arg arg;
-  struct d_ocp_qp_ipm_ws ws;
-  void *mem_dim, *mem_qp, *mem_sol, *mem_arg, *mem_ws;
+  /* The interior-point settings and workspace: [0] the configured preset, [1] the endgame one
+     (cmpc_use_endgame), each with the same tolerances. */
+  struct d_ocp_qp_ipm_arg args[2];
+  struct d_ocp_qp_ipm_ws wss[2];
+  struct d_ocp_qp_ipm_arg *arg; /* the ones in use */
+  struct d_ocp_qp_ipm_ws *ws;
+  int endgame;
+  void *mem_dim, *mem_qp, *mem_sol, *mem_arg[2], *mem_ws[2];
   const casadi_real **sarg;
   casadi_real **sres;
   casadi_int *iw;
@@ -107,7 +112,7 @@ static void cmpc_grow_work(casadi_int *sz, cmpc_work_fn work) {
     if (n[i] > sz[i]) sz[i] = n[i];
 }
 
-void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int threads) {
+void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int threads, int endgame_mode) {
   cmpc_t *m = (cmpc_t *)calloc(1, sizeof(cmpc_t));
   if (!m) return NULL;
   int nx[CMPC_N + 1], nu[CMPC_N + 1], nbx[CMPC_N + 1], nbu[CMPC_N + 1], ng[CMPC_N + 1], ns[CMPC_N + 1];
@@ -137,29 +142,35 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
   d_ocp_qp_create(&m->dim, &m->qp, m->mem_qp);
   m->mem_sol = malloc(d_ocp_qp_sol_memsize(&m->dim));
   d_ocp_qp_sol_create(&m->dim, &m->sol, m->mem_sol);
-  m->mem_arg = malloc(d_ocp_qp_ipm_arg_memsize(&m->dim));
-  d_ocp_qp_ipm_arg_create(&m->dim, &m->arg, m->mem_arg);
-  d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &m->arg);
-  d_ocp_qp_ipm_arg_set_iter_max(&qp_iter_max, &m->arg);
-  d_ocp_qp_ipm_arg_set_tol_stat(&qp_tol, &m->arg);
-  d_ocp_qp_ipm_arg_set_tol_eq(&qp_tol, &m->arg);
-  d_ocp_qp_ipm_arg_set_tol_ineq(&qp_tol, &m->arg);
-  d_ocp_qp_ipm_arg_set_tol_comp(&qp_tol, &m->arg);
-  d_ocp_qp_ipm_arg_set_warm_start(&warm_start, &m->arg);
-  int one = 1; /* the gap multipliers pi in every mode (speed_abs skips them by default): the exact
-                 Hessian and the reported duals need them */
-  d_ocp_qp_ipm_arg_set_comp_dual_sol_eq(&one, &m->arg);
+  int modes[2] = {mode, endgame_mode < 0 ? mode : endgame_mode};
+  for (int i = 0; i < 2; ++i) {
+    struct d_ocp_qp_ipm_arg *arg = &m->args[i];
+    m->mem_arg[i] = malloc(d_ocp_qp_ipm_arg_memsize(&m->dim));
+    d_ocp_qp_ipm_arg_create(&m->dim, arg, m->mem_arg[i]);
+    d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)modes[i], arg);
+    d_ocp_qp_ipm_arg_set_iter_max(&qp_iter_max, arg);
+    d_ocp_qp_ipm_arg_set_tol_stat(&qp_tol, arg);
+    d_ocp_qp_ipm_arg_set_tol_eq(&qp_tol, arg);
+    d_ocp_qp_ipm_arg_set_tol_ineq(&qp_tol, arg);
+    d_ocp_qp_ipm_arg_set_tol_comp(&qp_tol, arg);
+    d_ocp_qp_ipm_arg_set_warm_start(&warm_start, arg);
+    int one = 1; /* the gap multipliers pi in every mode (speed_abs skips them by default): the exact
+                   Hessian and the reported duals need them */
+    d_ocp_qp_ipm_arg_set_comp_dual_sol_eq(&one, arg);
 #if CMPC_EXACT_HESSIAN
-  {
-    /* The exact Hessian is indefinite stage by stage (positive definite only on the dynamics' null
-       space near a solution): the classical Riccati recursion needs R + B' P B positive definite at
-       each stage, the square-root one (the presets' choice) the whole stage Hessian. */
-    int classical = 0;
-    d_ocp_qp_ipm_arg_set_ric_alg(&classical, &m->arg);
-  }
+    {
+      /* The exact Hessian is indefinite stage by stage (positive definite only on the dynamics' null
+         space near a solution): the classical Riccati recursion needs R + B' P B positive definite at
+         each stage, the square-root one (the presets' choice) the whole stage Hessian. */
+      int classical = 0;
+      d_ocp_qp_ipm_arg_set_ric_alg(&classical, arg);
+    }
 #endif
-  m->mem_ws = malloc(d_ocp_qp_ipm_ws_memsize(&m->dim, &m->arg));
-  d_ocp_qp_ipm_ws_create(&m->dim, &m->arg, &m->ws, m->mem_ws);
+    m->mem_ws[i] = malloc(d_ocp_qp_ipm_ws_memsize(&m->dim, arg));
+    d_ocp_qp_ipm_ws_create(&m->dim, arg, &m->wss[i], m->mem_ws[i]);
+  }
+  m->arg = &m->args[0];
+  m->ws = &m->wss[0];
 
   /* Work sizes: the largest over every generated function the glue calls. */
   casadi_int sz[4] = {0, 0, 0, 0};
@@ -244,7 +255,8 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
 void cmpc_free(void *handle) {
   cmpc_t *m = (cmpc_t *)handle;
   if (!m) return;
-  free(m->mem_dim); free(m->mem_qp); free(m->mem_sol); free(m->mem_arg); free(m->mem_ws);
+  free(m->mem_dim); free(m->mem_qp); free(m->mem_sol);
+  for (int i = 0; i < 2; ++i) { free(m->mem_arg[i]); free(m->mem_ws[i]); }
   free(m->sarg); free(m->sres); free(m->iw); free(m->w);
   for (int t = 1; t < m->threads; ++t) { free(m->targ[t]); free(m->tres[t]); free(m->tiw[t]); free(m->tw[t]); }
 #if CMPC_IRK
@@ -508,10 +520,10 @@ int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double
   for (int i = 0; i < CMPC_NX; ++i) m->lo[i] = x0[i] - m->xbar0[i];
   d_ocp_qp_set_lbx(0, m->lo, &m->qp);
   d_ocp_qp_set_ubx(0, m->lo, &m->qp);
-  d_ocp_qp_ipm_solve(&m->qp, &m->sol, &m->arg, &m->ws);
+  d_ocp_qp_ipm_solve(&m->qp, &m->sol, m->arg, m->ws);
   int status, iter;
-  d_ocp_qp_ipm_get_status(&m->ws, &status);
-  d_ocp_qp_ipm_get_iter(&m->ws, &iter);
+  d_ocp_qp_ipm_get_status(m->ws, &status);
+  d_ocp_qp_ipm_get_iter(m->ws, &iter);
   for (int k = 0; k <= CMPC_N; ++k) d_ocp_qp_sol_get_x(k, &m->sol, dX + k * CMPC_NX);
   for (int k = 0; k < CMPC_N; ++k) d_ocp_qp_sol_get_u(k, &m->sol, dU + k * CMPC_NU);
   for (int k = 0; k < CMPC_N; ++k) d_ocp_qp_sol_get_pi(k, &m->sol, PI + k * CMPC_NX);
@@ -525,10 +537,10 @@ int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double
   }
   stats[0] = status;
   stats[1] = iter;
-  d_ocp_qp_ipm_get_max_res_stat(&m->ws, stats + 2);
-  d_ocp_qp_ipm_get_max_res_eq(&m->ws, stats + 3);
-  d_ocp_qp_ipm_get_max_res_ineq(&m->ws, stats + 4);
-  d_ocp_qp_ipm_get_max_res_comp(&m->ws, stats + 5);
+  d_ocp_qp_ipm_get_max_res_stat(m->ws, stats + 2);
+  d_ocp_qp_ipm_get_max_res_eq(m->ws, stats + 3);
+  d_ocp_qp_ipm_get_max_res_ineq(m->ws, stats + 4);
+  d_ocp_qp_ipm_get_max_res_comp(m->ws, stats + 5);
   stats[6] = m->gapmax;
   return status;
 }
@@ -605,3 +617,11 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
   return status;
 }
 
+
+/* Solve the following QPs with the endgame preset (on != 0) or the configured one. */
+void cmpc_use_endgame(void *handle, int on) {
+  cmpc_t *m = (cmpc_t *)handle;
+  m->endgame = on != 0;
+  m->arg = &m->args[m->endgame];
+  m->ws = &m->wss[m->endgame];
+}
