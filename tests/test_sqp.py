@@ -291,7 +291,7 @@ def test_the_glue_s_implicit_integrator_gives_the_qp_of_the_implicit_function_th
 @pytest.mark.slow
 def test_exact_hessian_sqp_converges_at_every_step_on_the_report_s_grid(tmp_path):
     # h = 0.01 s with the rate bound active: the exact Hessian's QPs near a solution are ill-conditioned;
-    # with qp_mode = auto (speed_abs, then robust once the step is below 1e-3: HPIPM stops on its
+    # with qp_mode = auto (speed_abs, then robust once steps below 1e-3 stall: HPIPM stops on its
     # residuals) every step of the approach converges (speed_abs throughout, which stops on the barrier
     # parameter alone, left 5 of these 90 steps cycling at ~1e-5 until the iteration limit).
     from crazympc.config import Method

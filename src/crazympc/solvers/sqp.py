@@ -38,8 +38,8 @@ from crazympc.transcription.base import Nlp
 
 class HpipmMode(StrEnum):
     """HPIPM's interior-point presets (``enum hpipm_mode``), and ``auto``: ``speed_abs``, and with
-    the exact Hessian ``robust`` for the SQP iterations once the step is below
-    ``SqpOptions.endgame_step``. (``speed_abs`` stops on the barrier parameter alone, without
+    the exact Hessian ``robust`` for the rest of an SQP solve once a step below
+    ``SqpOptions.endgame_step`` shrank by less than 10x. (``speed_abs`` stops on the barrier parameter alone, without
     residuals: with the exact Hessian's ill-conditioned QPs near a solution its steps are accurate
     to ~1e-5 only, and SQP on the report's h = 0.01 s grid cycled at that level until the iteration
     limit in 5 of its first 90 closed-loop steps; ``robust``, which stops on the residuals, converges
@@ -69,8 +69,9 @@ class SqpOptions:
         qp_iter_max: HPIPM iteration limit.
         qp_mode: HPIPM preset (see :class:`HpipmMode`; ``auto`` is resolved here, into this and
             ``qp_endgame``).
-        qp_endgame: The preset of an SQP's QPs once its step is below ``endgame_step`` (``None``:
-            ``qp_mode`` throughout; RTI steps always take ``qp_mode``).
+        qp_endgame: The preset of an SQP's remaining QPs once a step below ``endgame_step`` shrank
+            by less than 10x (stalled: Newton-type steps shrink by far more there); ``None``:
+            ``qp_mode`` throughout; RTI steps always take ``qp_mode``.
         endgame_step: See ``qp_endgame``.
         qp_warm_start: HPIPM warm start from its previous solution: 0 none, 1 primal, 2 primal-dual.
         hessian: ``gauss-newton`` (``2 J^T W J`` of the cost residuals: no multipliers, always
@@ -425,11 +426,11 @@ class SqpSolver:
                 qp_iters += int(qp.stats[1])
                 if status != 0:
                     return status, it, qp_iters, step
-                step = float(qp.stats[10])
+                last, step = step, float(qp.stats[10])
                 if step < tol:
                     return 0, it, qp_iters, step
-                if endgame and step < self.options.endgame_step:
-                    qp.use_endgame(True)
+                if endgame and step < self.options.endgame_step and step > 0.1 * last:
+                    qp.use_endgame(True)  # small steps that no longer shrink: the QPs' accuracy
             return -1, max_iter, qp_iters, step
         finally:
             if endgame:
