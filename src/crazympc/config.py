@@ -121,9 +121,9 @@ class SolverSection:
     ``tol``/``max_iter``/``acceptable``/``mu_init_warm``/``warm_bound_push``: IPOPT (see
     :class:`crazympc.solvers.ipopt.IpoptOptions`); ``max_iter`` and ``fatrop_tol``: FATROP (with
     the rate bound active its multipliers grow large and a tight tolerance is never met);
-    ``sqp_max_iter``, ``sqp_tol``, ``qp_mode``, ``hpipm`` (``auto``, ``casadi`` or ``acados``: the
-    HPIPM/BLASFEO build, see :mod:`crazympc.solvers.hpipm_lib`), ``hessian`` (``gauss-newton`` or
-    ``exact``), ``rti_correction`` (the bound violation of the nonlinear
+    ``sqp_max_iter``, ``sqp_tol``, ``qp_tol`` (HPIPM's tolerances), ``qp_mode``, ``hpipm``
+    (``auto``, ``casadi`` or ``acados``: the HPIPM/BLASFEO build, see :mod:`crazympc.solvers.hpipm_lib`),
+    ``hessian`` (``gauss-newton`` or ``exact``), ``rti_correction`` (the bound violation of the nonlinear
     successor above which RTI corrects the first input; 0: off), ``prepare_threads`` (OpenMP threads of
     the stage linearisation): the structured SQP and RTI backends; ``compile``,
     ``compiler``, ``compile_flags`` (split on spaces) and ``cache_dir`` (default ``$CRAZYMPC_CACHE``
@@ -141,6 +141,7 @@ class SolverSection:
     fatrop_tol: float = 1e-4
     sqp_max_iter: int = 50
     sqp_tol: float = 1e-7
+    qp_tol: float = 1e-8
     qp_mode: HpipmMode = HpipmMode.AUTO
     hpipm: str = "auto"
     hessian: str = "gauss-newton"

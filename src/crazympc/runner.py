@@ -97,6 +97,7 @@ def _nmpc_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController:
     sqp = SqpOptions(
         max_iter=s.sqp_max_iter,
         tol=s.sqp_tol,
+        qp_tol=s.qp_tol,
         qp_mode=s.qp_mode,
         hpipm=s.hpipm,
         hessian=s.hessian,
