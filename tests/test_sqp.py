@@ -309,3 +309,15 @@ def test_exact_hessian_sqp_converges_at_every_step_on_the_report_s_grid(tmp_path
     loop = run_closed_loop(ctrl, build_plant(cfg), x0, x_ref, LoopOptions(tol=cfg.task.tol, max_time=0.9))
     assert loop.steps == 90 and loop.failures == 0
     assert np.median(loop.iterations[1:]) <= 6
+
+
+def test_a_qp_the_fast_preset_does_not_solve_is_solved_again_with_the_robust_one(seed_dynamics, cache):
+    # N = 40, h = 0.05 s: the warm RTI QP stops at HPIPM's 100-iteration limit with speed_abs
+    # (stationarity residual ~10); the same QP with the robust preset is solved in 13 iterations.
+    nlp = MultipleShooting(N=40, h=0.05).transcribe(seed_ocp(seed_dynamics))
+    solver = RtiSolver(nlp, SqpOptions(compile=cache, qp_mode="speed_abs"))
+    ctrl = NmpcController(nlp, solver, ControllerOptions(retry_cold=False))
+    assert ctrl.step(X0, X_REF).success
+    step = ctrl.step(X0, X_REF)
+    assert step.success and step.solution.iterations == 1  # the warm RTI QP, not a cold retry
+    assert solver.robust_retries == 1 and step.solution.qp_iterations > 100

@@ -207,6 +207,8 @@ def _measure(case: BenchCase, backend: str, quick: bool, repeats: int, loops: in
                 "rti_corrections": getattr(getattr(ctrl, "solver", None), "corrections", None),
                 # exact-Hessian iterations taken again with the curvature weighted down, all loops:
                 "gauss_newton_fallbacks": getattr(getattr(ctrl, "solver", None), "gauss_newton_fallbacks", None),
+                # QPs solved again with the robust preset after the configured one failed, all loops:
+                "qp_robust_retries": getattr(getattr(ctrl, "solver", None), "robust_retries", None),
             }
         )
         return out

@@ -74,8 +74,9 @@ class SqpOptions:
         qp_mode: HPIPM preset (see :class:`HpipmMode`; ``auto`` is resolved here, into this and
             ``qp_endgame``).
         qp_endgame: The preset of an SQP's remaining QPs once a step below ``endgame_step`` shrank
-            by less than 10x (stalled: Newton-type steps shrink by far more there); ``None``:
-            ``qp_mode`` throughout; RTI steps always take ``qp_mode``.
+            by less than 10x (stalled: Newton-type steps shrink by far more there; RTI steps always
+            take ``qp_mode``), and of any QP HPIPM does not solve with ``qp_mode`` (solved again);
+            ``None``: ``robust`` for the retries only.
         endgame_step: See ``qp_endgame``.
         qp_warm_start: HPIPM warm start from its previous solution: 0 none, 1 primal, 2 primal-dual.
         hessian: ``gauss-newton`` (``2 J^T W J`` of the cost residuals: no multipliers, always
@@ -199,7 +200,7 @@ class HpipmOcpQp:
             _MODE_ID[options.qp_mode],
             options.qp_warm_start,
             options.prepare_threads,
-            -1 if options.qp_endgame is None else _MODE_ID[options.qp_endgame],
+            _MODE_ID[options.qp_endgame or HpipmMode.ROBUST],  # the second preset: endgame and retries
         )
         if not self._handle:
             raise SolverError("HPIPM workspace could not be allocated")
@@ -219,8 +220,9 @@ class HpipmOcpQp:
         self.NU_C = np.zeros((N, self.nc))
         self.LAM_C = np.zeros((N, self.nc))
         #: HPIPM's status, iterations and residuals, the largest gap at the linearisation point,
-        #: then (:meth:`step`) corrected, Hessian fallback, bound violation of the iterate, step size.
-        self.stats = np.zeros(11)
+        #: then (:meth:`step`) corrected, Hessian fallback, bound violation of the iterate, step size,
+        #: solved again with the second preset.
+        self.stats = np.zeros(12)
         self._linearised = False
         ptr = lambda a: a.ctypes.data_as(dp)  # noqa: E731 - bound once, reused every call
         names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "NU_C", "LAM_C", "stats")
@@ -272,17 +274,19 @@ class HpipmOcpQp:
         return int(self._lib.cmpc_feedback(self._handle, p["x0"], p["dX"], p["dU"], p["PI"], p["NU_C"], p["stats"]))
 
     def step(self, correction: float = 0.0) -> int:
-        """One full step in one call: solve the prepared QP for the current x0 (exact-Hessian builds:
-        again with the curvature weighted 0.5, then 0, when HPIPM does not solve it) and, when
+        """One full step in one call: solve the prepared QP for the current x0 (when HPIPM does not
+        solve it: again with the second preset, ``qp_endgame`` or ``robust``; exact-Hessian builds
+        then with the curvature weighted 0.5, then 0) and, when
         solved, update X, U, LAM and LAM_C in place; with ``correction > 0`` and hard bounds, move
         ``U[0]`` the least that brings the nonlinear successor of the first input back inside a hard
         state bound it leaves by more than ``correction`` (Gauss-Newton steps with the first stage's
-        input Jacobian, ``c/ocp_sqp.c``), ``X[1]`` set to the corrected successor. ``stats[7:11]``:
+        input Jacobian, ``c/ocp_sqp.c``), ``X[1]`` set to the corrected successor. ``stats[7:12]``:
         corrected (0/1), Hessian fallback (0/1), the iterate's bound violation, the largest step
-        component. Returns HPIPM's status. dX, dU, PI and NU_C are not written."""
+        component, solved again with the second preset (0/1). Returns HPIPM's status. dX, dU, PI and
+        NU_C are not written."""
         if not self._linearised:
             self.stats[:2] = (LINEARISATION_FAILED, 0)
-            self.stats[7:] = (0.0, 0.0, np.inf, 0.0)
+            self.stats[7:] = (0.0, 0.0, np.inf, 0.0, 0.0)
             return LINEARISATION_FAILED
         p = self._p
         args = (p["x0"], p["X"], p["U"], p["LAM"], p["LAM_C"], correction, p["stats"])
@@ -336,6 +340,8 @@ class SqpSolver:
         self.gauss_newton_fallbacks = 0
         #: RTI steps whose first input was corrected back inside a hard bound (``rti_correction``).
         self.corrections = 0
+        #: QPs HPIPM did not solve with ``qp_mode`` and that were solved again with the second preset.
+        self.robust_retries = 0
         lay = nlp.w_layout
         slack = "s" in lay.names()
         #: Where X, U, the slacks and the gap multipliers sit in the NLP's vectors (built once).
@@ -398,6 +404,7 @@ class SqpSolver:
         status = qp.step(correction)
         self.gauss_newton_fallbacks += int(qp.stats[8])
         self.corrections += int(qp.stats[7])
+        self.robust_retries += int(qp.stats[11])
         return status
 
     def _load(self, w: np.ndarray, lam_g: np.ndarray | None = None) -> None:

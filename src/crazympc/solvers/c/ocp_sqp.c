@@ -142,7 +142,7 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
   d_ocp_qp_create(&m->dim, &m->qp, m->mem_qp);
   m->mem_sol = malloc(d_ocp_qp_sol_memsize(&m->dim));
   d_ocp_qp_sol_create(&m->dim, &m->sol, m->mem_sol);
-  int modes[2] = {mode, endgame_mode < 0 ? mode : endgame_mode};
+  int modes[2] = {mode, endgame_mode};
   for (int i = 0; i < 2; ++i) {
     struct d_ocp_qp_ipm_arg *arg = &m->args[i];
     m->mem_arg[i] = malloc(d_ocp_qp_ipm_arg_memsize(&m->dim));
@@ -567,19 +567,31 @@ static double cmpc_iterate_violation(const double *X, const double *U) {
   return v;
 }
 
-/* One full SQP step in one call (the feedback phase of a real-time iteration): fix x0 and solve the prepared QP (an
- * exact-Hessian build whose QP is not solved solves it again with the curvature weighted 0.5, then
+/* One full SQP step in one call (the feedback phase of a real-time iteration): fix x0 and solve the prepared QP (when
+ * HPIPM does not solve it, again with the second preset; an exact-Hessian build whose QP is not solved solves it again with the curvature weighted 0.5, then
  * 0); when solved, take the full step in place (X += dX, U += dU, LAM = pi, LAMC = the path multipliers) and, when tol > 0 and
  * the nonlinear successor F(x0, U[0]) leaves a hard state bound by more than tol, correct U[0]
  * (cmpc_project_first) and set X[1] to the corrected successor. Unsolved: X, U, LAM untouched.
  * stats as cmpc_feedback's (7 entries), then [7] 1 when U[0] was corrected, [8] 1 when the
  * Hessian fell back, [9] the iterate's bound violation (cmpc_iterate_violation), [10] the largest
- * |dX|, |dU| of the step (0 when unsolved). Returns the status. */
+ * |dX|, |dU| of the step (0 when unsolved), [11] 1 when the QP was solved again with the second
+ * preset (args[1], HPIPM's robust one unless configured) after the first failed. Returns the status. */
+void cmpc_use_endgame(void *handle, int on);
+
 int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM, double *LAMC, double tol, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
   int status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
   stats[7] = 0.0;
   stats[8] = 0.0;
+  stats[11] = 0.0;
+  int endgame = m->endgame;
+  double iters = stats[1]; /* the interior-point iterations of every attempt */
+  if (status != 0 && !endgame) { /* the same QP again with the second (robust) preset */
+    stats[11] = 1.0;
+    cmpc_use_endgame(handle, 1);
+    status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
+    iters += stats[1];
+  }
 #if CMPC_EXACT_HESSIAN
   if (status != 0) {
     stats[8] = 1.0;
@@ -587,10 +599,13 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
     for (int t = 0; t < 2 && status != 0; ++t) {
       cmpc_set_theta(handle, thetas[t]);
       status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
+      iters += stats[1];
     }
     cmpc_set_theta(handle, 1.0);
   }
 #endif
+  cmpc_use_endgame(handle, endgame);
+  stats[1] = iters;
   stats[10] = 0.0;
   if (status == 0) {
     double step = 0.0;
