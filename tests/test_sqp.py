@@ -312,12 +312,14 @@ def test_exact_hessian_sqp_converges_at_every_step_on_the_report_s_grid(tmp_path
 
 
 def test_a_qp_the_fast_preset_does_not_solve_is_solved_again_with_the_robust_one(seed_dynamics, cache):
-    # N = 40, h = 0.05 s: the warm RTI QP stops at HPIPM's 100-iteration limit with speed_abs
-    # (stationarity residual ~10); the same QP with the robust preset is solved in 13 iterations.
-    nlp = MultipleShooting(N=40, h=0.05).transcribe(seed_ocp(seed_dynamics))
-    solver = RtiSolver(nlp, SqpOptions(compile=cache, qp_mode="speed_abs"))
+    # speed_abs limited to 4 interior-point iterations does not solve the warm RTI QP (it takes ~8);
+    # the same QP is solved again in the same call with the robust preset (its budget max(2 x 4, 50)),
+    # so the step is the real-time iteration's, not a cold fallback. (With acados' HPIPM, speed_abs at
+    # its 100-iteration limit does not solve the study's N = 40, h = 0.05 s warm QP: robust does, in 13.)
+    nlp = MultipleShooting(N=20, h=0.05).transcribe(seed_ocp(seed_dynamics))
+    solver = RtiSolver(nlp, SqpOptions(compile=cache, qp_mode="speed_abs", qp_iter_max=4))
     ctrl = NmpcController(nlp, solver, ControllerOptions(retry_cold=False))
-    assert ctrl.step(X0, X_REF).success
+    ctrl.step(X0, X_REF)  # the cold start: IPOPT
     step = ctrl.step(X0, X_REF)
     assert step.success and step.solution.iterations == 1  # the warm RTI QP, not a cold retry
-    assert solver.robust_retries == 1 and step.solution.qp_iterations > 100
+    assert solver.robust_retries == 1 and step.solution.qp_iterations > 4

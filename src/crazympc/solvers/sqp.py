@@ -70,7 +70,7 @@ class SqpOptions:
         max_iter: SQP iterations of a converged solve (and of the first RTI solve).
         tol: Converged when the largest step and the largest constraint violation are below it.
         qp_tol: HPIPM's tolerances (stationarity, equality, inequality, complementarity).
-        qp_iter_max: HPIPM iteration limit.
+        qp_iter_max: HPIPM iteration limit (of the second preset, ``qp_endgame``: max(2 qp_iter_max, 50)).
         qp_mode: HPIPM preset (see :class:`HpipmMode`; ``auto`` is resolved here, into this and
             ``qp_endgame``).
         qp_endgame: The preset of an SQP's remaining QPs once a step below ``endgame_step`` shrank

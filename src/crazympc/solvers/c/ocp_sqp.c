@@ -143,12 +143,15 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
   m->mem_sol = malloc(d_ocp_qp_sol_memsize(&m->dim));
   d_ocp_qp_sol_create(&m->dim, &m->sol, m->mem_sol);
   int modes[2] = {mode, endgame_mode};
+  /* The second preset (the SQP endgame, and the retry of a QP the first does not solve) gets a larger
+     iteration budget: max(2 qp_iter_max, 50). */
+  int iter_max[2] = {qp_iter_max, 2 * qp_iter_max > 50 ? 2 * qp_iter_max : 50};
   for (int i = 0; i < 2; ++i) {
     struct d_ocp_qp_ipm_arg *arg = &m->args[i];
     m->mem_arg[i] = malloc(d_ocp_qp_ipm_arg_memsize(&m->dim));
     d_ocp_qp_ipm_arg_create(&m->dim, arg, m->mem_arg[i]);
     d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)modes[i], arg);
-    d_ocp_qp_ipm_arg_set_iter_max(&qp_iter_max, arg);
+    d_ocp_qp_ipm_arg_set_iter_max(&iter_max[i], arg);
     d_ocp_qp_ipm_arg_set_tol_stat(&qp_tol, arg);
     d_ocp_qp_ipm_arg_set_tol_eq(&qp_tol, arg);
     d_ocp_qp_ipm_arg_set_tol_ineq(&qp_tol, arg);
@@ -488,16 +491,16 @@ static double cmpc_project_first(cmpc_t *m, const double *x0, double *u0, double
     m->sarg[0] = m->B0; m->sarg[1] = r; m->sarg[2] = rows; m->sarg[3] = frozen;
     m->sres[0] = du;
     if (project_step(m->sarg, m->sres, m->iw, m->w, 0)) break;
-    int free = 0;
+    int any_free = 0;
     for (int i = 0; i < CMPC_NU; ++i) {
       double u = u0[i] + du[i];
       if (u <= CMPC_UMIN[i]) { u = CMPC_UMIN[i]; frozen[i] = 1.0; }
       if (u >= CMPC_UMAX[i]) { u = CMPC_UMAX[i]; frozen[i] = 1.0; }
-      if (frozen[i] == 0.0) free = 1;
+      if (frozen[i] == 0.0) any_free = 1;
       u0[i] = u;
     }
     v = cmpc_first_violation(m, x0, u0);
-    if (!free) break;
+    if (!any_free) break;
   }
   return v;
 }
