@@ -78,3 +78,23 @@ def test_two_concurrent_builds_of_the_same_problem_both_succeed(tmp_path):
         assert p.exitcode == 0
     assert results == [[8.0, 8.0, 8.0]] * 2
     assert len(list(tmp_path.glob("t6-*"))) == 1
+
+
+def test_without_a_compiler_the_compiled_backends_fall_back_to_ipopt(tmp_path, seed_dynamics):
+    from crazympc.controller import NmpcController
+    from crazympc.dynamics import hover_state
+    from crazympc.solvers import make_solver
+    from crazympc.solvers.ipopt import IpoptSolver
+    from crazympc.solvers.sqp import SqpOptions
+    from crazympc.transcription import MultipleShooting
+    from tests.conftest import seed_ocp
+
+    nlp = MultipleShooting(N=10, h=0.05).transcribe(seed_ocp(seed_dynamics))
+    opts = SqpOptions(compile=CompileOptions(cache_dir=tmp_path, compiler="no-such-cc"))
+    with pytest.warns(UserWarning, match="compiler 'no-such-cc' not found"):
+        with pytest.warns(UserWarning, match=r"'rti' is not available: .*falling back to 'ipopt'"):
+            solver = make_solver(nlp, "rti", sqp=opts)
+    assert isinstance(solver, IpoptSolver)
+    x0 = hover_state((0.0, 0.0, 0.5))
+    step = NmpcController(nlp, solver).step(x0, hover_state((0.1, 0.0, 0.5)))
+    assert step.success

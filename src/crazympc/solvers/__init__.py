@@ -3,7 +3,8 @@
 =========  ==============================================================================
 ``ipopt``  IPOPT interior point on the expanded (SX) NLP: the reference.
 ``fatrop`` FATROP structure-exploiting interior point (stage-wise NLP).
-``sqp``    SQP to convergence, Gauss-Newton, HPIPM Riccati QP, compiled stage functions.
+``sqp``    SQP to convergence, Gauss-Newton or exact Hessian, HPIPM Riccati QP, compiled stage
+           functions.
 ``rti``    Real-time iteration: converged first solve, then one QP per step with a
            preparation phase (linearisation) between steps and a feedback phase.
 =========  ==============================================================================
@@ -11,9 +12,10 @@
 
 from __future__ import annotations
 
+import warnings
 from enum import StrEnum
 
-from crazympc.errors import ConfigError
+from crazympc.errors import ConfigError, SolverError
 from crazympc.solvers.base import NlpSolution, NlpSolver
 from crazympc.solvers.fatrop import FatropOptions, FatropSolver
 from crazympc.solvers.ipopt import IpoptOptions, IpoptSolver
@@ -37,12 +39,13 @@ def make_solver(
     fatrop: FatropOptions | None = None,
     sqp: SqpOptions | None = None,
 ) -> NlpSolver:
-    """Build the named backend for ``nlp``.
+    """Build the named backend for ``nlp``. ``sqp`` and ``rti`` run compiled code: when it cannot be
+    compiled (no compiler, a failed build, or ``compile`` disabled) they fall back, with a warning
+    naming why, to ``ipopt``, which needs none.
 
     Raises:
         ConfigError: unknown backend name, or a backend that cannot take this NLP (``sqp`` and
             ``rti`` need a shooting form).
-        SolverError: generated code could not be compiled.
     """
     try:
         which = Backend(backend)
@@ -52,9 +55,14 @@ def make_solver(
         return IpoptSolver(nlp, ipopt)
     if which is Backend.FATROP:
         return FatropSolver(nlp, fatrop)
-    if which is Backend.SQP:
-        return SqpSolver(nlp, sqp)
-    return RtiSolver(nlp, sqp)
+    try:
+        return SqpSolver(nlp, sqp) if which is Backend.SQP else RtiSolver(nlp, sqp)
+    except SolverError as exc:
+        warnings.warn(
+            f"solver.backend = {which.value!r} is not available: {exc}; falling back to 'ipopt' (no compiled code)",
+            stacklevel=2,
+        )
+        return IpoptSolver(nlp, ipopt)
 
 
 __all__ = [

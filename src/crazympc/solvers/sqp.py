@@ -177,7 +177,7 @@ class HpipmOcpQp:
         if lib is None:
             raise SolverError(
                 "the structured QP code could not be compiled (see the warning above); "
-                "use the ipopt backend, or install a C compiler"
+                "install a C compiler, or use the ipopt backend"
             )
         self.library: CompiledLibrary = lib
         self.build_time = time.perf_counter() - t0
