@@ -122,6 +122,17 @@ class CollocationScheme:
         xf = ca.mtimes(Z, ca.DM(self.D))
         return ca.Function("collocation", [x0, xc, u], [res, xf], ["x0", "xc", "u"], ["res", "xf"])
 
+    def euler_guess(self, f: ca.Function, h: float) -> ca.Function:
+        """The explicit Euler guess ``x0 + tau_j h f(x0, u)`` of the collocation states, where
+        Newton's method on the collocation equations starts.
+
+        Returns:
+            ``casadi.Function('euler_guess', [x0, u], [z0])``, ``z0`` the states stacked point by point.
+        """
+        x0, u = ca.SX.sym("x0", f.size1_in(0)), ca.SX.sym("u", f.size1_in(1))
+        f0 = f(x0, u)
+        return ca.Function("euler_guess", [x0, u], [ca.vertcat(*[x0 + (float(t) * h) * f0 for t in self.tau])])
+
     def implicit_step(self, f: ca.Function, h: float) -> ca.Function:
         """The collocation states and end state of one interval as functions of its start and input:
         the collocation equations solved by Newton's method (CasADi's ``fast_newton``, which can be
@@ -143,8 +154,7 @@ class CollocationScheme:
         solve = ca.rootfinder("solve", "fast_newton", G, {"abstol": 1e-10, "max_iter": 50, "error_on_fail": False})
         x0m = ca.MX.sym("x0", nx)
         um = ca.MX.sym("u", nu)
-        f0 = f(x0m, um)
-        guess = ca.vertcat(*[x0m + (float(t) * h) * f0 for t in self.tau])
+        guess = self.euler_guess(f, h)(x0m, um)
         xcs = ca.reshape(solve(guess, ca.vertcat(x0m, um)), nx, d)
         _, xf = col(x0m, xcs, um)
         return ca.Function("irk", [x0m, um], [xf, xcs], ["x0", "u"], ["xf", "xc"])

@@ -191,7 +191,8 @@ class HpipmOcpQp:
         self._lib.cmpc_feedback.restype = ctypes.c_int
         self._lib.cmpc_feedback.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp, dp]
         self._lib.cmpc_free.argtypes = [ctypes.c_void_p]
-        self._lib.cmpc_set_theta.argtypes = [ctypes.c_void_p, ctypes.c_double]
+        self._lib.cmpc_violation.restype = ctypes.c_double
+        self._lib.cmpc_violation.argtypes = [ctypes.c_void_p, dp, dp]
         self._lib.cmpc_step.restype = ctypes.c_int
         self._lib.cmpc_step.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp, ctypes.c_double, dp]
         self._handle = self._lib.cmpc_create(
@@ -228,7 +229,9 @@ class HpipmOcpQp:
         names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "NU_C", "LAM_C", "stats")
         self._p = {k: ptr(getattr(self, k)) for k in names}
         lay = nlp.p_layout
-        self._p_index = (lay.index("x0")[0], lay.index("x_ref"), lay.index("u_ref"))
+        #: Where x0 and the references sit in an NLP parameter vector.
+        self.x0_index = lay.index("x0")[0]
+        self._ref_indices = (lay.index("x_ref"), lay.index("u_ref"))
 
     def __del__(self) -> None:
         handle = getattr(self, "_handle", None)
@@ -238,9 +241,9 @@ class HpipmOcpQp:
 
     def set_parameters(self, p: np.ndarray) -> None:
         """Load x0 and the references from an NLP parameter vector."""
-        ix0, ixr, iur = self._p_index
+        ixr, iur = self._ref_indices
         xr = p[ixr]
-        self.x0[:] = p[ix0]
+        self.x0[:] = p[self.x0_index]
         self.P[:, : self.nx] = xr[:-1]
         self.P[:, self.nx : 2 * self.nx] = xr[1:]
         self.P[:, 2 * self.nx :] = p[iur]
@@ -259,11 +262,11 @@ class HpipmOcpQp:
         """Solve the next QPs with ``SqpOptions.qp_endgame`` (``on``) or ``qp_mode``."""
         self._lib.cmpc_use_endgame(self._handle, int(bool(on)))
 
-    def set_curvature_weight(self, theta: float) -> None:
-        """Exact-Hessian builds: the prepared QP's Hessian becomes ``2 J' W J + theta Hc`` (reloaded
-        into HPIPM without evaluating the stages again); later preparations use the same weight."""
-        if self.options.hessian == "exact":
-            self._lib.cmpc_set_theta(self._handle, float(theta))
+    def violation(self) -> float:
+        """Bound violation of (X, U): the input bounds, and with hard state bounds the state bounds
+        of X[1..N] (the glue's measure, also ``stats[9]`` after :meth:`step`)."""
+        p = self._p
+        return float(self._lib.cmpc_violation(self._handle, p["X"], p["U"]))
 
     def feedback(self) -> int:
         """Solve the prepared QP for the current x0; returns HPIPM's status (0: solved)."""
@@ -286,7 +289,7 @@ class HpipmOcpQp:
         NU_C are not written."""
         if not self._linearised:
             self.stats[:2] = (LINEARISATION_FAILED, 0)
-            self.stats[7:] = (0.0, 0.0, np.inf, 0.0, 0.0)
+            self.stats[7:] = (0.0, 0.0, self.violation(), 0.0, 0.0)
             return LINEARISATION_FAILED
         p = self._p
         args = (p["x0"], p["X"], p["U"], p["LAM"], p["LAM_C"], correction, p["stats"])
@@ -365,7 +368,7 @@ class SqpSolver:
             self._ipopt = IpoptSolver(self.nlp)
         return self._ipopt
 
-    def _cold_solve(self, p: np.ndarray, w0: np.ndarray) -> tuple[int, int, int, float]:
+    def _cold_solve(self, p: np.ndarray, w0: np.ndarray) -> tuple[int, int, int]:
         """Converge from a cold guess: IPOPT first (when configured), then SQP iterations."""
         qp = self.qp
         qp.set_parameters(p)
@@ -386,20 +389,19 @@ class SqpSolver:
     ) -> NlpSolution:
         t0 = time.perf_counter()
         if lam_g0 is None:
-            status, iters, qp_iters, step = self._cold_solve(p, w0)
+            status, iters, qp_iters = self._cold_solve(p, w0)
         else:
             self.qp.set_parameters(p)
             self._load(w0, lam_g0)
-            status, iters, qp_iters, step = self._iterate(self.options.max_iter)
-        t = time.perf_counter() - t0
-        return self._solution(p, status, iters, qp_iters, step, t, t)
+            status, iters, qp_iters = self._iterate(self.options.max_iter)
+        return self._solution(status, iters, qp_iters, time.perf_counter() - t0)
 
     def _step(self, correction: float = 0.0) -> int:
-        """Solve the prepared QP and take the full step (one call, :meth:`HpipmOcpQp.step`). With the
-        exact Hessian, a QP HPIPM does not solve (the reduced Hessian is not positive definite away
-        from a solution) is solved again with the curvature weighted 0.5, then 0 (Gauss-Newton), at
-        the same linearisation (counted in :attr:`gauss_newton_fallbacks`); the RTI correction of
-        the first input is counted in :attr:`corrections`."""
+        """Solve the prepared QP and take the full step (one call, :meth:`HpipmOcpQp.step`), counting
+        its fallbacks: the QP solved again with the second preset (:attr:`robust_retries`), with the
+        exact Hessian's curvature weighted 0.5, then 0, at the same linearisation (the reduced Hessian
+        need not be positive definite away from a solution: :attr:`gauss_newton_fallbacks`), and the
+        RTI correction of the first input (:attr:`corrections`)."""
         qp = self.qp
         status = qp.step(correction)
         self.gauss_newton_fallbacks += int(qp.stats[8])
@@ -426,7 +428,9 @@ class SqpSolver:
             for rows, pos, _ in self._path:
                 np.add.at(flat, pos, lam_g[rows])
 
-    def _iterate(self, max_iter: int) -> tuple[int, int, int, float]:
+    def _iterate(self, max_iter: int) -> tuple[int, int, int]:
+        """Full SQP steps until the largest step is below ``tol``: (status, iterations, QP
+        iterations); status -1 at the iteration limit."""
         qp, tol = self.qp, self.options.tol
         endgame = self.options.qp_endgame is not None
         qp_iters, step = 0, np.inf
@@ -436,31 +440,23 @@ class SqpSolver:
                 status = self._step()  # full step; the QP's multipliers are the next iterate's
                 qp_iters += int(qp.stats[1])
                 if status != 0:
-                    return status, it, qp_iters, step
+                    return status, it, qp_iters
                 last, step = step, float(qp.stats[10])
                 if step < tol:
-                    return 0, it, qp_iters, step
+                    return 0, it, qp_iters
                 if endgame and step < self.options.endgame_step and step > 0.1 * last:
                     qp.use_endgame(True)  # small steps that no longer shrink: the QPs' accuracy
-            return -1, max_iter, qp_iters, step
+            return -1, max_iter, qp_iters
         finally:
             if endgame:
                 qp.use_endgame(False)
 
-    def _solution(
-        self,
-        p: np.ndarray,
-        status: int,
-        iters: int,
-        qp_iters: int,
-        step: float,
-        t_solver: float,
-        t_wall: float,
-        with_gaps: bool = True,
-        violation: float | None = None,
-    ) -> NlpSolution:
-        """The NLP solution of the current iterate; ``violation``: its bound violation when known
-        (``stats[9]`` after :meth:`HpipmOcpQp.step`), else computed here."""
+    def _solution(self, status: int, iters: int, qp_iters: int, t: float, with_gaps: bool = True) -> NlpSolution:
+        """The NLP solution of the current iterate (X, U and the multipliers after the last
+        :meth:`HpipmOcpQp.step`). ``max_violation``: the iterate's bound violation (hard state bounds;
+        input bounds are always hard: ``stats[9]``) and, with ``with_gaps``, the largest gap at the last
+        linearisation point (for a converged SQP, the solution); RTI closes the gaps only to first
+        order and reports them as ``defect``."""
         nlp, qp = self.nlp, self.qp
         ix, iu, islack, slack_stages, igap = self._indices
         w = np.zeros(nlp.w_layout.size)
@@ -493,25 +489,12 @@ class SqpSolver:
             success=ok,
             status=text if finite else f"{text} (non-finite solution)",
             iterations=iters,
-            t_solver=t_solver,
-            t_wall=t_wall,
-            max_violation=self._max_violation(with_gaps, violation) if finite else float("inf"),
+            t_solver=t,
+            t_wall=t,
+            max_violation=max(qp.stats[9], qp.stats[6] if with_gaps else 0.0) if finite else float("inf"),
             qp_iterations=qp_iters,
             defect=float(qp.stats[6]),
         )
-
-    def _max_violation(self, with_gaps: bool = True, violation: float | None = None) -> float:
-        """Bound violation of the iterate (hard state bounds; input bounds are always hard) and,
-        with ``with_gaps``, the largest gap at the last linearisation point (for a converged SQP,
-        the solution). RTI closes the gaps only to first order; it reports them as ``defect``."""
-        qp, ocp = self.qp, self.nlp.ocp
-        viol = violation
-        if viol is None:
-            viol = max(float(np.max(ocp.u_min - qp.U)), float(np.max(qp.U - ocp.u_max)), 0.0)
-            if self._hard:
-                xs = qp.X[1:, ocp.bounded_states]
-                viol = max(viol, float(np.max(self._lo - xs)), float(np.max(xs - self._hi)))
-        return max(viol, float(qp.stats[6])) if with_gaps else viol
 
 
 class RtiSolver(SqpSolver):
@@ -524,10 +507,8 @@ class RtiSolver(SqpSolver):
         self._prepared = False
         self._prepared_references = np.zeros(0)
         self.t_prepare = 0.0
-        self._x0_index = nlp.p_layout.index("x0")[0]
-        x0_entries = set(self._x0_index.tolist())
         #: Every entry of the parameter vector but x0: the references a preparation is made for.
-        self._ref_index = np.array([i for i in range(nlp.p_layout.size) if i not in x0_entries])
+        self._ref_index = np.setdiff1d(np.arange(nlp.p_layout.size), nlp.p_layout.index("x0"))
         self._correction = (self.options.rti_correction or 0.0) if self._hard else 0.0
 
     def prepare(self, w_guess: np.ndarray, p: np.ndarray, lam_g: np.ndarray | None = None) -> float:
@@ -561,14 +542,15 @@ class RtiSolver(SqpSolver):
                 if first.success:
                     qp.set_parameters(p)
                     self._load(first.w, first.lam_g)
-                    t = time.perf_counter() - t0
+                    # IPOPT's point, not linearised here: its own violation, no QP gap.
                     return dataclasses.replace(
-                        self._solution(p, 0, first.iterations, 0, 0.0, t, t),
+                        self._solution(0, first.iterations, 0, time.perf_counter() - t0),
                         status=f"{first.status} (IPOPT cold start)",
+                        max_violation=first.max_violation,
+                        defect=float("nan"),
                     )
-            status, iters, qp_iters, step = self._cold_solve(p, w0)
-            t = time.perf_counter() - t0
-            return self._solution(p, status, iters, qp_iters, step, t, t)
+            status, iters, qp_iters = self._cold_solve(p, w0)
+            return self._solution(status, iters, qp_iters, time.perf_counter() - t0)
         if not self._prepared:
             self.prepare(w0, p, lam_g0)
         elif not np.array_equal(self._references(p), self._prepared_references):
@@ -577,7 +559,7 @@ class RtiSolver(SqpSolver):
             # ones, inside this solve's time, rather than feed back on a QP for the old reference.
             qp.set_parameters(p)
             qp.prepare()
-        qp.x0[:] = p[self._x0_index]
+        qp.x0[:] = p[qp.x0_index]
         self._prepared = False
         # The feedback in one call: solve, full step, and the correction of the first input: the QP
         # bounds the linearised successor only, so with a hard bound active the plant would overshoot
@@ -587,10 +569,7 @@ class RtiSolver(SqpSolver):
         # the rest of the plan stays as the QP gave it. Condensed collocation's path constraints
         # (the collocation-point states) are checked but not corrected.
         status = self._step(self._correction)
-        iters, qp_iters = 1, int(qp.stats[1])
-        t = time.perf_counter() - t0
-        viol = None if status == LINEARISATION_FAILED else float(qp.stats[9])
-        return self._solution(p, status, iters, qp_iters, float("nan"), t, t, with_gaps=False, violation=viol)
+        return self._solution(status, 1, int(qp.stats[1]), time.perf_counter() - t0, with_gaps=False)
 
     def _references(self, p: np.ndarray) -> np.ndarray:
         """The state and input references of a parameter vector (everything in it but x0), flat."""

@@ -143,13 +143,13 @@ class DirectCollocation:
         idx = ocp.bounded_states.tolist()
         x, u, pk = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("p", 2 * nx + nu)
         xf, xc = step(x, u)
-        refs = [(1 - col.tau[j]) * pk[:nx] + col.tau[j] * pk[nx : 2 * nx] for j in range(d)]
-        r = ca.vertcat(*[xc[:, j] - refs[j] for j in range(d)], u - pk[2 * nx :])
+        imp = self._implicit(ocp, col)
+        r = imp.residual(x, u, ca.vec(xc), pk)
         wgt = ocp.interval_weight(self.h)
         weights = wgt * np.r_[np.concatenate([col.B[j] * ocp.Q for j in range(d)]), col.B.sum() * ocp.R]
         return ShootingStructure(
-            linearization=self._linearization(ocp, step, col),
-            exact_linearization=self._exact_linearization(ocp, step, col, weights[: nx * d]),
+            linearization=self._linearization(ocp, step, col, imp),
+            exact_linearization=self._exact_linearization(ocp, step, col, imp, weights[: nx * d]),
             F=ca.Function("F", [x, u], [xf], ["x", "u"], ["xf"]),
             residual=ca.Function("residual", [x, u, pk], [r], ["x", "u", "p"], ["r"]),
             weights=weights,
@@ -158,31 +158,32 @@ class DirectCollocation:
             c_min=np.tile(ocp.x_min[idx], d),
             c_max=np.tile(ocp.x_max[idx], d),
             successor=ca.Function("successor", [x, u], [xf, ca.vec(xc[idx, :])], ["x", "u"], ["xf", "c"]),
-            implicit=self._implicit(ocp, col),
+            implicit=imp,
         )
 
     def _implicit(self, ocp: Ocp, col: CollocationScheme) -> ImplicitStage:
         """The interval's pieces for the glue's own Newton solve (see :class:`ImplicitStage`): the
-        same equations, Euler guess and tolerance as :meth:`CollocationScheme.implicit_step`."""
+        same equations, Euler guess and tolerance as :meth:`CollocationScheme.implicit_step`; its
+        ``residual`` is the one cost residual of the interval (the collocation-point states against
+        the reference interpolated between the nodes, then the input against its reference), which
+        the other linearisations call too."""
         nx, nu, d, h = ocp.nx, ocp.nu, self.degree, self.h
         idx = ocp.bounded_states.tolist()
         res = col.residual(ocp.dynamics.f, h)
         x, u, z, pk = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("z", nx * d), ca.SX.sym("p", 2 * nx + nu)
         Z = ca.reshape(z, nx, d)
         G, xf = res(x, Z, u)
-        f0 = ocp.dynamics.f(x, u)
-        guess = ca.vertcat(*[x + (float(t) * h) * f0 for t in col.tau])
         refs = [(1 - col.tau[j]) * pk[:nx] + col.tau[j] * pk[nx : 2 * nx] for j in range(d)]
         r = ca.vertcat(*[Z[:, j] - refs[j] for j in range(d)], u - pk[2 * nx :])
         return ImplicitStage(
             G=ca.Function("irk_G", [x, z, u], [ca.vec(G)], ["x", "z", "u"], ["G"]),
-            guess=ca.Function("irk_guess", [x, u], [guess], ["x", "u"], ["z"]),
+            guess=col.euler_guess(ocp.dynamics.f, h),
             end=ca.Function("irk_end", [x, z], [xf], ["x", "z"], ["xf"]),
             residual=ca.Function("irk_residual", [x, u, z, pk], [r], ["x", "u", "z", "p"], ["r"]),
             path=ca.Function("irk_path", [z], [ca.vec(Z[idx, :])], ["z"], ["c"]),
         )
 
-    def _linearization(self, ocp: Ocp, step: ca.Function, col: CollocationScheme) -> ca.Function:
+    def _linearization(self, ocp: Ocp, step: ca.Function, col: CollocationScheme, imp: ImplicitStage) -> ca.Function:
         """Sensitivities of one interval by the implicit function theorem: with the collocation
         residual G(x, xc, u) = 0 solved, d xc / d(x, u) = -G_xc^{-1} G_(x,u) (one sparse QR of G_xc per
         interval, shared by all 17 directions), then the end state, cost residual and path
@@ -202,15 +203,14 @@ class DirectCollocation:
         dxf = col.D[0] * ca.horzcat(ca.MX.eye(nx), ca.MX(nx, nu))
         for j in range(d):
             dxf += col.D[j + 1] * Sj[j]
-        refs = [(1 - col.tau[j]) * pk[:nx] + col.tau[j] * pk[nx : 2 * nx] for j in range(d)]
-        r = ca.vertcat(*[xc[:, j] - refs[j] for j in range(d)], u - pk[2 * nx :])
+        r = imp.residual(x, u, ca.vec(xc), pk)
         Jr = ca.vertcat(*Sj, ca.horzcat(ca.MX(nu, nx), ca.MX.eye(nu)))
         c = ca.vertcat(*[xc[idx, j] for j in range(d)])
         Jc = ca.vertcat(*[Sj[j][idx, :] for j in range(d)])
         return ca.Function("linearization", [x, u, pk], [xf, dxf, r, Jr, c, Jc])
 
     def _exact_linearization(
-        self, ocp: Ocp, step: ca.Function, col: CollocationScheme, weights: np.ndarray
+        self, ocp: Ocp, step: ca.Function, col: CollocationScheme, imp: ImplicitStage, weights: np.ndarray
     ) -> ca.Function:
         """:meth:`_linearization` with the curvature: two more inputs, the gap multipliers ``pi``
         (13,) and the path multipliers ``nu`` (one per path constraint), and one more output, ``Hc``
@@ -239,8 +239,7 @@ class DirectCollocation:
         dxf = col.D[0] * ca.horzcat(ca.SX.eye(nx), ca.SX(nx, nu))
         for j in range(d):
             dxf += col.D[j + 1] * Sj[j]
-        refs = [(1 - col.tau[j]) * pks[:nx] + col.tau[j] * pks[nx : 2 * nx] for j in range(d)]
-        r = ca.vertcat(*[xcj[j] - refs[j] for j in range(d)], us - pks[2 * nx :])
+        r = imp.residual(xs, us, xcs, pks)
         Jr = ca.vertcat(*Sj, ca.horzcat(ca.SX(nu, nx), ca.SX.eye(nu)))
         c = ca.vertcat(*[xcj[j][idx] for j in range(d)])
         Jc = ca.vertcat(*[Sj[j][idx, :] for j in range(d)])

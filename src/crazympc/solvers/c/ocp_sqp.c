@@ -112,6 +112,8 @@ static void cmpc_grow_work(casadi_int *sz, cmpc_work_fn work) {
     if (n[i] > sz[i]) sz[i] = n[i];
 }
 
+void cmpc_free(void *handle);
+
 void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int threads, int endgame_mode) {
   cmpc_t *m = (cmpc_t *)calloc(1, sizeof(cmpc_t));
   if (!m) return NULL;
@@ -209,7 +211,10 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
     int sq = blasfeo_memsize_dmat(CMPC_NZC, CMPC_NZC), rect = blasfeo_memsize_dmat(CMPC_NZC, CMPC_NZ);
     int jt = blasfeo_memsize_dmat(CMPC_NZ, CMPC_NR), hh = blasfeo_memsize_dmat(CMPC_NZ, CMPC_NZ);
     w->mem = calloc(1, 2 * sq + 2 * rect + jt + 2 * hh + 64);
-    if (!w->mem) return NULL;
+    if (!w->mem) {
+      cmpc_free(m);
+      return NULL;
+    }
     char *a = (char *)(((size_t)w->mem + 63) / 64 * 64); /* BLASFEO wants 64-byte aligned memory */
     blasfeo_create_dmat(CMPC_NZC, CMPC_NZC, &w->J, a);
     blasfeo_create_dmat(CMPC_NZC, CMPC_NZC, &w->LU, a + sq);
@@ -298,10 +303,10 @@ static void cmpc_irk_lu_solve(cmpc_irk_t *w, int n, double *R) {
 }
 
 /* The collocation equations G(x, z, u) = 0 of one interval solved for z (in w->z) by Newton's method
- * from the Euler guess, to max |G| <= CMPC_IRK_TOL in at most CMPC_IRK_MAX_ITER steps; the LU of Gz at
- * the solution is left in w (the sensitivities' factorisation). Returns 0, or 1 when an evaluation fails
- * or Newton's method does not converge. */
-static int cmpc_irk_solve(cmpc_t *m, int t, const double *x, const double *u) {
+ * from the Euler guess, to max |G| <= CMPC_IRK_TOL in at most CMPC_IRK_MAX_ITER steps; with
+ * factor_solution, the LU of Gz at the solution is left in w (the sensitivities' factorisation).
+ * Returns 0, or 1 when an evaluation fails or Newton's method does not converge. */
+static int cmpc_irk_solve(cmpc_t *m, int t, const double *x, const double *u, int factor_solution) {
   cmpc_irk_t *w = &m->irk[t];
   const casadi_real **arg = m->targ[t];
   casadi_real **res = m->tres[t];
@@ -315,10 +320,13 @@ static int cmpc_irk_solve(cmpc_t *m, int t, const double *x, const double *u) {
       double a = w->G[i] < 0 ? -w->G[i] : w->G[i];
       if (!(a <= nrm)) nrm = a; /* also catches NaN */
     }
+    if (!(nrm < 1e300)) return 1;
+    int converged = nrm <= CMPC_IRK_TOL;
+    if (converged && !factor_solution) return 0;
+    if (!converged && it >= CMPC_IRK_MAX_ITER) return 1;
     blasfeo_pack_dmat(CMPC_NZC, CMPC_NZC, w->Gz, CMPC_NZC, &w->J, 0, 0);
     blasfeo_dgetrf_rp(CMPC_NZC, CMPC_NZC, &w->J, 0, 0, &w->LU, 0, 0, w->ipiv);
-    if (nrm <= CMPC_IRK_TOL) return 0;
-    if (!(nrm < 1e300) || it >= CMPC_IRK_MAX_ITER) return 1;
+    if (converged) return 0;
     cmpc_irk_lu_solve(w, 1, w->G); /* the Newton step */
     for (int i = 0; i < CMPC_NZC; ++i) w->z[i] -= w->G[i];
   }
@@ -336,7 +344,7 @@ static int cmpc_stage_eval(cmpc_t *m, int t, int k, const double *X, const doubl
   (void)LAM;
   (void)LAMC;
   cmpc_irk_t *w = &m->irk[t];
-  if (cmpc_irk_solve(m, t, x, u)) return 1;
+  if (cmpc_irk_solve(m, t, x, u, 1)) return 1;
   arg[0] = x; arg[1] = w->z; arg[2] = u; res[0] = w->Gw;
   if (irk_sens(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
   cmpc_irk_lu_solve(w, CMPC_NZ, w->Gw); /* Gz^-1 Gw: the sensitivities are its negative */
@@ -374,7 +382,7 @@ static int cmpc_stage_eval(cmpc_t *m, int t, int k, const double *X, const doubl
 /* The nonlinear successor F(x, u) and the path constraints c(x, u) into m->xf, m->cf (thread 0's work). */
 static int cmpc_successor(cmpc_t *m, const double *x, const double *u) {
 #if CMPC_IRK
-  if (cmpc_irk_solve(m, 0, x, u)) return 1;
+  if (cmpc_irk_solve(m, 0, x, u, 0)) return 1;
   m->sarg[0] = x; m->sarg[1] = m->irk[0].z;
   m->sres[0] = m->xf; m->sres[1] = m->cf;
   return irk_out(m->sarg, m->sres, m->iw, m->w, 0) != 0;
@@ -469,15 +477,16 @@ static double cmpc_first_violation(cmpc_t *m, const double *x0, const double *u0
   return v;
 }
 
-/* Move u0 (in place) the least that brings the nonlinear successor F(x0, u0) (left in m->xf) back inside the hard
+/* Move u0 (in place) the least that brings the nonlinear successor F(x0, u0) back inside the hard
  * state bounds (Gauss-Newton steps with the first stage's B on the components that left a bound,
- * which are then held on it; inputs that saturate stay at their bound). Returns the violation left. */
-static double cmpc_project_first(cmpc_t *m, const double *x0, double *u0, double tol, int max_iter) {
+ * which are then held on it; inputs that saturate stay at their bound). v: the violation of u0 as
+ * cmpc_first_violation measured it (its successor in m->xf). Returns the violation left, the
+ * successor of the corrected u0 in m->xf. */
+static double cmpc_project_first(cmpc_t *m, const double *x0, double *u0, double v, double tol, int max_iter) {
   const double *xf = m->xf;
   double r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU], du[CMPC_NU];
   for (int i = 0; i < CMPC_NX; ++i) rows[i] = 0.0;
   for (int i = 0; i < CMPC_NU; ++i) frozen[i] = 0.0;
-  double v = cmpc_first_violation(m, x0, u0);
   for (int it = 0; it < max_iter && v > tol; ++it) {
     int any = 0;
     for (int i = 0; i < CMPC_NX; ++i) r[i] = 0.0;
@@ -570,17 +579,30 @@ static double cmpc_iterate_violation(const double *X, const double *U) {
   return v;
 }
 
-/* One full SQP step in one call (the feedback phase of a real-time iteration): fix x0 and solve the prepared QP (when
- * HPIPM does not solve it, again with the second preset; an exact-Hessian build whose QP is not solved solves it again with the curvature weighted 0.5, then
- * 0); when solved, take the full step in place (X += dX, U += dU, LAM = pi, LAMC = the path multipliers) and, when tol > 0 and
- * the nonlinear successor F(x0, U[0]) leaves a hard state bound by more than tol, correct U[0]
- * (cmpc_project_first) and set X[1] to the corrected successor. Unsolved: X, U, LAM untouched.
+/* Solve the following QPs with the second preset (on != 0: the SQP endgame) or the configured one. */
+void cmpc_use_endgame(void *handle, int on) {
+  cmpc_t *m = (cmpc_t *)handle;
+  m->endgame = on != 0;
+  m->arg = &m->args[m->endgame];
+  m->ws = &m->wss[m->endgame];
+}
+
+/* The iterate's bound violation (cmpc_iterate_violation) for X, U loaded from elsewhere. */
+double cmpc_violation(void *handle, const double *X, const double *U) {
+  (void)handle;
+  return cmpc_iterate_violation(X, U);
+}
+
+/* One full SQP step in one call (the feedback phase of a real-time iteration): fix x0 and solve the
+ * prepared QP (when HPIPM does not solve it, again with the second preset; an exact-Hessian build
+ * then with the curvature weighted 0.5, then 0); when solved, take the full step in place (X += dX,
+ * U += dU, LAM = pi, LAMC = the path multipliers) and, when tol > 0 and the nonlinear successor
+ * F(x0, U[0]) leaves a hard state bound by more than tol, correct U[0] (cmpc_project_first) and set
+ * X[1] to the corrected successor. Unsolved: X, U, LAM untouched.
  * stats as cmpc_feedback's (7 entries), then [7] 1 when U[0] was corrected, [8] 1 when the
  * Hessian fell back, [9] the iterate's bound violation (cmpc_iterate_violation), [10] the largest
  * |dX|, |dU| of the step (0 when unsolved), [11] 1 when the QP was solved again with the second
  * preset (args[1], HPIPM's robust one unless configured) after the first failed. Returns the status. */
-void cmpc_use_endgame(void *handle, int on);
-
 int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM, double *LAMC, double tol, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
   int status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
@@ -625,8 +647,9 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
     stats[10] = step;
     memcpy(LAM, m->PI, sizeof(m->PI));
     if (CMPC_NC > 0) memcpy(LAMC, m->NUC, sizeof(double) * CMPC_N * CMPC_NC);
-    if (!CMPC_SOFT && tol > 0.0 && cmpc_first_violation(m, x0, U) > tol) {
-      cmpc_project_first(m, x0, U, tol, 4);
+    double v = !CMPC_SOFT && tol > 0.0 ? cmpc_first_violation(m, x0, U) : 0.0;
+    if (v > tol) {
+      cmpc_project_first(m, x0, U, v, tol, 4);
       memcpy(X + CMPC_NX, m->xf, sizeof(m->xf));
       stats[7] = 1.0;
     }
@@ -635,11 +658,3 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
   return status;
 }
 
-
-/* Solve the following QPs with the endgame preset (on != 0) or the configured one. */
-void cmpc_use_endgame(void *handle, int on) {
-  cmpc_t *m = (cmpc_t *)handle;
-  m->endgame = on != 0;
-  m->arg = &m->args[m->endgame];
-  m->ws = &m->wss[m->endgame];
-}
