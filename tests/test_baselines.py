@@ -25,10 +25,10 @@ from crazympc.config import load_config
 from crazympc.controller import InputSource
 from crazympc.dynamics import STATE, Dynamics, InputModel, hover_state, quat_to_euler
 from crazympc.errors import ConfigError
+from crazympc.firmware.firmware import AxisMode, Firmware, Setpoint, ThrustMap
 from crazympc.params import load_params
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant, PlantConfig
-from crazympc.sim.virtual_cf.firmware import AxisMode, Firmware, Setpoint, ThrustMap
 
 SETPOINT = np.array([-0.5, 0.5, 0.5])  # the project's set-point task: (0, 0, 0) -> (-0.5, 0.5, 0.5)
 HOVER = np.array([0.0, 0.0, 0.5])

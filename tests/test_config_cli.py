@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from crazympc.cli import app
 from crazympc.config import Q_SEED_DC, Q_SEED_DMS, load_config
 from crazympc.errors import ConfigError
-from crazympc.results import write_atomic
+from crazympc.records import write_atomic
 
 runner = CliRunner()
 

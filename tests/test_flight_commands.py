@@ -15,11 +15,11 @@ from crazympc.crazyflie.commands import calibrate_command, fly_command, report_f
 from crazympc.crazyflie.flight import FlightOptions, flight_config, fly, reachable_input
 from crazympc.crazyflie.flightlog import read_flight_log
 from crazympc.crazyflie.link import CflibLink
-from crazympc.crazyflie.setpoint import ThrustMap, ThrustMapPreset
 from crazympc.crazyflie.simlink import LinkFaults, SimulatedLink
 from crazympc.errors import ConfigError, LinkError
 from crazympc.runner import build_dynamics
-from crazympc.sim.virtual_cf.vehicle import VehicleConfig
+from crazympc.setpoint import ThrustMap, ThrustMapPreset
+from crazympc.virtual_cf.vehicle import VehicleConfig
 
 pytestmark = pytest.mark.timeout(60)  # every test here has an outer timeout
 

@@ -20,10 +20,10 @@ from crazympc.crazyflie.calibration import calibrate, find_profile
 from crazympc.crazyflie.commands import fly_command, report_flight_command
 from crazympc.crazyflie.flight import FlightOptions, FlightResult, fly
 from crazympc.crazyflie.flightlog import read_flight_log
-from crazympc.crazyflie.setpoint import ThrustMap
 from crazympc.crazyflie.simlink import VirtualCrazyflieProcess
 from crazympc.crazyflie.supervisor import Phase
-from crazympc.sim.virtual_cf.vehicle import VehicleConfig
+from crazympc.setpoint import ThrustMap
+from crazympc.virtual_cf.vehicle import VehicleConfig
 
 RATE_HZ = {"dms": 50.0, "dc": 50.0}
 RTI = ["solver.backend=rti"]

@@ -22,13 +22,13 @@ from crazympc.controller import ControlStep, InputSource
 from crazympc.crazyflie.flight import FlightOptions, FlightResult, fly
 from crazympc.crazyflie.flightlog import FlightLog, read_flight_log
 from crazympc.crazyflie.hover import HoverController
-from crazympc.crazyflie.setpoint import inputs_for_thrust
 from crazympc.crazyflie.simlink import LinkFaults, SimulatedLink
 from crazympc.crazyflie.supervisor import Phase
 from crazympc.dynamics import STATE, euler_to_quat, quat_to_euler
+from crazympc.firmware.firmware import SupervisorState
 from crazympc.runner import build_dynamics
-from crazympc.sim.virtual_cf.firmware import SupervisorState
-from crazympc.sim.virtual_cf.vehicle import VehicleConfig
+from crazympc.setpoint import inputs_for_thrust
+from crazympc.virtual_cf.vehicle import VehicleConfig
 
 CFG = load_config("dms", "setpoint", "fair")
 FAULT_AT = 1.5  # s after connecting: airborne, tracking

@@ -16,11 +16,11 @@ from typer.testing import CliRunner
 from crazympc.cli import app
 from crazympc.config import PlantSection, load_config
 from crazympc.controller import ControlStep, InputSource
-from crazympc.crazyflie.setpoint import ThrustMap, attitude_setpoint
 from crazympc.dynamics import STATE, Dynamics, InputModel, euler_to_quat, hover_state, rotation_matrix
 from crazympc.errors import ConfigError
 from crazympc.params import load_params
 from crazympc.runner import build_controller, build_dynamics, build_ocp, build_plant, build_transcription, simulate
+from crazympc.setpoint import ThrustMap, attitude_setpoint
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant, PlantConfig
 from crazympc.sim.realism import (
@@ -357,7 +357,7 @@ def _fly_setpoint(roll_deg=0.0, pitch_deg=0.0, duration=1.0, **realism):
 
 
 def test_the_pid_path_uses_the_virtual_crazyflies_motor_lag():
-    from crazympc.sim.virtual_cf.vehicle import VehicleConfig
+    from crazympc.virtual_cf.vehicle import VehicleConfig
 
     assert VehicleConfig().motor_time_constant == VIRTUAL_CF_MOTOR_TAU
     assert MOTOR_TAU_RANGE[0] <= VIRTUAL_CF_MOTOR_TAU <= MOTOR_TAU_RANGE[1]

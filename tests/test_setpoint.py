@@ -15,7 +15,10 @@ from cflib.crazyflie.commander import Commander
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from crazympc.crazyflie.setpoint import (
+from crazympc.dynamics import STATE, Dynamics, InputModel, euler_to_quat, hover_state, quat_to_euler, rotation_matrix
+from crazympc.errors import ConfigError
+from crazympc.params import load_params
+from crazympc.setpoint import (
     THRUST_COMMAND_MAX,
     THRUST_COMMAND_MIN,
     Setpoint,
@@ -31,10 +34,7 @@ from crazympc.crazyflie.setpoint import (
     setpoint_yaw_rate,
     total_thrust,
 )
-from crazympc.dynamics import STATE, Dynamics, InputModel, euler_to_quat, hover_state, quat_to_euler, rotation_matrix
-from crazympc.errors import ConfigError
-from crazympc.params import load_params
-from crazympc.sim.virtual_cf.vehicle import SimulatedCrazyflie, VehicleConfig
+from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, VehicleConfig
 
 pytestmark = pytest.mark.timeout(60)  # every test here has an outer timeout
 

@@ -11,6 +11,7 @@ import pytest
 
 from crazympc import runner
 from crazympc.baselines import simulate_baseline
+from crazympc.baselines.report_method import BaselineSolution
 from crazympc.config import load_config
 from crazympc.controller import ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics, hover_state, quat_to_euler, rotation_matrix
@@ -18,7 +19,6 @@ from crazympc.errors import ConfigError
 from crazympc.references import Circle, Figure8, Helix, SetPoint, feasibility
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant
-from crazympc.solvers.report_baseline import BaselineSolution
 from tests.conftest import seed_box, seed_ocp
 
 YAW = math.radians(30.0)  # a heading that makes the body and world frames differ

@@ -23,22 +23,22 @@ from cflib.utils.encoding import compress_quaternion as cflib_compress
 from cflib.utils.encoding import decompress_quaternion
 
 from crazympc.errors import ConfigError, LinkError
-from crazympc.sim.virtual_cf import crtp
-from crazympc.sim.virtual_cf.firmware import (
+from crazympc.firmware import crtp
+from crazympc.firmware.firmware import (
     CONTROL_DT,
     Firmware,
     SupervisorState,
     ThrustMap,
     ThrustPreset,
 )
-from crazympc.sim.virtual_cf.server import (
+from crazympc.virtual_cf.server import (
     LOG_VARIABLES,
     VirtualCrazyflie,
     _compress_quaternion,
     serve,
     toc_crc,
 )
-from crazympc.sim.virtual_cf.vehicle import SimulatedCrazyflie, Vehicle, VehicleConfig
+from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, Vehicle, VehicleConfig
 
 # ---- helpers ---------------------------------------------------------------------------------------
 

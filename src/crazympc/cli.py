@@ -18,7 +18,8 @@ from rich.table import Table
 from crazympc.config import TASKS, Method, Preset, RunConfig, load_config
 from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.params import UNITS, available_sets, load_params
-from crazympc.results import prepare_out_dir, write_run
+from crazympc.records import prepare_out_dir
+from crazympc.results import write_run
 from crazympc.runner import RunResult, simulate
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="NMPC for the Crazyflie 2.1.")

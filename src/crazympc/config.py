@@ -253,7 +253,7 @@ class RunConfig:
     prediction: PredictionSection = PredictionSection()
 
     def to_dict(self) -> dict[str, Any]:
-        from crazympc.results import jsonable
+        from crazympc.records import jsonable
 
         return jsonable(dataclasses.asdict(self))
 

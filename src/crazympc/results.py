@@ -1,7 +1,6 @@
-"""Writing results to disk: atomically (temp file + rename), with provenance.
+"""A closed-loop run's files: its summary (JSON, with configuration and provenance) and trajectory (CSV).
 
-A results file is either complete or absent: each is written to a temporary file in the target
-folder and renamed into place, so an interrupted run never leaves a half-written file.
+Written atomically with :mod:`crazympc.records`: a file is complete or absent.
 """
 
 from __future__ import annotations
@@ -9,75 +8,11 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import platform
-import tempfile
-from enum import Enum
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from crazympc.dynamics import STATE
-from crazympc.errors import ConfigError
-
-
-def prepare_out_dir(path: str | Path) -> Path:
-    """Create (if needed) and check an output folder before any work starts.
-
-    Raises:
-        ConfigError: the folder cannot be created or written to.
-    """
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"output folder {str(out)!r} is not writable: {exc.strerror or exc}") from None
-    return out
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that the file is either the old one or the complete new one."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def provenance() -> dict[str, Any]:
-    """Machine and library versions, for every results file."""
-    versions = {}
-    for pkg in ("crazympc", "casadi", "numpy", "scipy", "cflib"):
-        try:
-            versions[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            versions[pkg] = None
-    return {
-        "cpu": cpu_name(),
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-        "versions": versions,
-    }
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+from crazympc.records import jsonable, provenance, write_atomic
 
 
 def trajectory_csv(run) -> str:
@@ -145,22 +80,3 @@ def write_run(run, out_dir: Path) -> dict[str, Path]:
     write_atomic(paths["csv"], trajectory_csv(run))
     write_atomic(paths["json"], json.dumps(jsonable(summary), indent=2) + "\n")
     return paths
-
-
-def jsonable(obj: Any) -> Any:
-    """``obj`` with enums as their values, numpy scalars as Python numbers, tuples as lists and
-    non-finite floats as ``None`` (strict JSON)."""
-    if isinstance(obj, dict):
-        return {k: jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        f = float(obj)
-        return f if np.isfinite(f) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, Enum):
-        return obj.value
-    return obj

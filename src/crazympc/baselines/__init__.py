@@ -2,7 +2,7 @@
 
 * :mod:`~crazympc.baselines.pid`: the Crazyflie firmware's cascaded PID position controller with
   its default gains, on the emulated attitude/rate PID, mixer and thrust map of
-  :mod:`crazympc.sim.virtual_cf.firmware` (2 ms control period).
+  :mod:`crazympc.firmware.firmware` (2 ms control period).
 * :mod:`~crazympc.baselines.linear_mpc`: a linear MPC around hover, the project's OCP on the
   exact discretisation of the linearised dynamics, one QP per step by OSQP through CasADi.
 * :func:`simulate_baseline`: either one on the task of a :class:`~crazympc.config.RunConfig`.

@@ -8,9 +8,9 @@ generic commander's position packet) and the PID controller (``stabilizer.contro
    and ``thrust = 1000 * PID_vz + 36000`` (at least 20000, at most 65535), x and y in the
    yaw-aligned body frame, z in the world frame;
 2. the attitude PID, rate PID, legacy mixer and thrust map at 500 Hz of
-   :class:`~crazympc.sim.virtual_cf.firmware.Firmware` (the same emulation the virtual Crazyflie
+   :class:`~crazympc.firmware.firmware.Firmware` (the same emulation the virtual Crazyflie
    flies), which calls :class:`PositionPid` through its
-   :class:`~crazympc.sim.virtual_cf.firmware.PositionController` hook; the rate PIDs read the
+   :class:`~crazympc.firmware.firmware.PositionController` hook; the rate PIDs read the
    body rates through the firmware's 2-pole 80 Hz gyro low-pass filter.
 
 Every gain and limit is the firmware default (``platform_defaults_cf2.h``, ``pid.h``,
@@ -18,7 +18,7 @@ Every gain and limit is the firmware default (``platform_defaults_cf2.h``, ``pid
 crazyflie.md lists only the attitude and rate gains): see :class:`PidOptions`.
 
 Closed loop: the firmware holds its motor commands between two 500 Hz updates, so the baseline's
-control period is that 2 ms (:data:`~crazympc.sim.virtual_cf.firmware.CONTROL_DT`):
+control period is that 2 ms (:data:`~crazympc.firmware.firmware.CONTROL_DT`):
 :class:`PidBaseline` has the step interface of :class:`~crazympc.controller.NmpcController`
 (``h``, ``reset()``, ``step(x, x_ref) -> ControlStep``) and :func:`run_closed_loop
 <crazympc.sim.closed_loop.run_closed_loop>` runs it as any controller (it reads ``controller.h``),
@@ -40,10 +40,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from crazympc.baselines.report_method import BaselineSolution
 from crazympc.controller import ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler, rotation_matrix
 from crazympc.errors import ConfigError, SolverError, checked_replace
-from crazympc.sim.virtual_cf.firmware import (
+from crazympc.firmware.firmware import (
     ATTITUDE_RATE_HZ,
     CONTROL_DT,
     GYRO_LPF_CUTOFF_HZ,
@@ -55,7 +56,6 @@ from crazympc.sim.virtual_cf.firmware import (
     Setpoint,
     ThrustMap,
 )
-from crazympc.solvers.report_baseline import BaselineSolution
 
 #: Position-loop period, s (``position_controller_pid.c`` DT = 1 / POSITION_RATE, 100 Hz).
 POSITION_DT = 1.0 / POSITION_RATE_HZ
@@ -94,7 +94,7 @@ class PidOptions:
         thrust_scale: ``thrustScale`` = 1000, command per unit of the z velocity PID's output.
         integration_limit: DEFAULT_PID_INTEGRATION_LIMIT = 5000 for every PID above.
         thrust_map: Motor command -> rotor force (default: firmware >= 2025.09, 0.12 N per motor at
-            65535, :class:`~crazympc.sim.virtual_cf.firmware.ThrustMap`).
+            65535, :class:`~crazympc.firmware.firmware.ThrustMap`).
         gyro_lpf_cutoff: The firmware's gyro low-pass filter, Hz (GYRO_LPF_CUTOFF_FREQ = 80, 2-pole
             Butterworth); 0 = off. Needed on a plant without rotor lag: the rate PIDs' D term
             (kd = 2.5 at 500 Hz) alternates between the int16 limits on unfiltered rates.
@@ -177,7 +177,7 @@ def _numbers(value: object, n: int, name: str, what: str) -> tuple[float, ...]:
 class PositionPid:
     """``position_controller_pid.c``: position PID -> velocity PID -> roll, pitch and base thrust.
 
-    Implements :class:`~crazympc.sim.virtual_cf.firmware.PositionController`; the firmware calls
+    Implements :class:`~crazympc.firmware.firmware.PositionController`; the firmware calls
     :meth:`update` at 100 Hz while a position setpoint is active.
 
     Args:

@@ -1,6 +1,6 @@
 """Flying the NMPC on a Crazyflie: setpoint conversion, cflib link, supervisor, flight loop, log, calibration.
 
-* :mod:`~crazympc.crazyflie.setpoint`: plan -> ``send_setpoint`` (the seed's Algorithm 2, corrected),
+* :mod:`~crazympc.setpoint`: plan -> ``send_setpoint`` (the seed's Algorithm 2, corrected),
   thrust maps (pure).
 * :mod:`~crazympc.crazyflie.supervisor`: phases, safety rules and input fallbacks (pure).
 * :mod:`~crazympc.crazyflie.hover`, :mod:`~crazympc.crazyflie.adaptation`: the simple hover

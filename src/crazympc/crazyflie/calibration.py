@@ -40,7 +40,11 @@ from crazympc.crazyflie.link import (
     rotation,
     send_zero_setpoints,
 )
-from crazympc.crazyflie.setpoint import (
+from crazympc.crazyflie.supervisor import LandMode, Observation, Phase, Supervisor, SupervisorConfig
+from crazympc.dynamics import STATE
+from crazympc.errors import ConfigError, CrazyMpcError, LinkError
+from crazympc.params import load_params
+from crazympc.setpoint import (
     THRUST_COMMAND_MAX,
     THRUST_COMMAND_MIN,
     Setpoint,
@@ -49,10 +53,6 @@ from crazympc.crazyflie.setpoint import (
     ThrustMapPreset,
     attitude_setpoint,
 )
-from crazympc.crazyflie.supervisor import LandMode, Observation, Phase, Supervisor, SupervisorConfig
-from crazympc.dynamics import STATE
-from crazympc.errors import ConfigError, CrazyMpcError, LinkError
-from crazympc.params import load_params
 
 PROFILE_VERSION = 1
 

@@ -167,8 +167,8 @@ def virtual_cf_command(
 ) -> int:
     """Serve a virtual Crazyflie on ``udp://host:port`` until Ctrl-C."""
     try:
-        from crazympc.sim.virtual_cf.server import serve
-        from crazympc.sim.virtual_cf.vehicle import VehicleConfig
+        from crazympc.virtual_cf.server import serve
+        from crazympc.virtual_cf.vehicle import VehicleConfig
 
         cfg = VehicleConfig(
             params=params,

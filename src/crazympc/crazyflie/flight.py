@@ -17,7 +17,7 @@ One period of :func:`fly` (rate ``FlightOptions.rate_hz``, independent of the co
    on its late plans, sampled at the current time);
 4. the input source (fresh solution, previous plan sampled at the current time, hover controller,
    safe landing) is chosen by the supervisor, turned into a ``send_setpoint`` setpoint
-   (:mod:`crazympc.crazyflie.setpoint`) with the online thrust correction
+   (:mod:`crazympc.setpoint`) with the online thrust correction
    (:mod:`crazympc.crazyflie.adaptation`) applied, and sent;
 5. one JSON line goes to the flight log (:mod:`crazympc.crazyflie.flightlog`).
 
@@ -34,10 +34,8 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import importlib.metadata
 import logging
 import math
-import platform
 import sys
 import time
 from collections import deque
@@ -64,18 +62,6 @@ from crazympc.crazyflie.link import (
     rotation,
     send_zero_setpoints,
 )
-from crazympc.crazyflie.setpoint import (
-    Setpoint,
-    SetpointOptions,
-    ThrustMap,
-    ThrustMapPreset,
-    attitude_setpoint,
-    inputs_for_thrust,
-    mean_thrust,
-    plan_to_setpoint,
-    sample_inputs,
-    total_thrust,
-)
 from crazympc.crazyflie.supervisor import (
     InputMode,
     LandMode,
@@ -88,6 +74,19 @@ from crazympc.crazyflie.supervisor import (
 from crazympc.dynamics import STATE, Dynamics, hover_state
 from crazympc.errors import ConfigError, CrazyMpcError, LinkError
 from crazympc.integrators import rk4
+from crazympc.records import provenance
+from crazympc.setpoint import (
+    Setpoint,
+    SetpointOptions,
+    ThrustMap,
+    ThrustMapPreset,
+    attitude_setpoint,
+    inputs_for_thrust,
+    mean_thrust,
+    plan_to_setpoint,
+    sample_inputs,
+    total_thrust,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -409,7 +408,7 @@ class _Predictor:
     def flown_input(self, plan: Plan, tau: float) -> np.ndarray:
         """The input the vehicle flies when the plan is sampled at ``tau``: the plan's motor-speed
         pattern (its torques), scaled to the collective actually sent (the window mean of
-        :func:`~crazympc.crazyflie.setpoint.plan_to_setpoint`)."""
+        :func:`~crazympc.setpoint.plan_to_setpoint`)."""
         return flown_input(plan, tau, self.dynamics, self.setpoint_options)
 
     def record(self, t: float, u: np.ndarray) -> None:
@@ -1180,7 +1179,7 @@ class _FlightLoop:
                 "geofence_min": sup.geofence_min,
                 "geofence_max": sup.geofence_max,
                 "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-                "versions": _versions(),
+                "provenance": provenance(),
             },
             sync=True,
         )
@@ -1250,13 +1249,3 @@ def _succeeded(step: Any) -> bool:
     source = getattr(step, "source", None)
     sol = getattr(step, "solution", None)
     return str(source) == "solution" and sol is not None and bool(getattr(sol, "success", False))
-
-
-def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for pkg in ("crazympc", "casadi", "cflib", "numpy"):
-        try:
-            out[pkg] = importlib.metadata.version(pkg)
-        except importlib.metadata.PackageNotFoundError:
-            out[pkg] = "unknown"
-    return out

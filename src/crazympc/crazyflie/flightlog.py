@@ -14,40 +14,17 @@ every transition, so a crash loses nothing already written but the line being wr
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
 from crazympc.errors import ConfigError
+from crazympc.records import jsonable
 
 LOG_FORMAT_VERSION = 1
-
-
-def jsonable(obj: Any) -> Any:
-    """``obj`` with numpy values as lists and floats, enums as values, non-finite floats as ``None``."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, Enum):
-        return obj.value
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
 
 class FlightLogWriter:

@@ -26,9 +26,9 @@ from typing import Protocol, TypeVar
 
 import numpy as np
 
-from crazympc.crazyflie.setpoint import Setpoint
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError, LinkError
+from crazympc.setpoint import Setpoint
 
 logger = logging.getLogger(__name__)
 

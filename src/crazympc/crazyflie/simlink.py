@@ -1,13 +1,13 @@
 """Links to simulated Crazyflies: in-process with a simulated clock, or a virtual Crazyflie in a subprocess.
 
 * :class:`SimulatedLink` implements :class:`crazympc.crazyflie.link.Link` on top of
-  :class:`crazympc.sim.virtual_cf.vehicle.SimulatedCrazyflie` (the virtual Crazyflie's firmware
+  :class:`crazympc.virtual_cf.vehicle.SimulatedCrazyflie` (the virtual Crazyflie's firmware
   emulation and physics, without sockets) with a :class:`SimClock`: the simulation advances only when
   the flight loop sleeps, so a flight is deterministic and runs as fast as the controller computes.
   Setpoints go through the rpyt wire format (pitch negated as cflib does), state samples through the
   ``stateEstimateZ`` encoding (mm, mm/s, compressed quaternion, mrad/s) and the same decoder as the
   cflib path. :class:`LinkFaults` injects stale or NaN state, link loss, a low battery and Ctrl-C.
-* :class:`VirtualCrazyflieProcess` runs :class:`crazympc.sim.virtual_cf.server.VirtualCrazyflie`
+* :class:`VirtualCrazyflieProcess` runs :class:`crazympc.virtual_cf.server.VirtualCrazyflie`
   in a child process, so that its physics does not compete with the controller for the GIL (an
   in-process server thread roughly doubles IPOPT's step time), and can be stopped abruptly to cut
   the link.
@@ -28,11 +28,11 @@ from typing import Any
 import numpy as np
 
 from crazympc.crazyflie.link import BatterySample, StateSample, state_from_log
-from crazympc.crazyflie.setpoint import Setpoint
 from crazympc.errors import ConfigError, LinkError
-from crazympc.sim.virtual_cf import crtp
-from crazympc.sim.virtual_cf.firmware import CONTROL_DT
-from crazympc.sim.virtual_cf.vehicle import SimulatedCrazyflie, VehicleConfig
+from crazympc.firmware import crtp
+from crazympc.firmware.firmware import CONTROL_DT
+from crazympc.setpoint import Setpoint
+from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, VehicleConfig
 
 #: A compressed quaternion whose three small components are all at full magnitude: the sum of their
 #: squares is 1.5, so ``decompress_quaternion`` returns NaN (a corrupted log sample).
@@ -296,7 +296,7 @@ def _child_main(argv: list[str] | None = None) -> int:  # pragma: no cover - run
     """
     import sys
 
-    from crazympc.sim.virtual_cf.server import VirtualCrazyflie
+    from crazympc.virtual_cf.server import VirtualCrazyflie
 
     args = sys.argv[1:] if argv is None else argv
     config = VehicleConfig(**json.loads(args[0]))

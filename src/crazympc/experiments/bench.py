@@ -26,11 +26,11 @@ from typing import Any
 import numpy as np
 
 from crazympc import runner
+from crazympc.baselines.report_method import ReportBaseline
 from crazympc.config import Method, load_config
 from crazympc.errors import CrazyMpcError
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
 from crazympc.solvers.codegen import COMPILER_CALLS
-from crazympc.solvers.report_baseline import ReportBaseline
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from crazympc.experiments.bench import BenchRow
-from crazympc.results import jsonable, provenance, write_atomic
+from crazympc.records import jsonable, provenance, write_atomic
 
 
 def _ms(stats: object, key: str = "median") -> str:

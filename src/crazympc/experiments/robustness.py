@@ -39,7 +39,7 @@ import numpy as np
 from crazympc import runner
 from crazympc.config import RunConfig, load_config
 from crazympc.errors import ConfigError
-from crazympc.results import jsonable, prepare_out_dir, provenance, write_atomic
+from crazympc.records import jsonable, prepare_out_dir, provenance, write_atomic
 from crazympc.sim.realism import CRAZYFLIE_LINEAR_DRAG as TYPICAL_DRAG
 
 #: The randomisation of the issue's robustness criterion.

@@ -18,7 +18,7 @@ import numpy as np
 
 from crazympc.experiments.robustness import CONTROLLERS, read_trials
 from crazympc.experiments.study_tables import ReportTable, read_csv
-from crazympc.results import write_atomic
+from crazympc.records import write_atomic
 
 SUMMARY_COLUMNS = (
     "controller",

@@ -38,7 +38,8 @@ from crazympc.controller import ControlStep
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.experiments.bench import backend_overrides, build_for_backend
-from crazympc.results import jsonable, prepare_out_dir, provenance, trajectory_csv, write_atomic
+from crazympc.records import jsonable, prepare_out_dir, provenance, write_atomic
+from crazympc.results import trajectory_csv
 from crazympc.sim.closed_loop import PlanSetpoints
 
 #: Every solver backend of the project, and the report's own method ("baseline").

@@ -26,7 +26,7 @@ from crazympc.experiments.study_tables import (
     write_csvs,
     write_table_csv,
 )
-from crazympc.results import write_atomic
+from crazympc.records import write_atomic
 
 CAPTIONS = {
     "fig3": "Solve time of the first set-point NLP (from rest at (0, 0, 0) to (-0.5, 0.5, 0.5), the "

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from crazympc.experiments.study import REPORT_CLOSED_LOOP, REPORT_TABLE_II, units_dir
-from crazympc.results import write_atomic
+from crazympc.records import write_atomic
 
 OPEN_LOOP_COLUMNS = (
     "method",

@@ -19,7 +19,7 @@ live here: the controller sees a state *estimate* (bias and noise, recorded in `
 state stays in ``x``), each command joins an input queue and reaches the plant ``latency`` s after
 the measurement it was computed from (until the first arrives the plant holds the controller's hover
 input, or a level hover setpoint), and with ``command_path = setpoints`` the command is the
-roll/pitch/yaw-rate/thrust setpoint of the plan (:mod:`crazympc.crazyflie.setpoint`). All randomness
+roll/pitch/yaw-rate/thrust setpoint of the plan (:mod:`crazympc.setpoint`). All randomness
 of a run comes from one generator seeded by ``realism.seed``.
 """
 
@@ -34,10 +34,10 @@ from typing import Any
 import numpy as np
 
 from crazympc.controller import Controller, ControlStep, InputSource
-from crazympc.crazyflie.setpoint import Setpoint, SetpointOptions, ThrustMap, attitude_setpoint, plan_to_setpoint
 from crazympc.dynamics import STATE, Dynamics
 from crazympc.errors import ConfigError
 from crazympc.references import Reference
+from crazympc.setpoint import Setpoint, SetpointOptions, ThrustMap, attitude_setpoint, plan_to_setpoint
 from crazympc.sim.plant import Plant, steps_per_period
 from crazympc.sim.realism import CommandPath, estimate_state
 

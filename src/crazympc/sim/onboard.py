@@ -2,9 +2,9 @@
 
 With ``plant.command_path = "setpoints"`` the closed loop flies the way the flight path does: each
 control period the NMPC plan becomes a roll/pitch/yaw-rate/thrust setpoint
-(:func:`crazympc.crazyflie.setpoint.plan_to_setpoint`), cflib packs it as an rpyt packet (pitch
-negated, float32: :func:`crazympc.sim.virtual_cf.crtp.encode_rpyt`), and the virtual Crazyflie's
-firmware (:class:`crazympc.sim.virtual_cf.firmware.Firmware`: commander, supervisor, attitude and
+(:func:`crazympc.setpoint.plan_to_setpoint`), cflib packs it as an rpyt packet (pitch
+negated, float32: :func:`crazympc.firmware.crtp.encode_rpyt`), and the virtual Crazyflie's
+firmware (:class:`crazympc.firmware.firmware.Firmware`: commander, supervisor, attitude and
 rate PIDs at 500 Hz, legacy mixer, thrust map) turns it into four rotor forces. This module is the
 adapter between that firmware and :class:`crazympc.sim.plant.PlantRun`; it emulates nothing itself.
 
@@ -25,12 +25,12 @@ import math
 
 import numpy as np
 
-from crazympc.crazyflie.setpoint import Setpoint
 from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler
 from crazympc.errors import ConfigError
+from crazympc.firmware import crtp
+from crazympc.firmware.firmware import CONTROL_DT, Firmware, ThrustMap
+from crazympc.setpoint import Setpoint
 from crazympc.sim.plant import steps_per_period
-from crazympc.sim.virtual_cf import crtp
-from crazympc.sim.virtual_cf.firmware import CONTROL_DT, Firmware, ThrustMap
 
 #: Longest boot before the supervisor must allow the motors, s (it needs three 25 Hz updates).
 BOOT_TIMEOUT_S = 1.0

@@ -235,7 +235,7 @@ class Plant:
             x0: Initial state (13,); the motors (with lag) start in steady state for ``initial_command``.
             rng: The run's random generator (gusts draw from it).
             initial_command: What drives the plant until the first command arrives: an input (4,)
-                for ``command_path = motors``, a :class:`crazympc.crazyflie.setpoint.Setpoint` for
+                for ``command_path = motors``, a :class:`crazympc.setpoint.Setpoint` for
                 ``setpoints``.
 
         Raises:

@@ -51,7 +51,7 @@ from crazympc.params import QuadParams
 #: docs/model.md.
 #: Not applied by default; pass it as ``drag``.
 CRAZYFLIE_LINEAR_DRAG: tuple[float, float, float] = (0.015, 0.015, 0.013)
-#: Motor time constant of the virtual Crazyflie, s (``sim/virtual_cf/vehicle.py``, from the range below).
+#: Motor time constant of the virtual Crazyflie, s (``virtual_cf/vehicle.py``, from the range below).
 VIRTUAL_CF_MOTOR_TAU = 0.07
 #: Range of motor time constants reported for the Crazyflie, s: about 0.07-0.15 s (rotorpy uses 0.072 s).
 MOTOR_TAU_RANGE: tuple[float, float] = (0.07, 0.15)
@@ -62,7 +62,7 @@ class CommandPath(StrEnum):
 
     #: The NMPC's input (motor speeds or rotor thrusts) drives the motors directly.
     MOTORS = "motors"
-    #: The NMPC plan becomes a roll/pitch/yaw-rate/thrust setpoint (``crazyflie/setpoint.py``) that the
+    #: The NMPC plan becomes a roll/pitch/yaw-rate/thrust setpoint (``setpoint.py``) that the
     #: emulated firmware's attitude and rate PIDs, mixer and thrust map turn into motor commands.
     SETPOINTS = "setpoints"
 

@@ -14,7 +14,7 @@ quaternion renormalised); it adds what a vehicle on a desk needs and the model h
   only absurd setpoints could cause) is replaced by the vehicle resting on the ground.
 
 :class:`SimulatedCrazyflie` couples a :class:`Vehicle` to the emulated
-:class:`~crazympc.sim.virtual_cf.firmware.Firmware` in 2 ms control steps, without sockets.
+:class:`~crazympc.firmware.firmware.Firmware` in 2 ms control steps, without sockets.
 """
 
 from __future__ import annotations
@@ -27,9 +27,7 @@ import numpy as np
 
 from crazympc.dynamics import STATE, Dynamics, InputModel, euler_to_quat, hover_state, quat_to_euler, rotation_matrix
 from crazympc.errors import ConfigError, checked_replace
-from crazympc.params import QuadParams, load_params
-from crazympc.sim.plant import Plant, PlantConfig, steps_per_period
-from crazympc.sim.virtual_cf.firmware import (
+from crazympc.firmware.firmware import (
     CONTROL_DT,
     FW_2025_02_FULL_SCALE_TOTAL,
     FW_2025_09_THRUST_MAX,
@@ -37,6 +35,8 @@ from crazympc.sim.virtual_cf.firmware import (
     ThrustMap,
     ThrustPreset,
 )
+from crazympc.params import QuadParams, load_params
+from crazympc.sim.plant import Plant, PlantConfig, steps_per_period
 
 
 @dataclass(frozen=True)

@@ -49,7 +49,7 @@ import numpy as np
 from scipy.signal import butter, sosfilt
 
 from crazympc.errors import ConfigError
-from crazympc.sim.virtual_cf import crtp
+from crazympc.firmware import crtp
 
 # ---- firmware constants -------------------------------------------------------------------------
 

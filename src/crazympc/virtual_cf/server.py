@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from crazympc.errors import ConfigError, LinkError
-from crazympc.sim.virtual_cf import crtp
-from crazympc.sim.virtual_cf.crtp import CrtpError, Port
-from crazympc.sim.virtual_cf.firmware import CONTROL_DT, FIRMWARE_PARAMS, ParamSpec, SupervisorState
-from crazympc.sim.virtual_cf.vehicle import SimulatedCrazyflie, StateEstimate, VehicleConfig
+from crazympc.firmware import crtp
+from crazympc.firmware.crtp import CrtpError, Port
+from crazympc.firmware.firmware import CONTROL_DT, FIRMWARE_PARAMS, ParamSpec, SupervisorState
+from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, StateEstimate, VehicleConfig
 
 try:  # cflib >= 0.1.2x has it; the fallback below is the same algorithm (firmware quatcompress.h)
     from cflib.utils.encoding import compress_quaternion as _cflib_compress_quaternion

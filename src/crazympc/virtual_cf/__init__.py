@@ -1,0 +1,33 @@
+"""A virtual Crazyflie 2.1 that the real, unmodified cflib client connects to over UDP on loopback.
+
+* :mod:`~crazympc.firmware.crtp`: CRTP packet encoding/decoding (pure functions).
+* :mod:`~crazympc.firmware.firmware`: the firmware emulation (thrust lock, watchdog,
+  supervisor, PID cascade, legacy mixer, thrust mapping, motor lag).
+* :mod:`~crazympc.virtual_cf.vehicle`: the physics (the project's dynamics and plant plus a
+  ground, a battery and optional estimate noise) and :class:`SimulatedCrazyflie` (no sockets).
+* :mod:`~crazympc.virtual_cf.server`: the UDP server cflib connects to.
+"""
+
+from crazympc.firmware.crtp import CrtpError, CrtpPacket, Port
+from crazympc.firmware.firmware import Firmware, SupervisorState, ThrustMap, ThrustPreset
+from crazympc.virtual_cf.server import DEFAULT_PORT, ServerStats, Snapshot, VirtualCrazyflie, serve
+from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, StateEstimate, Vehicle, VehicleConfig
+
+__all__ = [
+    "DEFAULT_PORT",
+    "CrtpError",
+    "CrtpPacket",
+    "Firmware",
+    "Port",
+    "ServerStats",
+    "SimulatedCrazyflie",
+    "Snapshot",
+    "StateEstimate",
+    "SupervisorState",
+    "ThrustMap",
+    "ThrustPreset",
+    "Vehicle",
+    "VehicleConfig",
+    "VirtualCrazyflie",
+    "serve",
+]
