@@ -9,9 +9,9 @@ import pytest
 from typer.testing import CliRunner
 
 from crazympc.cli import app
-from crazympc.experiments import robustness as rb
+from crazympc.experiments.reporting import read_csv
 from crazympc.experiments.robustness import draw_trials, read_trials, run_sweep, run_trial
-from crazympc.experiments.study_tables import read_csv
+from crazympc.experiments.robustness import trials as rb
 
 METRICS = ("success", "rmse_m", "hold_max_m", "time_to_reach_s", "failures", "steps", "stopped")
 

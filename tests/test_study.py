@@ -13,8 +13,9 @@ import pytest
 from typer.testing import CliRunner
 
 from crazympc.cli import app
+from crazympc.experiments.reporting import read_csv
 from crazympc.experiments.study import ClosedLoopUnit, OpenLoopUnit, StudyPlan, run_study, units_dir
-from crazympc.experiments.study_tables import closed_loop_table, open_loop_table, read_csv, speedup_table
+from crazympc.experiments.study.tables import closed_loop_table, open_loop_table, speedup_table
 from tests.conftest import tiny_study_plan
 
 FIGURES = [

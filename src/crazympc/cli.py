@@ -285,7 +285,7 @@ def robustness_cmd(
     except KeyboardInterrupt:
         err_console.print(f"interrupted: {done['n']} trials are saved in {out}; run again with --resume")
         raise typer.Exit(130) from None
-    from crazympc.experiments.robustness_report import summarise
+    from crazympc.experiments.robustness import summarise
 
     table = Table(title=f"robustness: {trials} randomised plants per controller")
     for col in ("controller", "success", "rate", "left box", "RMSE median m", "step ms median"):

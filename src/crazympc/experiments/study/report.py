@@ -1,30 +1,27 @@
 """The study's report: HTML (figures embedded) and Markdown, made from the study's CSV files only.
 
-The conclusions are computed from the data: which method converged in fewer steps, which solved
-faster and by what ratio, under which settings, and whether the report's "collocation is faster"
-survives the fair comparison.
+The conclusions are computed from the data (:mod:`crazympc.experiments.study.conclusions`). A
+robustness sweep written into the study folder (``DIR/robustness``) joins the report through its
+files alone (:func:`crazympc.experiments.reporting.read_robustness`).
 """
 
 from __future__ import annotations
 
-import base64
 import html
 import json
 from pathlib import Path
 
 from crazympc.config import load_config
-from crazympc.experiments import study_figures as figs
-from crazympc.experiments.study import REPORT_CLOSED_LOOP, StudyPlan
-from crazympc.experiments.study_tables import (
-    ReportTable,
+from crazympc.experiments.reporting import ReportTable, png_data, read_csv, read_robustness, write_table_csv
+from crazympc.experiments.study import figures as figs
+from crazympc.experiments.study.conclusions import conclude
+from crazympc.experiments.study.plan import StudyPlan
+from crazympc.experiments.study.tables import (
     closed_loop_table,
-    num,
     open_loop_table,
-    read_csv,
     speedup_table,
     table_ii,
     write_csvs,
-    write_table_csv,
 )
 from crazympc.records import write_atomic
 
@@ -93,133 +90,6 @@ def write_report(out: Path, plan: StudyPlan) -> dict[str, Path]:
     return files
 
 
-# ---- conclusions -----------------------------------------------------------------------------------
-
-
-def _find(rows, **kw) -> dict[str, str] | None:
-    for r in rows:
-        if all(r.get(k) == v for k, v in kw.items()) and not r.get("error"):
-            return r
-    return None
-
-
-def _steps(r) -> float | None:
-    return num(r["steps_to_converge"]) if r else None
-
-
-def _steps_text(r) -> str:
-    s = _steps(r)
-    return "never" if s is None else f"{s:.0f}"
-
-
-def _ratio_text(a_name: str, a: float, b_name: str, b: float) -> str:
-    if a <= b:
-        return f"{a_name} is faster: {a:.2f} ms against {b:.2f} ms ({b / a:.1f}x)"
-    return f"{b_name} is faster: {b:.2f} ms against {a:.2f} ms ({a / b:.1f}x)"
-
-
-def conclude(ol_rows: list[dict[str, str]], cl_rows: list[dict[str, str]], plan: StudyPlan) -> list[str]:
-    """The conclusions of the study, each sentence computed from the CSV rows."""
-    out: list[str] = []
-    for preset in plan.presets:
-        dms = _find(cl_rows, preset=preset, task="setpoint", method="dms", backend="ipopt")
-        dc = _find(cl_rows, preset=preset, task="setpoint", method="dc", backend="ipopt")
-        if not (dms and dc):
-            continue
-        sd, sc = _steps(dms), _steps(dc)
-        grids = f"DMS {dms['grid']}, DC {dc['grid']}"
-        if sd is None and sc is None:
-            steps = "neither method reached 0.05 m"
-        elif sd is None:
-            steps = (
-                f"only collocation reached 0.05 m ({sc:.0f} steps = {float(dc['time_to_converge_s']):.2f} s); "
-                f"multiple shooting never did ({dms['stopped']}, {dms['failures']} failed solves)"
-            )
-        elif sc is None:
-            steps = f"only multiple shooting reached 0.05 m ({sd:.0f} steps); collocation never did ({dc['stopped']})"
-        elif sd == sc:
-            steps = f"both reached 0.05 m in {sd:.0f} steps"
-        else:
-            fewer = "collocation" if sc < sd else "multiple shooting"
-            steps = f"{fewer} converged in fewer steps ({sc:.0f} DC against {sd:.0f} DMS)"
-        td, tc = num(dms["time_to_converge_s"]), num(dc["time_to_converge_s"])
-        if td is not None and tc is not None and sd != sc:
-            steps += f"; in time, {td:.2f} s DMS against {tc:.2f} s DC"
-        out.append(f"Set-point task, {preset} configuration ({grids}), IPOPT: {steps}.")
-        for backend in plan.backends:
-            a = _find(cl_rows, preset=preset, task="setpoint", method="dms", backend=backend)
-            b = _find(cl_rows, preset=preset, task="setpoint", method="dc", backend=backend)
-            if a and b and num(a["step_ms_median"]) and num(b["step_ms_median"]):
-                out.append(
-                    f"Median step time, {preset}, {backend}: "
-                    + _ratio_text(
-                        "multiple shooting", float(a["step_ms_median"]), "collocation", float(b["step_ms_median"])
-                    )
-                    + "."
-                )
-    # the report's claim
-    rep_ratio = REPORT_CLOSED_LOOP["dms"]["mean_ms"] / REPORT_CLOSED_LOOP["dc"]["mean_ms"]
-    held, failed = [], []
-    for backend in plan.backends:
-        a = _find(cl_rows, preset="fair", task="setpoint", method="dms", backend=backend)
-        b = _find(cl_rows, preset="fair", task="setpoint", method="dc", backend=backend)
-        # Medians: a mean is dominated by the cold first step (for sqp and rti it includes building
-        # the IPOPT instance of the cold start), which says nothing about the method.
-        if a and b and num(a["step_ms_median"]) and num(b["step_ms_median"]):
-            ratio = float(a["step_ms_median"]) / float(b["step_ms_median"])
-            (held if ratio > 1 else failed).append(f"{backend} (DMS/DC median step time {ratio:.2f})")
-    if held or failed:
-        verdict = "does not survive" if not held else "survives only partly" if failed else "survives"
-        out.append(
-            f"The report's finding that collocation is faster ({REPORT_CLOSED_LOOP['dc']['mean_ms']} ms against "
-            f"{REPORT_CLOSED_LOOP['dms']['mean_ms']} ms average, {rep_ratio:.1f}x, with DMS at h = 0.01 s and DC at "
-            f"h = 0.05 s) {verdict} the fair comparison (same N = 20, h = 0.05 s, weights, bounds, tolerance): "
-            + (f"collocation is faster under {', '.join(held)}" if held else "")
-            + ("; " if held and failed else "")
-            + (f"multiple shooting is faster under {', '.join(failed)}" if failed else "")
-            + "."
-        )
-    pd = _find(cl_rows, preset="paper", task="setpoint", method="dms", backend="ipopt")
-    pc = _find(cl_rows, preset="paper", task="setpoint", method="dc", backend="ipopt")
-    if pd and pc:
-        out.append(
-            f"The report's step counts (84 DMS, 15 DC) against this study's paper configuration: "
-            f"DMS {'never' if _steps(pd) is None else f'{_steps(pd):.0f}'}, DC "
-            f"{'never' if _steps(pc) is None else f'{_steps(pc):.0f}'} steps to 0.05 m."
-        )
-    # open loop
-    N = plan.N_for_h
-    for h in plan.h_for_N:
-        a = _find(ol_rows, method="dms", backend="ipopt", N=str(N), h_s=f"{h:g}")
-        b = _find(ol_rows, method="dc", backend="ipopt", N=str(N), h_s=f"{h:g}")
-        if a and b and num(a["median_ms"]) and num(b["median_ms"]):
-            fa, fb = num(a["final_deviation_m"]), num(b["final_deviation_m"])
-            dev = ""
-            if fa is not None and fb is not None:
-                closer = "collocation" if fb < fa else "multiple shooting"
-                dev = f"; end-of-horizon deviation {fa:.3f} m DMS, {fb:.3f} m DC ({closer} ends closer)"
-            out.append(
-                f"Open loop, N = {N}, h = {h:g} s, IPOPT: "
-                + _ratio_text("multiple shooting", float(a["median_ms"]), "collocation", float(b["median_ms"]))
-                + dev
-                + "."
-            )
-    # the fast backends against the report's method
-    for preset in plan.presets:
-        for method in ("dms", "dc"):
-            base = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="baseline")
-            rti = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="rti")
-            ipo = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="ipopt")
-            if base and rti and num(base["step_ms_median"]) and num(rti["step_ms_median"]):
-                b, r = float(base["step_ms_median"]), float(rti["step_ms_median"])
-                out.append(
-                    f"Real-time iteration, {preset} {method.upper()}: median step {r:.2f} ms against "
-                    f"{b:.1f} ms for the report's method in the same run ({b / r:.0f}x); steps to 0.05 m "
-                    f"{_steps_text(rti)} against IPOPT's {_steps_text(ipo)}."
-                )
-    return out
-
-
 # ---- rendering -------------------------------------------------------------------------------------
 
 
@@ -248,14 +118,7 @@ def _fig_order():
 
 def _robustness(out: Path) -> tuple[ReportTable, Path | None] | None:
     """Table R and its box plots when ``out/robustness`` holds a sweep (``crazympc robustness``)."""
-    rdir = out / "robustness"
-    if not (rdir / "summary.csv").is_file():
-        return None
-    from crazympc.experiments.robustness_report import summary_table
-
-    meta = json.loads((rdir / "sweep.json").read_text(encoding="utf-8")) if (rdir / "sweep.json").is_file() else {}
-    fig = rdir / "robustness_boxplots.png"
-    return summary_table(read_csv(rdir / "summary.csv"), meta), fig if fig.is_file() else None
+    return read_robustness(out / "robustness")
 
 
 def _robustness_markdown(out: Path) -> list[str]:
@@ -318,7 +181,7 @@ def _html(study, plan, made, tables: list[ReportTable], conclusions, errors, out
         for k in keys:
             p = made.get(k)
             if p:
-                data = base64.b64encode(p.read_bytes()).decode()
+                data = png_data(p)
                 h.append(
                     f"<figure><img alt='{k}' src='data:image/png;base64,{data}'>"
                     f"<figcaption>{html.escape(CAPTIONS[k])}</figcaption></figure>"
@@ -328,7 +191,7 @@ def _html(study, plan, made, tables: list[ReportTable], conclusions, errors, out
         table, fig = got
         h += ["<h2>Robustness (crazympc robustness)</h2>", table.html()]
         if fig is not None:
-            data = base64.b64encode(fig.read_bytes()).decode()
+            data = png_data(fig)
             h.append(f"<figure><img alt='robustness' src='data:image/png;base64,{data}'></figure>")
     h += ["<h2>Open-loop data</h2>", ta.html()]
     if errors:

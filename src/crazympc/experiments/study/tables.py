@@ -8,18 +8,15 @@ trajectory CSVs) only, so a reader can regenerate any number from the raw data.
 
 from __future__ import annotations
 
-import csv
-import html
-import io
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from crazympc.experiments.study import REPORT_CLOSED_LOOP, REPORT_TABLE_II, units_dir
+from crazympc.experiments.reporting import ReportTable, csv_text, num
+from crazympc.experiments.study.plan import REPORT_CLOSED_LOOP, REPORT_TABLE_II, units_dir
 from crazympc.records import write_atomic
 
 OPEN_LOOP_COLUMNS = (
@@ -93,15 +90,6 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return "" if not math.isfinite(v) else f"{v:.6g}"
     return str(v)
-
-
-def _csv(columns: tuple[str, ...], rows: list[dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore")
-    w.writeheader()
-    for r in rows:
-        w.writerow({c: _fmt(r.get(c)) for c in columns})
-    return buf.getvalue()
 
 
 def open_loop_rows(records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
@@ -206,57 +194,13 @@ def write_csvs(out: Path) -> dict[str, Path]:
         "open_loop_deviation": out / "data" / "open_loop_deviation.csv",
         "closed_loop": out / "data" / "closed_loop.csv",
     }
-    write_atomic(paths["open_loop"], _csv(OPEN_LOOP_COLUMNS, ol))
-    write_atomic(paths["open_loop_deviation"], _csv(DEVIATION_COLUMNS, dev))
-    write_atomic(paths["closed_loop"], _csv(CLOSED_LOOP_COLUMNS, cl))
+    write_atomic(paths["open_loop"], csv_text(OPEN_LOOP_COLUMNS, ol, _fmt))
+    write_atomic(paths["open_loop_deviation"], csv_text(DEVIATION_COLUMNS, dev, _fmt))
+    write_atomic(paths["closed_loop"], csv_text(CLOSED_LOOP_COLUMNS, cl, _fmt))
     return paths
 
 
-def read_csv(path: Path) -> list[dict[str, str]]:
-    """The rows of a study CSV as dicts of strings."""
-    with path.open(encoding="utf-8", newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
-def num(v: str | None) -> float | None:
-    """A CSV cell as a float (None when empty)."""
-    if v is None or v == "":
-        return None
-    try:
-        return float(v)
-    except ValueError:
-        return None
-
-
 # ---- report tables ---------------------------------------------------------------------------------
-
-
-@dataclass
-class ReportTable:
-    """A table of the report, rendered to Markdown and HTML from the same cells."""
-
-    title: str
-    caption: str
-    header: list[str]
-    rows: list[list[str]] = field(default_factory=list)
-
-    def markdown(self) -> str:
-        lines = [
-            f"**{self.title}.** {self.caption}",
-            "",
-            "| " + " | ".join(self.header) + " |",
-            "|" + "|".join("---" for _ in self.header) + "|",
-        ]
-        lines += ["| " + " | ".join(r) + " |" for r in self.rows]
-        return "\n".join(lines)
-
-    def html(self) -> str:
-        head = "".join(f"<th>{html.escape(h)}</th>" for h in self.header)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in self.rows)
-        return (
-            f"<table><caption><b>{html.escape(self.title)}.</b> {html.escape(self.caption)}</caption>"
-            f"<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
-        )
 
 
 def _ms(v: str | None) -> str:
@@ -441,11 +385,3 @@ def speedup_table(closed_loop: list[dict[str, str]]) -> ReportTable:
                     ]
                 )
     return t
-
-
-def write_table_csv(table: ReportTable, path: Path) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(table.header)
-    w.writerows(table.rows)
-    write_atomic(path, buf.getvalue())

@@ -1,12 +1,12 @@
-"""The robustness sweep's table (``summary.csv``), box plots and report, from ``trials.jsonl`` only."""
+"""The robustness sweep's table (``summary.csv``), box plots and report, from ``trials.jsonl`` only.
+
+The summary's columns and its Table R live in :mod:`crazympc.experiments.reporting`, where the study's
+report reads them too.
+"""
 
 from __future__ import annotations
 
-import base64
-import csv
 import html
-import io
-import json
 from pathlib import Path
 from typing import Any
 
@@ -16,25 +16,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from crazympc.experiments.robustness import CONTROLLERS, read_trials
-from crazympc.experiments.study_tables import ReportTable, read_csv
+from crazympc.experiments.reporting import (
+    BOXPLOTS_PNG,
+    SUMMARY_COLUMNS,
+    csv_text,
+    png_data,
+    read_csv,
+    summary_table,
+    sweep_meta,
+)
+from crazympc.experiments.robustness.trials import CONTROLLERS, read_trials
 from crazympc.records import write_atomic
 
-SUMMARY_COLUMNS = (
-    "controller",
-    "trials",
-    "successes",
-    "success_rate",
-    "left_box",
-    "errors",
-    "trials_with_failed_solves",
-    "failed_solves",
-    "rmse_median_m",
-    "rmse_p95_m",
-    "time_to_reach_median_s",
-    "step_ms_median",
-    "step_ms_p95",
-)
 COLOURS = {"nmpc-dms": "#1f77b4", "nmpc-dc": "#d62728", "report-dms": "#9ecae1", "report-dc": "#fcae91"}
 
 
@@ -77,52 +70,6 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def summary_table(rows: list[dict[str, str]], meta: dict[str, Any]) -> ReportTable:
-    n = meta.get("trials", "?")
-    t = ReportTable(
-        "Table R",
-        f"Monte-Carlo robustness, {n} randomised plants per controller (mass +-15 %, inertia +-20 %, thrust "
-        "coefficient +-10 %, motor lag 0.1 s, latency 10 ms, drag, gusts up to about 0.5 m/s), set-point "
-        "task reached within 0.05 m and held 1 s. Success: reached, held, never left the box, nothing raised. "
-        "Failed solves are never applied (counted). Step time: per control step, median and p95 over all "
-        "steps (the PID baseline: one 2 ms firmware tick).",
-        [
-            "controller",
-            "success",
-            "rate",
-            "left box",
-            "errors",
-            "trials with failed solves",
-            "RMSE median m",
-            "RMSE p95 m",
-            "reach median s",
-            "step ms median",
-            "step ms p95",
-        ],
-    )
-    for r in rows:
-
-        def f(key: str, spec: str = ".3f", r: dict[str, str] = r) -> str:
-            return "-" if r[key] == "" else format(float(r[key]), spec)
-
-        t.rows.append(
-            [
-                r["controller"],
-                f"{r['successes']}/{r['trials']}",
-                f"{100 * float(r['success_rate']):.1f} %",
-                r["left_box"],
-                r["errors"],
-                r["trials_with_failed_solves"],
-                f("rmse_median_m"),
-                f("rmse_p95_m"),
-                f("time_to_reach_median_s", ".2f"),
-                f("step_ms_median", ".2f"),
-                f("step_ms_p95", ".2f"),
-            ]
-        )
-    return t
-
-
 def _boxplots(trials: list[dict[str, Any]], out: Path) -> Path | None:
     names = [n for n in CONTROLLERS if any(t["spec"]["controller"] == n for t in trials)]
     if not names:
@@ -156,7 +103,7 @@ def _boxplots(trials: list[dict[str, Any]], out: Path) -> Path | None:
     axes[1].set_title("computation per control step")
     fig.suptitle("Fig. R: Monte-Carlo robustness on randomised plants")
     fig.tight_layout()
-    path = out / "robustness_boxplots.png"
+    path = out / BOXPLOTS_PNG
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
@@ -166,13 +113,8 @@ def write_robustness_report(out: Path) -> dict[str, Path]:
     """``summary.csv``, ``robustness_boxplots.png``, ``robustness.md`` and ``.html`` in ``out``."""
     trials = read_trials(out)
     rows = summarise(trials)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(SUMMARY_COLUMNS))
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: _fmt(r.get(k)) for k in SUMMARY_COLUMNS})
-    write_atomic(out / "summary.csv", buf.getvalue())
-    meta = json.loads((out / "sweep.json").read_text(encoding="utf-8")) if (out / "sweep.json").is_file() else {}
+    write_atomic(out / "summary.csv", csv_text(SUMMARY_COLUMNS, rows, _fmt))
+    meta = sweep_meta(out)
     table = summary_table(read_csv(out / "summary.csv"), meta)
     fig = _boxplots(trials, out)
     md = ["# crazympc robustness", "", table.markdown(), ""]
@@ -181,7 +123,7 @@ def write_robustness_report(out: Path) -> dict[str, Path]:
     write_atomic(out / "robustness.md", "\n".join(md) + "\n")
     body = [table.html()]
     if fig:
-        data = base64.b64encode(fig.read_bytes()).decode()
+        data = png_data(fig)
         body.append(f"<figure><img alt='robustness' src='data:image/png;base64,{data}'></figure>")
     write_atomic(
         out / "robustness.html",

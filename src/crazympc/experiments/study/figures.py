@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from crazympc.experiments.study_tables import num, read_csv
+from crazympc.experiments.reporting import num, read_csv
 
 METHOD_COLOUR = {"dms": "#1f77b4", "dc": "#d62728"}
 #: Multiple shooting drawn wider, under collocation: where both give the same curve, both stay visible.

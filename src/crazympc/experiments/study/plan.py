@@ -1,0 +1,241 @@
+"""What ``crazympc study`` runs: its experiments (*units*) and the plan that lists them.
+
+The study is a list of *experiments*, each small and independent:
+
+* open loop (the report's Section VI-A): the first set-point NLP, from rest at (0, 0, 0) to
+  (-0.5, 0.5, 0.5), solved for one method, horizon N, step h and solver backend, repeated; the
+  solve time (median and spread) and the deviation from the reference along the solution;
+* closed loop (Section VI-B): one preset (``paper``: the report's own settings, ``fair``: both
+  methods on the same grid), task, method and backend, flown against the finer plant; every state,
+  input, plan-derived setpoint and per-step time.
+
+Each experiment knows its configuration and a rough cost; :mod:`crazympc.experiments.study.run`
+runs them, and the report reads their records from the folders named here (:func:`units_dir`,
+:func:`trajectories_dir`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from crazympc.config import Method, RunConfig, load_config
+from crazympc.errors import ConfigError
+from crazympc.experiments.bench import backend_overrides
+from crazympc.records import jsonable
+
+#: Every solver backend of the project, and the report's own method ("baseline").
+BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "rti")
+METHODS = (Method.DMS.value, Method.DC.value)
+#: The report's closed-loop numbers (its Section VI-B): average solve time per step, steps to converge.
+REPORT_CLOSED_LOOP = {"dms": {"mean_ms": 75.80, "steps": 84}, "dc": {"mean_ms": 31.39, "steps": 15}}
+#: The report's Table II, as printed (its DMS timestep contradicts its text, which says 0.01 s; RK4 is
+#: fourth order, not "degree 3": docs/model.md, errata).
+REPORT_TABLE_II = {
+    "dc": {"timestep_s": 0.05, "min_deviation_m": 0.05, "integrator": "Collocation", "degree": "2"},
+    "dms": {"timestep_s": 0.05, "min_deviation_m": 0.05, "integrator": "Explicit RK4", "degree": "3"},
+}
+#: (backend, method) pairs not run, with the reason. Empty since FATROP solves multiple shooting
+#: in the lifted form (solvers/fatrop.py).
+SKIPPED: dict[tuple[str, str], str] = {}
+#: The report's method on the paper DMS set-point task: its NLPs are infeasible from about step 104
+#: (1.04 s) and IPOPT with its defaults then needs 130-210 iterations, 0.6-1.0 s, to declare each of
+#: them infeasible (measured, steps 104-111); the baseline is a speed reference, so it flies the
+#: first second only.
+BASELINE_PAPER_DMS_MAX_TIME = 1.0
+
+
+#: Rough seconds per solve at N = 20 (multiple shooting), for the progress bar's time estimate only.
+_SOLVE_S_ESTIMATE = {"baseline": 0.08, "ipopt": 0.05, "fatrop": 0.08, "sqp": 0.02, "rti": 0.004}
+
+
+@dataclass(frozen=True)
+class OpenLoopUnit:
+    """The first set-point NLP at one grid, solved ``repeats`` times by one backend.
+
+    Converged backends solve from a cold guess (rest at x0, hover input) each time; ``rti`` first
+    converges once (its first step), then each repeat is one real-time iteration (preparation and
+    feedback) from the previous one at the same state: the cost of one step, not of a solve.
+    """
+
+    method: str
+    N: int
+    h: float
+    backend: str
+    repeats: int
+
+    kind = "open_loop"
+
+    @property
+    def id(self) -> str:
+        return f"ol_{self.method}_N{self.N}_h{self.h:g}_{self.backend}"
+
+    @property
+    def label(self) -> str:
+        return f"open loop {self.method} N={self.N} h={self.h:g} {self.backend}"
+
+    def config(self, cache_dir: Path | None) -> RunConfig:
+        over = [f"transcription.N={self.N}", f"transcription.h={self.h!r}"]
+        over += backend_overrides(Method(self.method), self.backend)
+        if cache_dir is not None:
+            over.append(f"solver.cache_dir='{cache_dir}'")
+        return load_config(self.method, "setpoint", "paper", overrides=over)
+
+    def cost(self) -> float:
+        """A rough time estimate, s (for the progress bar)."""
+        per = _SOLVE_S_ESTIMATE[self.backend]
+        scale = (self.N / 20) * (2.0 if self.method == "dc" else 1.0)
+        build = 2.0 if self.backend in ("sqp", "rti") else 0.3 * scale
+        return build + per * scale * (self.repeats + 2)
+
+
+@dataclass(frozen=True)
+class ClosedLoopUnit:
+    """One closed-loop run: preset, task, method, backend (and a time limit if not the task's)."""
+
+    preset: str
+    task: str
+    method: str
+    backend: str
+    max_time: float | None = None
+
+    kind = "closed_loop"
+
+    @property
+    def id(self) -> str:
+        return f"cl_{self.preset}_{self.task}_{self.method}_{self.backend}"
+
+    @property
+    def label(self) -> str:
+        return f"closed loop {self.preset} {self.task} {self.method} {self.backend}"
+
+    def config(self, cache_dir: Path | None) -> RunConfig:
+        over = backend_overrides(Method(self.method), self.backend)
+        if self.max_time is not None:
+            over.append(f"task.max_time={self.max_time!r}")
+        if cache_dir is not None:
+            over.append(f"solver.cache_dir='{cache_dir}'")
+        return load_config(self.method, self.task, self.preset, overrides=over)
+
+    def cost(self) -> float:
+        cfg = load_config(self.method, self.task, self.preset)
+        steps = (self.max_time or cfg.task.max_time) / cfg.transcription.h
+        if self.task == "setpoint":
+            steps = min(steps, 40 if cfg.transcription.h >= 0.05 else 150)
+        per = _SOLVE_S_ESTIMATE[self.backend]
+        return (2.0 if self.backend in ("sqp", "rti") else 0.5) + steps * per * (2.0 if self.method == "dc" else 1.0)
+
+
+Unit = OpenLoopUnit | ClosedLoopUnit
+
+
+@dataclass(frozen=True)
+class StudyPlan:
+    """What the study runs.
+
+    Attributes:
+        quick: The reduced grid (CI).
+        N_grid: Horizons of the solve-time-vs-N sweep (the report's Figs. 3 and 4).
+        h_for_N: Steps of that sweep, s.
+        h_grid: Steps of the solve-time-vs-h sweep at ``N_for_h`` (Fig. 5), s.
+        N_for_h: Horizon of that sweep.
+        repeats: Open-loop solves per point (after one warm-up solve).
+        backends: Solver backends (and ``baseline``, the report's own method).
+        presets, tasks: Closed-loop configurations and tasks.
+        hover_backends: Backends flown on the hover tasks (None: all).
+        paper_dms_max_time: Time limit of the paper DMS set-point runs, s (None: the task's 3 s);
+            their NLPs turn infeasible at about 1.04 s, so 1.1 s still shows the failure.
+        hover_max_time: Time limit of the hover runs, s (None: the task's).
+        baseline_max_time: Time limit of the report method's closed-loop runs, s (None: as the
+            others; it is a speed reference, its trajectory is IPOPT's).
+    """
+
+    quick: bool = False
+    N_grid: tuple[int, ...] = (5, 10, 20, 40, 80)
+    h_for_N: tuple[float, ...] = (0.01, 0.05)
+    h_grid: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1)
+    N_for_h: int = 20
+    repeats: int = 5
+    backends: tuple[str, ...] = BACKENDS
+    presets: tuple[str, ...] = ("paper", "fair")
+    tasks: tuple[str, ...] = ("setpoint", "hover", "hover-perturbed")
+    hover_backends: tuple[str, ...] | None = None
+    paper_dms_max_time: float | None = None
+    hover_max_time: float | None = None
+    baseline_max_time: float | None = None
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.backends) - set(BACKENDS))
+        if unknown:
+            raise ConfigError(f"study backends {unknown} are unknown; allowed: {list(BACKENDS)}")
+        if "ipopt" not in self.backends:
+            raise ConfigError("the study needs the ipopt backend: it is the reference of every comparison")
+        if self.repeats < 1:
+            raise ConfigError(f"study repeats must be >= 1, got {self.repeats!r}")
+
+    @classmethod
+    def full(cls) -> StudyPlan:
+        return cls()
+
+    @classmethod
+    def quick_plan(cls) -> StudyPlan:
+        """The reduced grid: every figure and table, fewer points and repeats (under 2 min on 2 cores)."""
+        return cls(
+            quick=True,
+            N_grid=(5, 20),
+            h_for_N=(0.01, 0.05),
+            h_grid=(0.01, 0.05),
+            repeats=2,
+            tasks=("setpoint", "hover-perturbed"),
+            hover_backends=("ipopt",),
+            paper_dms_max_time=1.1,
+            hover_max_time=1.5,
+            baseline_max_time=0.6,
+        )
+
+    def units(self) -> list[Unit]:
+        """Every experiment, in the order they run (open loop first)."""
+        grid: list[tuple[int, float]] = [(n, h) for h in self.h_for_N for n in self.N_grid]
+        grid += [(self.N_for_h, h) for h in self.h_grid if (self.N_for_h, h) not in grid]
+        out: list[Unit] = []
+        for n, h in grid:
+            for method in METHODS:
+                for backend in self.backends:
+                    if (backend, method) not in SKIPPED:
+                        out.append(OpenLoopUnit(method, n, h, backend, self.repeats))
+        for preset in self.presets:
+            for task in self.tasks:
+                for method in METHODS:
+                    for backend in self.backends:
+                        if (backend, method) in SKIPPED or (backend == "baseline" and task != "setpoint"):
+                            continue
+                        if (
+                            task != "setpoint"
+                            and self.hover_backends is not None
+                            and backend not in self.hover_backends
+                        ):
+                            continue
+                        limit = self.hover_max_time if task != "setpoint" else None
+                        if preset == "paper" and method == "dms" and task == "setpoint":
+                            limit = self.paper_dms_max_time
+                            if backend == "baseline":
+                                limit = min(limit or math.inf, BASELINE_PAPER_DMS_MAX_TIME)
+                        if backend == "baseline" and self.baseline_max_time is not None:
+                            limit = min(limit or math.inf, self.baseline_max_time)
+                        out.append(ClosedLoopUnit(preset, task, method, backend, limit))
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return jsonable(asdict(self))
+
+
+def units_dir(out: Path) -> Path:
+    """The folder of a study's experiment records (one JSON file per finished experiment)."""
+    return out / "data" / "units"
+
+
+def trajectories_dir(out: Path) -> Path:
+    """The folder of a study's closed-loop trajectory and setpoint CSVs."""
+    return out / "data" / "closed_loop"
