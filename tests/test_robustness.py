@@ -9,6 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from crazympc.cli import app
+from crazympc.errors import ConfigError
 from crazympc.experiments.reporting import read_csv
 from crazympc.experiments.robustness import draw_trials, read_trials, run_sweep, run_trial
 from crazympc.experiments.robustness import trials as rb
@@ -67,7 +68,8 @@ def test_a_trial_that_raises_is_a_failed_trial_not_a_crash(monkeypatch):
 
     monkeypatch.setattr(rb.runner, "run_task", broken)
     rec = run_trial(t)
-    assert rec["success"] is False and "solver exploded" in rec["error"]
+    assert rec["success"] is False and rec["error"] == "RuntimeError: solver exploded"
+    assert "broken" in rec["trace"]
 
 
 def test_interrupted_sweep_keeps_finished_trials_and_resumes(tmp_path):
@@ -81,7 +83,7 @@ def test_interrupted_sweep_keeps_finished_trials_and_resumes(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_sweep(tmp_path, trials=2, controllers=["nmpc-dms", "pid"], workers=1, on_trial=stop_after_two)
     assert [r["id"] for r in read_trials(tmp_path)] == seen
-    with pytest.raises(ValueError, match="--resume"):
+    with pytest.raises(ConfigError, match="already holds 2 trials: pass --resume"):
         run_sweep(tmp_path, trials=2, controllers=["nmpc-dms", "pid"], workers=1)
     recs = run_sweep(tmp_path, trials=2, controllers=["nmpc-dms", "pid"], workers=1, resume=True)
     assert sorted(r["id"] for r in recs) == ["nmpc-dms#0", "nmpc-dms#1", "pid#0", "pid#1"]

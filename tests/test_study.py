@@ -13,10 +13,12 @@ import pytest
 from typer.testing import CliRunner
 
 from crazympc.cli import app
+from crazympc.errors import ConfigError
 from crazympc.experiments.reporting import read_csv
 from crazympc.experiments.study import ClosedLoopUnit, OpenLoopUnit, StudyPlan, run_study, units_dir
 from crazympc.experiments.study.tables import closed_loop_table, open_loop_table, speedup_table
 from tests.conftest import tiny_study_plan
+from tests.unit.test_architecture import import_graph
 
 FIGURES = [
     "fig3_solve_time_vs_N",
@@ -174,9 +176,24 @@ def test_unwritable_out_is_a_clear_error(tmp_path):
 
 
 def test_bad_plan_values_are_config_errors():
-    with pytest.raises(ValueError, match="unknown"):
+    with pytest.raises(ConfigError, match=r"study backends \['acados'\] are unknown"):
         StudyPlan(backends=("ipopt", "acados"))
-    with pytest.raises(ValueError, match="needs the ipopt backend"):
+    with pytest.raises(ConfigError, match="needs the ipopt backend"):
         StudyPlan(backends=("rti",))
-    with pytest.raises(ValueError, match="repeats"):
+    with pytest.raises(ConfigError, match="repeats must be >= 1, got 0"):
         StudyPlan(repeats=0)
+
+
+def test_the_study_never_imports_the_robustness_sweep():
+    """One way: the robustness sweep may refresh a study's report, the study reads the sweep's files only."""
+    graph = import_graph()
+    seen, todo = set(), [m for m in graph if m.startswith("crazympc.experiments.study")]
+    while todo:
+        mod = todo.pop()
+        if mod not in seen:
+            seen.add(mod)
+            todo += graph.get(mod, ())
+    assert "crazympc.experiments.study.report" in seen
+    assert sorted(m for m in seen if m.startswith("crazympc.experiments.robustness")) == []
+    # the shared reporting module sits below both
+    assert sorted(d for d in graph["crazympc.experiments.reporting"] if d.startswith("crazympc.experiments")) == []

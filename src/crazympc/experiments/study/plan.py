@@ -181,7 +181,7 @@ class StudyPlan:
 
     @classmethod
     def quick_plan(cls) -> StudyPlan:
-        """The reduced grid: every figure and table, fewer points and repeats (under 2 min on 2 cores)."""
+        """The reduced grid: every figure and table, fewer points and repeats."""
         return cls(
             quick=True,
             N_grid=(5, 20),
