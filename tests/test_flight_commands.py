@@ -4,17 +4,18 @@ connection that nothing answers fails within its timeout."""
 from __future__ import annotations
 
 import socket
-import time
 from pathlib import Path
 
 import pytest
 
 from crazympc.config import load_config
+from crazympc.crazyflie import link as link_module
 from crazympc.crazyflie.calibration import CalibrationError, calibrate
 from crazympc.crazyflie.commands import calibrate_command, fly_command, report_flight_command, virtual_cf_command
 from crazympc.crazyflie.flight import FlightOptions, flight_config, fly, reachable_input
 from crazympc.crazyflie.flightlog import read_flight_log
 from crazympc.crazyflie.link import CflibLink
+from crazympc.crazyflie.options import SupervisorConfig
 from crazympc.crazyflie.simlink import LinkFaults, SimulatedLink
 from crazympc.errors import ConfigError, LinkError
 from crazympc.runner import build_dynamics
@@ -46,17 +47,33 @@ def test_bad_arguments_are_one_line_errors_with_exit_code_2(tmp_path: Path, caps
 
 
 @pytest.mark.timeout(60)
-def test_connecting_to_nothing_fails_within_the_timeout(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_connecting_to_nothing_fails_within_the_timeout(
+    tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    waits: list[tuple[str, float, bool]] = []  # (what, timeout, timed out): every bounded wait of the link
+    bounded = link_module.call_with_timeout
+
+    def recording(fn, timeout, what):  # type: ignore[no-untyped-def]
+        try:
+            result = bounded(fn, timeout, what)
+        except LinkError as exc:
+            waits.append((what, timeout, "did not finish" in str(exc)))
+            raise
+        waits.append((what, timeout, False))
+        return result
+
+    monkeypatch.setattr(link_module, "call_with_timeout", recording)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
         silent.bind(("127.0.0.1", 0))  # bound, never answers: cflib would wait forever
         uri = f"udp://127.0.0.1:{silent.getsockname()[1]}"
-        t0 = time.monotonic()
         with pytest.raises(LinkError, match="did not finish within 2 s"):
             CflibLink(uri).connect(timeout=2.0)
-        assert time.monotonic() - t0 < 4.0
-        t0 = time.monotonic()
+        # the connection was one wait bounded by the timeout, and it was the timeout that ended it
+        assert waits == [(f"connecting to {uri}", 2.0, True)]
+        waits.clear()
         assert fly_command(uri, timeout=2.0, log_dir=tmp_path, profile_dir=tmp_path) == 2
-        assert time.monotonic() - t0 < 30.0  # includes building the NLP
+        assert waits[0] == (f"connecting to {uri}", 2.0, True)
+        assert all(timeout <= 5.0 for _, timeout, _ in waits)  # closing is bounded too
     err = capsys.readouterr().err
     assert err.startswith("error: connecting to udp://127.0.0.1:") and "virtual-cf" in err
     (log_path,) = tmp_path.glob("*.jsonl")
@@ -92,7 +109,12 @@ def test_calibration_measures_the_hover_command_and_fly_uses_it(tmp_path: Path) 
     cfg = load_config("dms", "hover", "fair")
     link = SimulatedLink(vehicle, latency=0.005)
     flight = fly(
-        None, cfg, FlightOptions(hold_time=1.0), link=link, profile=res.profile, log_path=tmp_path / "hover.jsonl"
+        None,
+        cfg,
+        FlightOptions(supervisor=SupervisorConfig(hold_time=1.0)),
+        link=link,
+        profile=res.profile,
+        log_path=tmp_path / "hover.jsonl",
     )
     assert flight.thrust_map.startswith("calibrated") and flight.succeeded, [t.reason for t in flight.transitions]
     assert flight.thrust_correction == pytest.approx(1.0, abs=0.03)

@@ -30,6 +30,8 @@ RTI = ["solver.backend=rti"]
 RTI_DC = ["solver.backend=rti", "transcription.condensed=true"]
 TARGET = (-0.5, 0.5, 0.5)
 
+pytestmark = pytest.mark.realtime  # every test here flies the virtual Crazyflie in real time
+
 
 def _check_log(path: Path, res: FlightResult | None = None) -> None:
     log = read_flight_log(path)
@@ -153,15 +155,19 @@ def test_link_loss_when_the_server_dies_mid_flight(tmp_path: Path) -> None:
 
     watcher = threading.Thread(target=kill_when_tracking, daemon=True)
     watcher.start()
+    options = FlightOptions(rate_hz=RATE_HZ["dms"])
     try:
-        res = fly(vcf.uri, cfg, FlightOptions(rate_hz=RATE_HZ["dms"]), log_path=log_path, cache_dir=tmp_path / "cache")
-        returned = time.monotonic()
+        res = fly(vcf.uri, cfg, options, log_path=log_path, cache_dir=tmp_path / "cache")
     finally:
         vcf.stop()
     assert "t" in killed
-    assert returned - killed["t"] < 8.0  # blind descent (2 s) at most, plus closing the link
     assert res.phase is Phase.STOPPED and not res.succeeded
     reasons = " | ".join(tr.reason for tr in res.transitions)
     assert res.link_lost or "stale" in reasons, reasons
+    # it stopped at once (link lost) or after the blind descent, counted in periods, not wall time:
+    # no more than blind_land_time of periods in the landing, and nothing else ended the flight
+    assert res.link_lost or ("stale" in reasons and "blind descent" in (res.stop_reason or "")), reasons
+    landing = [c for c in read_flight_log(log_path).cycles if c["phase"] == "land"]
+    assert len(landing) <= options.supervisor.blind_land_time * options.rate_hz + 2
     assert res.exit_code in (1, 2)
     _check_log(log_path, res)

@@ -22,6 +22,7 @@ from crazympc.controller import ControlStep, InputSource
 from crazympc.crazyflie.flight import FlightOptions, FlightResult, fly
 from crazympc.crazyflie.flightlog import FlightLog, read_flight_log
 from crazympc.crazyflie.hover import HoverController
+from crazympc.crazyflie.options import SupervisorConfig
 from crazympc.crazyflie.simlink import LinkFaults, SimulatedLink
 from crazympc.crazyflie.supervisor import Phase
 from crazympc.dynamics import STATE, euler_to_quat, quat_to_euler
@@ -55,9 +56,13 @@ class FakeController:
         self.link = link
         self.dyn = build_dynamics(CFG)
         self.nlp = SimpleNamespace(h=0.05, N=20)
+        self.h = self.nlp.h
         self.hover = HoverController(self.dyn.params.mass)
         self.fail_from, self.slow_from, self.slow_cost = fail_from, slow_from, slow_cost
         self.offset = np.asarray(offset, dtype=float)
+        self.calls = 0
+
+    def reset(self) -> None:
         self.calls = 0
 
     def step(self, x: np.ndarray, x_ref: np.ndarray) -> ControlStep:
@@ -82,12 +87,11 @@ def _fly(
     vehicle: VehicleConfig | None = None,
     fake: dict | None = None,
     real_nmpc: bool = False,
-    **opts: object,
 ) -> tuple[FlightResult, SimulatedLink, FlightLog]:
     link = SimulatedLink(vehicle, faults, latency=0.005)
     link.clock.solve_cost = lambda step, wall: float(getattr(step, "t_wall", 0.0)) if not real_nmpc else 0.0
     controller = None if real_nmpc else FakeController(link, **(fake or {}))
-    options = FlightOptions(**{"hold_time": 1.0, "rate_hz": 20.0, **opts})  # type: ignore[arg-type]
+    options = FlightOptions(rate_hz=20.0, supervisor=SupervisorConfig(hold_time=1.0))
     log_path = tmp_path / "flight.jsonl"
     res = fly(None, CFG, options, link=link, controller=controller, log_path=log_path)
     log = read_flight_log(log_path)
@@ -238,28 +242,25 @@ def test_a_real_sigint_is_counted_and_lands(tmp_path: Path) -> None:
     import os
     import signal
     import threading
-    import time
 
     if threading.current_thread() is not threading.main_thread():
         pytest.skip("SIGINT is handled in the main thread only")
     link = SimulatedLink(None, latency=0.005)
     fake = FakeController(link)
     real_step = fake.step
+    raised: list[float] = []
 
-    def slow_step(x: np.ndarray, x_ref: np.ndarray) -> ControlStep:
-        time.sleep(0.004)  # the simulated flight then lasts a few seconds of wall time
+    def step_then_interrupt(x: np.ndarray, x_ref: np.ndarray) -> ControlStep:
+        if not raised and link.since_connect >= FAULT_AT:  # airborne: a real SIGINT to this process
+            raised.append(link.since_connect)
+            os.kill(os.getpid(), signal.SIGINT)
         return real_step(x, x_ref)
 
-    fake.step = slow_step  # type: ignore[method-assign]
+    fake.step = step_then_interrupt  # type: ignore[method-assign]
     previous = signal.getsignal(signal.SIGINT)
-    timer = threading.Timer(0.8, lambda: os.kill(os.getpid(), signal.SIGINT))
-    timer.start()
-    try:
-        res = fly(
-            None, CFG, FlightOptions(hold_time=5.0), link=link, controller=fake, log_path=tmp_path / "sigint.jsonl"
-        )
-    finally:
-        timer.cancel()
+    options = FlightOptions(supervisor=SupervisorConfig(hold_time=5.0))
+    res = fly(None, CFG, options, link=link, controller=fake, log_path=tmp_path / "sigint.jsonl")
+    assert raised  # the signal went out during the flight (simulated time, not a wall-clock timer)
     assert signal.getsignal(signal.SIGINT) is previous  # the flight's handler is gone again
     land = next(tr for tr in res.transitions if tr.target is Phase.LAND)
     assert "Ctrl-C" in land.reason and res.landed, _reasons(res)

@@ -14,20 +14,27 @@ from crazympc.crazyflie.calibration import VehicleProfile, find_profile, profile
 from crazympc.crazyflie.flightlog import FlightLogWriter, read_flight_log
 from crazympc.crazyflie.hover import HoverController
 from crazympc.crazyflie.link import decode_quaternion, rotation, state_from_log
+from crazympc.crazyflie.options import CalibrationOptions, FlightOptions, SupervisorConfig
 from crazympc.crazyflie.supervisor import (
+    Geofence,
     InputMode,
     LandMode,
     Observation,
     Phase,
     Supervisor,
-    SupervisorConfig,
 )
 from crazympc.dynamics import euler_to_quat, hover_state, rotation_matrix
 from crazympc.errors import ConfigError
 
 pytestmark = pytest.mark.timeout(30)  # every test here has an outer timeout
 
-CFG = SupervisorConfig.from_box(np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 1.0]), 0.3, hold_time=1.0)
+CFG = SupervisorConfig(hold_time=1.0)
+FENCE = Geofence.from_box(np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 1.0]), CFG.geofence_margin)
+TOL = 0.05
+
+
+def _supervisor() -> Supervisor:
+    return Supervisor(CFG, FENCE, TOL)
 
 
 def _obs(t: float, p: tuple[float, float, float] = (0.0, 0.0, 0.3), dev: float = 1.0, **kw: object) -> Observation:
@@ -38,7 +45,7 @@ def _obs(t: float, p: tuple[float, float, float] = (0.0, 0.0, 0.3), dev: float =
 
 
 def _flying(phase: Phase = Phase.TRACK) -> Supervisor:
-    sup = Supervisor(CFG)
+    sup = _supervisor()
     sup.start(0.0)
     sup.check(_obs(0.1, dev=0.05))  # take-off point reached
     assert sup.phase is Phase.TRACK
@@ -127,7 +134,7 @@ def test_landings_only_escalate_and_keep_their_timeout() -> None:
 
 
 def test_landing_and_takeoff_timeouts() -> None:
-    sup = Supervisor(CFG)
+    sup = _supervisor()
     sup.start(0.0)
     (tr,) = sup.check(_obs(8.1, dev=0.5))
     assert tr.target is Phase.LAND and "take-off timed out" in tr.reason
@@ -165,12 +172,44 @@ def test_without_a_plan_the_chain_counts_from_the_first_fault() -> None:
 
 def test_bad_supervisor_configs() -> None:
     with pytest.raises(ConfigError, match="geofence"):
-        SupervisorConfig(geofence_min=(0.0, 0.0, 0.0), geofence_max=(1.0, -1.0, 1.0))
+        Geofence((0.0, 0.0, 0.0), (1.0, -1.0, 1.0))
     with pytest.raises(ConfigError, match="stale_after"):
         SupervisorConfig(stale_after=0.0)
+    with pytest.raises(ConfigError, match=r"tol = 0\.0 m must be a positive"):
+        Supervisor(CFG, FENCE, 0.0)
     with pytest.raises(ConfigError, match="no transition"):
-        Supervisor(CFG)._go(0.0, Phase.HOLD, "skip")
-    assert Supervisor(CFG).land(0.0, LandMode.SAFE, "Ctrl-C").target is Phase.STOPPED  # nothing to land
+        _supervisor()._go(0.0, Phase.HOLD, "skip")
+    assert _supervisor().land(0.0, LandMode.SAFE, "Ctrl-C").target is Phase.STOPPED  # nothing to land
+
+
+def test_one_supervisor_configuration_for_flights_and_calibrations() -> None:
+    assert FlightOptions().supervisor == CalibrationOptions().supervisor == SupervisorConfig()
+    assert SupervisorConfig().task_timeout == 15.0  # the value flights flew with (the copies said 15 and 20)
+    assert FENCE == Geofence((-1.3, -1.3, -0.3), (1.3, 1.3, 1.3))
+    # the calibration's box and the margin give the calibration's geofence
+    cal = CalibrationOptions()
+    assert Geofence.from_box(cal.box_min, cal.box_max, cal.supervisor.geofence_margin) == Geofence(
+        (-1.5, -1.5, -0.3), (1.5, 1.5, 1.5)
+    )
+
+
+@pytest.mark.parametrize(
+    ("make", "words"),
+    [
+        (lambda: FlightOptions(rate_hz=0.5), "flight.rate_hz = 0.5 must be in 1..500 Hz"),
+        (lambda: FlightOptions(box_projection=1.5), "flight.box_projection = 1.5 must be a fraction in (0, 1]"),
+        (lambda: FlightOptions(thrust_preset="fw_1999"), "flight.thrust_preset = 'fw_1999' is unknown; allowed:"),
+        (lambda: FlightOptions(supervisor={"hold_time": 1.0}), "flight.supervisor = "),
+        (lambda: SupervisorConfig(task_timeout=-1.0), "supervisor.task_timeout = -1.0 must be a positive"),
+        (lambda: SupervisorConfig(geofence_margin=math.nan), "supervisor.geofence_margin = nan must be a finite"),
+        (lambda: CalibrationOptions(guess_preset="calibrated"), "calibration.guess_preset = 'calibrated' must be"),
+        (lambda: CalibrationOptions(height=0.0), "calibration.height = 0.0 must be a positive"),
+    ],
+)
+def test_option_errors_name_the_field_the_value_and_what_is_allowed(make: object, words: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        make()  # type: ignore[operator]
+    assert words in str(info.value)
 
 
 # ---- thrust correction and hover controller ----------------------------------------------------------

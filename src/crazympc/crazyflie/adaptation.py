@@ -17,47 +17,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
-from crazympc.errors import ConfigError
+from crazympc.crazyflie.options import AdaptationOptions
 
-
-@dataclass(frozen=True)
-class AdaptationOptions:
-    """Settings of :class:`ThrustAdaptation`.
-
-    Attributes:
-        enabled: Adapt at all (``False``: the correction stays 1).
-        window_s: Length of the estimation window, s.
-        time_constant_s: Time constant of the correction's approach to the estimate, s.
-        lag_s: Velocities are taken this much later than the forces, s.
-        bounds: The correction stays in [low, high].
-        min_height: Adapt only while every sample of the window is above this height, m.
-        min_force_fraction: Skip windows whose mean commanded force is below this fraction of m g.
-    """
-
-    enabled: bool = True
-    window_s: float = 0.6
-    time_constant_s: float = 0.5
-    lag_s: float = 0.08
-    bounds: tuple[float, float] = (0.6, 1.6)
-    min_height: float = 0.08
-    min_force_fraction: float = 0.3
-
-    def __post_init__(self) -> None:
-        for name in ("window_s", "time_constant_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"adaptation.{name} = {v!r} must be a positive number of seconds")
-        for name in ("lag_s", "min_height", "min_force_fraction"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"adaptation.{name} = {v!r} must be a finite number >= 0")
-        lo, hi = self.bounds
-        if not 0 < lo <= 1 <= hi:
-            raise ConfigError(f"adaptation.bounds = {self.bounds!r} must satisfy 0 < low <= 1 <= high")
+__all__ = ["AdaptationOptions", "ThrustAdaptation"]
 
 
 class ThrustAdaptation:

@@ -22,7 +22,7 @@ import math
 import os
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from crazympc.crazyflie.flightlog import FlightLogWriter
-from crazympc.crazyflie.hover import HoverController, HoverGains
+from crazympc.crazyflie.hover import HoverController
 from crazympc.crazyflie.link import (
     CflibLink,
     Link,
@@ -40,7 +40,8 @@ from crazympc.crazyflie.link import (
     rotation,
     send_zero_setpoints,
 )
-from crazympc.crazyflie.supervisor import LandMode, Observation, Phase, Supervisor, SupervisorConfig
+from crazympc.crazyflie.options import CalibrationOptions, SupervisorConfig
+from crazympc.crazyflie.supervisor import Geofence, LandMode, Observation, Phase, Supervisor
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError, CrazyMpcError, LinkError
 from crazympc.params import load_params
@@ -50,9 +51,20 @@ from crazympc.setpoint import (
     Setpoint,
     SetpointOptions,
     ThrustMap,
-    ThrustMapPreset,
     attitude_setpoint,
 )
+
+__all__ = [
+    "CalibrationError",
+    "CalibrationOptions",
+    "CalibrationResult",
+    "VehicleProfile",
+    "calibrate",
+    "calibration_supervisor",
+    "default_profile_dir",
+    "find_profile",
+    "profile_name",
+]
 
 PROFILE_VERSION = 1
 
@@ -232,67 +244,6 @@ def find_profile(
 
 
 @dataclass(frozen=True)
-class CalibrationOptions:
-    """The calibration flight (SI units).
-
-    Attributes:
-        height: Hover height above the start, m.
-        rate_hz: Control rate.
-        climb_speed: Speed of the take-off reference ramp, m/s (gentle).
-        land_speed: Descent speed, m/s.
-        settle_time: Hover this long before averaging, s.
-        average_time: Average the command over this long, s.
-        steady_speed: A sample counts if the vertical speed is below this, m/s ...
-        steady_tol: ... and the position within this of the hover point, m.
-        guess_preset: The thrust map of the first guess (its error is what is measured).
-        gains: The height controller (its integral must be able to absorb the guess's error).
-        geofence_min, geofence_max: Geofence, m.
-        stale_after, battery_min, connect_timeout, takeoff_timeout, land_timeout, final_zero_time: As for
-            a flight (:class:`crazympc.crazyflie.flight.FlightOptions`).
-    """
-
-    height: float = 0.3
-    rate_hz: float = 50.0
-    climb_speed: float = 0.25
-    land_speed: float = 0.3
-    settle_time: float = 1.5
-    average_time: float = 2.0
-    steady_speed: float = 0.05
-    steady_tol: float = 0.05
-    guess_preset: ThrustMapPreset = ThrustMapPreset.FW_2025_09
-    gains: HoverGains = field(default_factory=HoverGains)
-    geofence_min: tuple[float, float, float] = (-1.5, -1.5, -0.3)
-    geofence_max: tuple[float, float, float] = (1.5, 1.5, 1.5)
-    stale_after: float = 0.2
-    battery_min: float = 3.1
-    connect_timeout: float = 10.0
-    takeoff_timeout: float = 8.0
-    land_timeout: float = 8.0
-    final_zero_time: float = 2.5
-
-    def __post_init__(self) -> None:
-        for name in (
-            "height",
-            "rate_hz",
-            "climb_speed",
-            "land_speed",
-            "settle_time",
-            "average_time",
-            "steady_speed",
-            "steady_tol",
-            "connect_timeout",
-            "takeoff_timeout",
-            "land_timeout",
-        ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"calibration.{name} = {v!r} must be a positive number")
-        if self.guess_preset == ThrustMapPreset.CALIBRATED:
-            raise ConfigError("calibration.guess_preset must be a firmware preset (fw_2025_09 or fw_2025_02)")
-        object.__setattr__(self, "guess_preset", ThrustMapPreset(self.guess_preset))
-
-
-@dataclass(frozen=True)
 class CalibrationResult:
     """The outcome of :func:`calibrate`.
 
@@ -329,7 +280,7 @@ def calibrate(
         name: Profile name (default: derived from the URI).
         profile_dir: Profile folder (default :func:`default_profile_dir`).
         params_set: The model whose mass the guess map and the height controller use.
-        options: :class:`CalibrationOptions`.
+        options: :class:`~crazympc.crazyflie.options.CalibrationOptions`.
         link: A link to use instead of :class:`~crazympc.crazyflie.link.CflibLink`.
         log_path: Write the calibration flight's log here (JSON lines, as a flight log).
         save: Write the profile.
@@ -346,19 +297,13 @@ def calibrate(
         if not uri:
             raise ConfigError("calibrate needs a URI or a link")
         link = CflibLink(uri, cache_dir=cache_dir)
-    the_uri = link.uri
-    prof_name = name or profile_name(the_uri)
     guess = ThrustMap(opts.guess_preset)
     writer = FlightLogWriter(log_path) if log_path is not None else None
-    interrupts = [0]
-
-    def on_sigint(_signum: int, _frame: object) -> None:
-        interrupts[0] += 1
-
-    previous = install_sigint_counter(on_sigint)
+    flight = _CalibrationFlight(link, opts, params.mass, params.gravity, guess, writer)
+    previous = install_sigint_counter(flight.on_sigint)
     try:
         link.connect(opts.connect_timeout)
-        commands, stop_reason = _calibration_flight(link, opts, params.mass, params.gravity, guess, writer, interrupts)
+        commands, stop_reason = flight.run()
     finally:
         restore_sigint(previous)
         link.close(5.0)
@@ -367,13 +312,13 @@ def calibrate(
     needed = max(5, int(0.5 * opts.average_time * opts.rate_hz))
     if len(commands) < needed:
         raise CalibrationError(
-            f"calibration of {the_uri} collected {len(commands)} steady samples, fewer than "
+            f"calibration of {link.uri} collected {len(commands)} steady samples, fewer than "
             f"{needed}: {stop_reason or 'the vehicle did not hover steadily'}"
         )
     arr = np.asarray(commands)
     profile = VehicleProfile(
-        name=prof_name,
-        uri=the_uri,
+        name=name or profile_name(link.uri),
+        uri=link.uri,
         hover_command=round(float(np.mean(arr)), 1),
         command_std=round(float(np.std(arr)), 1),
         samples=len(arr),
@@ -384,170 +329,185 @@ def calibrate(
         calibrated_utc=datetime.now(UTC).isoformat(timespec="seconds"),
     )
     path = profile.save(profile_dir) if save else None
-    return CalibrationResult(
-        profile,
-        path,
-        guess.hover_command_for(params.mass, params.gravity),
-        stop_reason,
-        None if writer is None else writer.path,
+    guess_command = guess.hover_command_for(params.mass, params.gravity)
+    return CalibrationResult(profile, path, guess_command, stop_reason, None if writer is None else writer.path)
+
+
+def calibration_supervisor(opts: CalibrationOptions) -> SupervisorConfig:
+    """The supervisor of a calibration flight: ``opts.supervisor`` with the take-off tolerance, hold time
+    (settle + average) and task timeout of the calibration (no NMPC plans: no plan fallback)."""
+    return dataclasses.replace(
+        opts.supervisor,
+        takeoff_tol=0.05,
+        hold_time=opts.settle_time + opts.average_time,
+        task_timeout=opts.supervisor.takeoff_timeout + opts.settle_time + opts.average_time + 5.0,
+        max_plan_age=1.0 / opts.rate_hz,
+        max_hover_time=0.0,
     )
 
 
-def _calibration_flight(
-    link: Link,
-    opts: CalibrationOptions,
-    mass: float,
-    gravity: float,
-    guess: ThrustMap,
-    writer: FlightLogWriter | None,
-    interrupts: list[int],
-) -> tuple[list[float], str | None]:
-    clock = link.clock
-    period = 1.0 / opts.rate_hz
-    deadline = clock.now() + 3.0
-    first: StateSample | None = None
-    while first is None:
-        s = link.latest_state()
-        if s is not None and np.isfinite(s.x).all():
-            first = s
-        elif link.lost is not None or clock.now() > deadline:
-            raise LinkError(f"no state from {link.uri} (link: {link.lost or 'up'})")
-        else:
+class _CalibrationFlight:
+    """Take off with the height controller, hover, collect the steady commands, land."""
+
+    def __init__(
+        self,
+        link: Link,
+        opts: CalibrationOptions,
+        mass: float,
+        gravity: float,
+        guess: ThrustMap,
+        writer: FlightLogWriter | None,
+    ):
+        self.link, self.opts, self.guess, self.writer = link, opts, guess, writer
+        self.mass, self.gravity = mass, gravity
+        fence = Geofence.from_box(opts.box_min, opts.box_max, opts.supervisor.geofence_margin)
+        self.sup = Supervisor(calibration_supervisor(opts), fence, opts.steady_tol)
+        self.hover = HoverController(mass, gravity, opts.gains)
+        self.sp_opts = SetpointOptions(max_tilt_deg=opts.gains.max_tilt_deg)
+        self.commands: list[float] = []
+        self.interrupts = 0
+        self.p0 = np.zeros(3)
+        self.point = np.zeros(3)
+        self.land_from: tuple[float, np.ndarray] | None = None
+        self.t_start = self.t_prev = 0.0
+
+    def on_sigint(self, _signum: int, _frame: object) -> None:
+        self.interrupts += 1
+
+    def run(self) -> tuple[list[float], str | None]:
+        """The whole calibration flight; the steady commands (times cos(tilt)) and why it stopped."""
+        link, clock, sup, opts = self.link, self.link.clock, self.sup, self.opts
+        self.p0 = self._first_state().x[STATE.p]
+        self.point = np.array([self.p0[0], self.p0[1], max(self.p0[2], 0.0) + opts.height])
+        self._write_header()
+        link.send_setpoint(Setpoint.zero())
+        self.t_start = self.t_prev = t_next = clock.now()
+        sup.start(self.t_start, f"calibration take-off to {np.round(self.point, 3).tolist()} m")
+        period = 1.0 / opts.rate_hz
+        k = 0
+        while sup.phase is not Phase.STOPPED:
+            try:
+                self._period(k, clock.now())
+                k += 1
+                if sup.phase is Phase.STOPPED:
+                    break
+                t_next += period
+                if t_next < clock.now() - period:
+                    t_next = clock.now()
+                clock.sleep_until(t_next)
+            except KeyboardInterrupt:  # raised by a simulated link, or outside the main thread
+                self.interrupts += 1
+        send_zero_setpoints(link, opts.final_zero_time)
+        self._write_summary()
+        return self.commands, sup.stop_reason
+
+    def _first_state(self) -> StateSample:
+        link, clock = self.link, self.link.clock
+        deadline = clock.now() + 3.0
+        while True:
+            s = link.latest_state()
+            if s is not None and np.isfinite(s.x).all():
+                return s
+            if link.lost is not None or clock.now() > deadline:
+                raise LinkError(f"no state from {link.uri} (link: {link.lost or 'up'})")
             clock.sleep_until(clock.now() + 0.01)
-    p0 = first.x[STATE.p]
-    point = np.array([p0[0], p0[1], max(p0[2], 0.0) + opts.height])
-    sup = Supervisor(
-        SupervisorConfig(
-            geofence_min=opts.geofence_min,
-            geofence_max=opts.geofence_max,
-            tol=opts.steady_tol,
-            takeoff_tol=0.05,
-            hold_time=opts.settle_time + opts.average_time,
-            takeoff_timeout=opts.takeoff_timeout,
-            task_timeout=opts.takeoff_timeout + opts.settle_time + opts.average_time + 5.0,
-            land_timeout=opts.land_timeout,
-            stale_after=opts.stale_after,
-            battery_min=opts.battery_min,
-            max_plan_age=period,
-            max_hover_time=0.0,
-        )
-    )
-    hover = HoverController(mass, gravity, opts.gains)
-    sp_opts = SetpointOptions(max_tilt_deg=opts.gains.max_tilt_deg)
-    commands: list[float] = []
-    if writer is not None:
-        writer.write(
+
+    def _period(self, k: int, t: float) -> None:
+        """Observe, let the supervisor check, send the height controller's setpoint, log."""
+        link, sup = self.link, self.sup
+        s = link.latest_state()
+        b = link.latest_battery()
+        x = None if s is None else s.x
+        valid = x is not None and bool(np.isfinite(x).all())
+        dev = float(np.linalg.norm(x[STATE.p] - self.point)) if valid else math.inf
+        n0 = len(sup.transitions)
+        age = None if s is None else max(t - s.t, 0.0)
+        sup.check(Observation(t, x, age, None if b is None else b.voltage, link.lost, self.interrupts, dev))
+        new = sup.transitions[n0:]
+        if any(tr.target is Phase.LAND for tr in new):
+            self.land_from = (t, x[STATE.p].copy() if valid else self.point.copy())
+        dt = min(t - self.t_prev, 0.1)
+        self.t_prev = t
+        sp = self._setpoint(t, x if valid else None, dt, dev)
+        link.send_setpoint(sp)
+        if self.writer is not None:
+            record = {
+                "type": "cycle",
+                "k": k,
+                "t": t - self.t_start,
+                "phase": sup.phase.value,
+                "x_meas": x,
+                "deviation": dev,
+                "setpoint": sp.to_dict(),
+                "target": self.point,
+                "source": "hover",
+                "thrust_correction": 1.0,
+                "samples": len(self.commands),
+                "transitions": [tr.to_dict() for tr in new],
+            }
+            self.writer.write(record, sync=bool(new))
+
+    def _setpoint(self, t: float, x: np.ndarray | None, dt: float, dev: float) -> Setpoint:
+        """The phase's setpoint (``x``: the valid measured state); a steady hover's command is kept."""
+        sup, opts, point, guess, sp_opts = self.sup, self.opts, self.point, self.guess, self.sp_opts
+        ph = sup.phase
+        if ph is Phase.STOPPED:
+            return Setpoint.zero()
+        if ph is Phase.LAND and (sup.land_mode is LandMode.BLIND or x is None):
+            return attitude_setpoint(0.0, 0.0, 0.0, 0.9 * self.mass * self.gravity, guess, sp_opts)
+        if ph is Phase.LAND:
+            assert self.land_from is not None
+            z_ref = self.land_from[1][2] - opts.land_speed * (t - self.land_from[0])
+            v_ref = np.array([0.0, 0.0, -opts.land_speed if z_ref > 0 else 0.0])
+            cmd = self.hover.update(x, np.array([point[0], point[1], max(z_ref, -0.2)]), dt, v_ref=v_ref)
+            return attitude_setpoint(cmd.roll, cmd.pitch, 0.0, cmd.total_force, guess, sp_opts)
+        z_ref = min(point[2], max(self.p0[2], 0.0) + opts.climb_speed * (t - self.t_start))
+        v_ref = np.array([0.0, 0.0, opts.climb_speed if z_ref < point[2] else 0.0])
+        cmd = self.hover.update(x, np.array([point[0], point[1], z_ref]), dt, v_ref=v_ref)
+        sp = attitude_setpoint(cmd.roll, cmd.pitch, 0.0, cmd.total_force, guess, sp_opts)
+        if ph is Phase.HOLD and t - sup.phase_since >= opts.settle_time:
+            v_world = rotation(x[STATE.q]) @ x[STATE.v]
+            if abs(v_world[2]) < opts.steady_speed and dev < opts.steady_tol and 0 < sp.thrust < 60000:
+                self.commands.append(sp.thrust * float(rotation(x[STATE.q])[2, 2]))
+        return sp
+
+    def _write_header(self) -> None:
+        if self.writer is None:
+            return
+        fence = self.sup.geofence
+        self.writer.write(
             {
                 "type": "header",
                 "format": 1,
                 "kind": "calibration",
-                "uri": link.uri,
+                "uri": self.link.uri,
                 "method": "hover-pid",
                 "task": "calibrate",
-                "preset": guess.preset.value,
-                "rate_hz": opts.rate_hz,
-                "target": point,
-                "takeoff_point": point,
-                "tol": opts.steady_tol,
-                "geofence_min": opts.geofence_min,
-                "geofence_max": opts.geofence_max,
-                "options": dataclasses.asdict(opts),
+                "preset": self.guess.preset.value,
+                "rate_hz": self.opts.rate_hz,
+                "target": self.point,
+                "takeoff_point": self.point,
+                "tol": self.opts.steady_tol,
+                "geofence_min": fence.lo,
+                "geofence_max": fence.hi,
+                "options": dataclasses.asdict(self.opts),
             },
             sync=True,
         )
-    link.send_setpoint(Setpoint.zero())
-    t_start = clock.now()
-    sup.start(t_start, f"calibration take-off to {np.round(point, 3).tolist()} m")
-    land_from: tuple[float, np.ndarray] | None = None
-    t_prev = t_start
-    t_next = t_start
-    k = 0
-    while sup.phase is not Phase.STOPPED:
-        try:
-            t = clock.now()
-            s = link.latest_state()
-            b = link.latest_battery()
-            x = None if s is None else s.x
-            valid = x is not None and bool(np.isfinite(x).all())
-            dev = float(np.linalg.norm(x[STATE.p] - point)) if valid else math.inf
-            n0 = len(sup.transitions)
-            sup.check(
-                Observation(
-                    t,
-                    x,
-                    None if s is None else max(t - s.t, 0.0),
-                    None if b is None else b.voltage,
-                    link.lost,
-                    interrupts[0],
-                    dev,
-                )
-            )
-            new = sup.transitions[n0:]
-            if any(tr.target is Phase.LAND for tr in new):
-                land_from = (t, x[STATE.p].copy() if valid else point.copy())
-            dt = min(t - t_prev, 0.1)
-            t_prev = t
-            ph = sup.phase
-            if ph is Phase.STOPPED:
-                sp = Setpoint.zero()
-            elif ph is Phase.LAND and (sup.land_mode is LandMode.BLIND or not valid):
-                sp = attitude_setpoint(0.0, 0.0, 0.0, 0.9 * mass * gravity, guess, sp_opts)
-            elif ph is Phase.LAND:
-                assert land_from is not None
-                z_ref = land_from[1][2] - opts.land_speed * (t - land_from[0])
-                v_ref = np.array([0.0, 0.0, -opts.land_speed if z_ref > 0 else 0.0])
-                cmd = hover.update(x, np.array([point[0], point[1], max(z_ref, -0.2)]), dt, v_ref=v_ref)
-                sp = attitude_setpoint(cmd.roll, cmd.pitch, 0.0, cmd.total_force, guess, sp_opts)
-            else:
-                z_ref = min(point[2], max(p0[2], 0.0) + opts.climb_speed * (t - t_start))
-                v_ref = np.array([0.0, 0.0, opts.climb_speed if z_ref < point[2] else 0.0])
-                cmd = hover.update(x, np.array([point[0], point[1], z_ref]), dt, v_ref=v_ref)
-                sp = attitude_setpoint(cmd.roll, cmd.pitch, 0.0, cmd.total_force, guess, sp_opts)
-                if ph is Phase.HOLD and t - sup.phase_since >= opts.settle_time:
-                    v_world = rotation(x[STATE.q]) @ x[STATE.v]
-                    if abs(v_world[2]) < opts.steady_speed and dev < opts.steady_tol and 0 < sp.thrust < 60000:
-                        commands.append(sp.thrust * float(rotation(x[STATE.q])[2, 2]))
-            link.send_setpoint(sp)
-            if writer is not None:
-                writer.write(
-                    {
-                        "type": "cycle",
-                        "k": k,
-                        "t": t - t_start,
-                        "phase": sup.phase.value,
-                        "x_meas": x,
-                        "deviation": dev,
-                        "setpoint": sp.to_dict(),
-                        "target": point,
-                        "source": "hover",
-                        "thrust_correction": 1.0,
-                        "samples": len(commands),
-                        "transitions": [tr.to_dict() for tr in new],
-                    },
-                    sync=bool(new),
-                )
-            k += 1
-            if sup.phase is Phase.STOPPED:
-                break
-            t_next += period
-            if t_next < clock.now() - period:
-                t_next = clock.now()
-            clock.sleep_until(t_next)
-        except KeyboardInterrupt:  # raised by a simulated link, or outside the main thread
-            interrupts[0] += 1
-    send_zero_setpoints(link, opts.final_zero_time)
-    if writer is not None:
-        arr = np.asarray(commands) if commands else np.array([np.nan])
-        writer.write(
+
+    def _write_summary(self) -> None:
+        if self.writer is None:
+            return
+        arr = np.asarray(self.commands) if self.commands else np.array([np.nan])
+        self.writer.write(
             {
                 "type": "summary",
                 "kind": "calibration",
-                "samples": len(commands),
+                "samples": len(self.commands),
                 "hover_command": float(np.mean(arr)),
                 "command_std": float(np.std(arr)),
-                "stop_reason": sup.stop_reason,
-                "transitions": [tr.to_dict() for tr in sup.transitions],
+                "stop_reason": self.sup.stop_reason,
+                "transitions": [tr.to_dict() for tr in self.sup.transitions],
             },
             sync=True,
         )
-    return commands, sup.stop_reason

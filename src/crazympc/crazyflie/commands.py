@@ -8,23 +8,28 @@ lines::
     def fly_cmd(uri: str, method: str = "dms", ...):  # the options below, with typer defaults
         raise typer.Exit(fly_command(uri, method, ...))
 
-Signatures (SI units; every option has the default shown)::
+These signatures hold the commands' defaults, the only copy: a front end passes ``None`` for an
+option the user did not give, which means the default shown, or for an option of
+:class:`~crazympc.crazyflie.options.FlightOptions`, ``CalibrationOptions`` or
+:class:`~crazympc.virtual_cf.vehicle.VehicleConfig` (shown as ``None``), that class's default.
 
-    fly_command(uri, method="dms", task="setpoint", preset="fair", config=None, overrides=(),
+Signatures (SI units)::
+
+    fly_command(uri, method="dms", task="setpoint", preset="default", config=None, overrides=(),
                 rate_hz=50.0, log_dir="flights", vehicle_profile=None, profile_dir=None,
-                thrust_preset=None, hold_time=1.0, timeout=10.0, takeoff_height=None,
+                thrust_preset=None, hold_time=None, timeout=None, takeoff_height=None,
                 cache_dir=None, report=False) -> int
         0: reached within the task tolerance, held, landed; 1: landed (or stopped) safely without
         that; 2: an error (bad option, no connection, link lost in flight). The controller is the
         real-time iteration backend (condensed collocation for dc) unless ``config`` or
         ``overrides`` choose another; with IPOPT use rate_hz=20 for dms and 10 for dc.
-    calibrate_command(uri, name=None, profile_dir=None, params_set="seed_corrected", height=0.3,
-                      guess_preset="fw_2025_09", timeout=10.0, log_path=None, cache_dir=None) -> int
+    calibrate_command(uri, name=None, profile_dir=None, params_set="seed_corrected", height=None,
+                      guess_preset=None, timeout=None, log_path=None, cache_dir=None) -> int
         0: profile written; 2: error (including a calibration that could not hover steadily).
-    virtual_cf_command(port=19850, host="127.0.0.1", params="seed_corrected", mass=None,
-                       thrust_preset="fw_2025_09", thrust_max=0.12, hover_command=44200.0,
-                       motor_time_constant=0.07, noise_position=0.0, noise_velocity=0.0,
-                       noise_attitude=0.0, noise_rate=0.0, noise_seed=0, battery_voltage=4.1) -> int
+    virtual_cf_command(port=19850, host="127.0.0.1", params=None, mass=None, thrust_preset=None,
+                       thrust_max=None, hover_command=None, motor_time_constant=None,
+                       noise_position=None, noise_velocity=None, noise_attitude=None, noise_rate=None,
+                       noise_seed=None, battery_voltage=None) -> int
         Serves until Ctrl-C; 0 then, 2 on an error (e.g. the port is taken).
     report_flight_command(log, out=None) -> int
         Writes the PNG figures next to the log (``<log stem>_report/``) or into ``out``; 0 or 2.
@@ -39,6 +44,11 @@ from pathlib import Path
 from crazympc.errors import CrazyMpcError
 
 
+def _given(**options: object) -> dict[str, object]:
+    """The options that were given (not ``None``): the others keep their dataclass default."""
+    return {k: v for k, v in options.items() if v is not None}
+
+
 def _error(exc: BaseException) -> int:
     msg = " ".join(str(exc).split()) or type(exc).__name__
     print(f"error: {msg}", file=sys.stderr)
@@ -47,18 +57,18 @@ def _error(exc: BaseException) -> int:
 
 def fly_command(
     uri: str,
-    method: str = "dms",
-    task: str = "setpoint",
-    preset: str = "fair",
+    method: str | None = "dms",
+    task: str | None = "setpoint",
+    preset: str | None = "default",
     config: str | Path | None = None,
-    overrides: Sequence[str] = (),
-    rate_hz: float = 50.0,
-    log_dir: str | Path = "flights",
+    overrides: Sequence[str] | None = (),
+    rate_hz: float | None = 50.0,
+    log_dir: str | Path | None = "flights",
     vehicle_profile: str | Path | None = None,
     profile_dir: str | Path | None = None,
     thrust_preset: str | None = None,
-    hold_time: float = 1.0,
-    timeout: float = 10.0,
+    hold_time: float | None = None,
+    timeout: float | None = None,
     takeoff_height: float | None = None,
     cache_dir: str | Path | None = None,
     report: bool = False,
@@ -67,24 +77,29 @@ def fly_command(
 
     The vehicle profile is ``vehicle_profile`` (a name in ``profile_dir`` or a path), else the profile
     derived from the URI if one exists; with a profile the ``calibrated`` thrust map is used unless
-    ``thrust_preset`` names a firmware preset.
+    ``thrust_preset`` names a firmware preset. ``None`` for any option: its default (see above).
     """
+    method, task, preset = method or "dms", task or "setpoint", preset or "default"
+    rate_hz = 50.0 if rate_hz is None else rate_hz
+    log_dir = "flights" if log_dir is None else log_dir
     try:
         from crazympc.config import load_config
         from crazympc.crazyflie.calibration import find_profile
-        from crazympc.crazyflie.flight import FlightOptions, default_log_path, fly
+        from crazympc.crazyflie.flight import default_log_path, fly
         from crazympc.crazyflie.flightlog import report_flight
+        from crazympc.crazyflie.options import FlightOptions, SupervisorConfig
 
         flight_defaults = ["solver.backend=rti"] + (["transcription.condensed=true"] if method == "dc" else [])
-        cfg = load_config(method, task, preset, config, [*flight_defaults, *overrides])
+        cfg = load_config(method, task, preset, config, [*flight_defaults, *(overrides or ())])
         profile = find_profile(uri, vehicle_profile, profile_dir)
+        supervisor = SupervisorConfig(**_given(hold_time=hold_time))
         opts = FlightOptions(
             rate_hz=rate_hz,
-            hold_time=hold_time,
-            connect_timeout=timeout,
             takeoff_height=takeoff_height,
-            thrust_preset=thrust_preset,
-        )  # type: ignore[arg-type]
+            thrust_preset=thrust_preset,  # type: ignore[arg-type]
+            supervisor=supervisor,
+            **_given(connect_timeout=timeout),
+        )
         log_path = default_log_path(cfg, log_dir)
         print(
             f"flying {cfg.method.value}/{cfg.task_name} ({cfg.preset}) on {uri} at {rate_hz:g} Hz, "
@@ -115,19 +130,21 @@ def calibrate_command(
     uri: str,
     name: str | None = None,
     profile_dir: str | Path | None = None,
-    params_set: str = "seed_corrected",
-    height: float = 0.3,
-    guess_preset: str = "fw_2025_09",
-    timeout: float = 10.0,
+    params_set: str | None = "seed_corrected",
+    height: float | None = None,
+    guess_preset: str | None = None,
+    timeout: float | None = None,
     log_path: str | Path | None = None,
     cache_dir: str | Path | None = None,
 ) -> int:
-    """Measure the hover command of the vehicle at ``uri`` and write its profile."""
+    """Measure the hover command of the vehicle at ``uri`` and write its profile (``None``: the default)."""
+    params_set = params_set or "seed_corrected"
     try:
-        from crazympc.crazyflie.calibration import CalibrationOptions, calibrate
+        from crazympc.crazyflie.calibration import calibrate
+        from crazympc.crazyflie.options import CalibrationOptions
 
-        opts = CalibrationOptions(height=height, guess_preset=guess_preset, connect_timeout=timeout)  # type: ignore[arg-type]
-        print(f"calibrating {uri}: hover at {height:g} m above the start")
+        opts = CalibrationOptions(**_given(height=height, guess_preset=guess_preset, connect_timeout=timeout))
+        print(f"calibrating {uri}: hover at {opts.height:g} m above the start")
         res = calibrate(
             uri,
             name=name,
@@ -152,39 +169,44 @@ def calibrate_command(
 def virtual_cf_command(
     port: int = 19850,
     host: str = "127.0.0.1",
-    params: str = "seed_corrected",
+    params: str | None = None,
     mass: float | None = None,
-    thrust_preset: str = "fw_2025_09",
-    thrust_max: float = 0.12,
-    hover_command: float = 44200.0,
-    motor_time_constant: float = 0.07,
-    noise_position: float = 0.0,
-    noise_velocity: float = 0.0,
-    noise_attitude: float = 0.0,
-    noise_rate: float = 0.0,
-    noise_seed: int = 0,
-    battery_voltage: float = 4.1,
+    thrust_preset: str | None = None,
+    thrust_max: float | None = None,
+    hover_command: float | None = None,
+    motor_time_constant: float | None = None,
+    noise_position: float | None = None,
+    noise_velocity: float | None = None,
+    noise_attitude: float | None = None,
+    noise_rate: float | None = None,
+    noise_seed: int | None = None,
+    battery_voltage: float | None = None,
 ) -> int:
-    """Serve a virtual Crazyflie on ``udp://host:port`` until Ctrl-C."""
+    """Serve a virtual Crazyflie on ``udp://host:port`` until Ctrl-C (``None``: ``VehicleConfig``'s default)."""
     try:
         from crazympc.virtual_cf.server import serve
         from crazympc.virtual_cf.vehicle import VehicleConfig
 
         cfg = VehicleConfig(
-            params=params,
-            mass=mass,
-            thrust_preset=thrust_preset,
-            thrust_max=thrust_max,  # type: ignore[arg-type]
-            hover_command=hover_command,
-            motor_time_constant=motor_time_constant,
-            noise_position=noise_position,
-            noise_velocity=noise_velocity,
-            noise_attitude=noise_attitude,
-            noise_rate=noise_rate,
-            noise_seed=noise_seed,
-            battery_voltage=battery_voltage,
+            **_given(  # type: ignore[arg-type]
+                params=params,
+                mass=mass,
+                thrust_preset=thrust_preset,
+                thrust_max=thrust_max,
+                hover_command=hover_command,
+                motor_time_constant=motor_time_constant,
+                noise_position=noise_position,
+                noise_velocity=noise_velocity,
+                noise_attitude=noise_attitude,
+                noise_rate=noise_rate,
+                noise_seed=noise_seed,
+                battery_voltage=battery_voltage,
+            )
         )
-        print(f"virtual Crazyflie on udp://{host}:{port} ({params}, {thrust_preset}); Ctrl-C stops it", flush=True)
+        print(
+            f"virtual Crazyflie on udp://{host}:{port} ({cfg.params}, {cfg.thrust_preset}); Ctrl-C stops it",
+            flush=True,
+        )
         serve(cfg, host=host, port=port)
         return 0
     except CrazyMpcError as exc:

@@ -16,36 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from crazympc.crazyflie.link import rotation
+from crazympc.crazyflie.options import HoverGains
 from crazympc.dynamics import STATE, quat_to_euler
 from crazympc.errors import ConfigError
 
-
-@dataclass(frozen=True)
-class HoverGains:
-    """Gains of :class:`HoverController` (SI: 1/s^2, 1/s, 1/s^3).
-
-    Attributes:
-        kp_z, kd_z, ki_z: Height loop (natural frequency 2 rad/s, damping 0.75 by default).
-        kp_xy, kd_xy: Horizontal loop (slow: the firmware's attitude loop lags about 0.2 s).
-        integral_limit: Bound of ``ki_z * integral``, as a fraction of g.
-        max_tilt_deg: Tilt limit, deg.
-        max_accel_z: Bound of the commanded vertical acceleration, m/s^2.
-    """
-
-    kp_z: float = 4.0
-    kd_z: float = 3.0
-    ki_z: float = 2.0
-    kp_xy: float = 1.5
-    kd_xy: float = 1.8
-    integral_limit: float = 0.5
-    max_tilt_deg: float = 10.0
-    max_accel_z: float = 3.0
-
-    def __post_init__(self) -> None:
-        for name in ("kp_z", "kd_z", "ki_z", "kp_xy", "kd_xy", "integral_limit", "max_tilt_deg", "max_accel_z"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"hover.{name} = {v!r} must be a finite number >= 0")
+__all__ = ["HoverCommand", "HoverController", "HoverGains"]
 
 
 @dataclass(frozen=True)

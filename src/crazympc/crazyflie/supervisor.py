@@ -33,7 +33,20 @@ from enum import StrEnum
 
 import numpy as np
 
+from crazympc.crazyflie.options import SupervisorConfig
 from crazympc.errors import ConfigError
+
+__all__ = [
+    "Event",
+    "Geofence",
+    "InputMode",
+    "LandMode",
+    "Observation",
+    "Phase",
+    "Supervisor",
+    "SupervisorConfig",
+    "Transition",
+]
 
 
 class Phase(StrEnum):
@@ -80,81 +93,38 @@ _ALLOWED: dict[Phase, frozenset[Phase]] = {
 
 
 @dataclass(frozen=True)
-class SupervisorConfig:
-    """Thresholds of the supervisor (SI units).
+class Geofence:
+    """The box the vehicle must stay in, m (world frame).
 
     Attributes:
-        geofence_min, geofence_max: Position bounds, m (the OCP box plus a margin, :meth:`from_box`).
-        tol: Position deviation counted as reached, m.
-        takeoff_tol: Deviation from the take-off point that ends the take-off, m.
-        hold_time: Time to stay within ``tol`` before landing, s.
-        takeoff_timeout, task_timeout, land_timeout: Longest take-off, tracking + holding, landing, s.
-        stale_after: A state older than this is stale, s.
-        battery_min: Land below this voltage, V; ``battery_debounce``: for at least this long, s.
-        max_plan_age: A previous plan is used at most this long after its start, s.
-        max_hover_time: After that, the hover controller for at most this long, s; then LAND.
-        land_cut_height: Below this height a landing ends with the motors off, m.
-        landed_speed: ... if the vertical speed is also below this, m/s.
-        blind_land_time: Duration of a blind descent before the motors are cut, s.
+        lo, hi: Lower and upper corner (x, y, z), m.
     """
 
-    geofence_min: tuple[float, float, float] = (-1.3, -1.3, -0.3)
-    geofence_max: tuple[float, float, float] = (1.3, 1.3, 1.3)
-    tol: float = 0.05
-    takeoff_tol: float = 0.1
-    hold_time: float = 1.0
-    takeoff_timeout: float = 8.0
-    task_timeout: float = 20.0
-    land_timeout: float = 10.0
-    stale_after: float = 0.2
-    battery_min: float = 3.1
-    battery_debounce: float = 0.3
-    max_plan_age: float = 0.5
-    max_hover_time: float = 1.0
-    land_cut_height: float = 0.05
-    landed_speed: float = 0.3
-    blind_land_time: float = 2.0
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
 
     def __post_init__(self) -> None:
-        lo, hi = np.asarray(self.geofence_min, dtype=float), np.asarray(self.geofence_max, dtype=float)
+        lo, hi = np.asarray(self.lo, dtype=float), np.asarray(self.hi, dtype=float)
         if lo.shape != (3,) or hi.shape != (3,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
-            raise ConfigError(
-                f"geofence must be two triples of finite numbers, got {self.geofence_min}, {self.geofence_max}"
-            )
+            raise ConfigError(f"geofence must be two triples of finite numbers, got {self.lo}, {self.hi}")
         if not np.all(lo < hi):
-            raise ConfigError(f"geofence_min {self.geofence_min} must be below geofence_max {self.geofence_max}")
-        object.__setattr__(self, "geofence_min", tuple(float(v) for v in lo))
-        object.__setattr__(self, "geofence_max", tuple(float(v) for v in hi))
-        for name in (
-            "tol",
-            "takeoff_tol",
-            "takeoff_timeout",
-            "task_timeout",
-            "land_timeout",
-            "stale_after",
-            "max_plan_age",
-            "land_cut_height",
-            "landed_speed",
-            "blind_land_time",
-        ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"supervisor.{name} = {v!r} must be a positive finite number")
-        for name in ("hold_time", "battery_min", "battery_debounce", "max_hover_time"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"supervisor.{name} = {v!r} must be a finite number >= 0")
+            raise ConfigError(f"geofence lower corner {self.lo} must be below its upper corner {self.hi}")
+        object.__setattr__(self, "lo", tuple(float(v) for v in lo))
+        object.__setattr__(self, "hi", tuple(float(v) for v in hi))
 
     @classmethod
-    def from_box(
-        cls, position_min: np.ndarray, position_max: np.ndarray, margin: float, **kwargs: object
-    ) -> SupervisorConfig:
-        """A configuration whose geofence is the OCP's position box enlarged by ``margin`` m."""
-        if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 0):
-            raise ConfigError(f"geofence margin = {margin!r} m must be a finite number >= 0")
+    def from_box(cls, position_min: np.ndarray, position_max: np.ndarray, margin: float) -> Geofence:
+        """The box ``[position_min, position_max]`` (m) enlarged by ``margin`` m on every side."""
         lo = tuple(float(v) - margin for v in position_min)
         hi = tuple(float(v) + margin for v in position_max)
-        return cls(geofence_min=lo, geofence_max=hi, **kwargs)  # type: ignore[arg-type]
+        return cls(lo, hi)  # type: ignore[arg-type]
+
+    def contains(self, p: np.ndarray) -> bool:
+        """``p`` (3,) m is inside the box (its faces included)."""
+        return not (np.any(p < np.asarray(self.lo)) or np.any(p > np.asarray(self.hi)))
+
+    def describe(self) -> str:
+        return f"[{list(self.lo)}, {list(self.hi)}]"
 
 
 @dataclass(frozen=True)
@@ -219,6 +189,8 @@ class Supervisor:
 
     Attributes:
         config: Thresholds.
+        geofence: The box the vehicle must stay in.
+        tol: Position deviation from the task target counted as reached, m.
         phase: Current phase; ``land_mode``: how the current landing is flown.
         transitions: Every phase change so far; ``events``: every input-source change.
         reached_at: Time the task target was first within ``tol`` (``None`` if never).
@@ -226,7 +198,9 @@ class Supervisor:
         landed: A landing ended with the motors cut near the ground (or after a full blind descent).
     """
 
-    config: SupervisorConfig = field(default_factory=SupervisorConfig)
+    config: SupervisorConfig
+    geofence: Geofence
+    tol: float
     phase: Phase = Phase.IDLE
     land_mode: LandMode | None = None
     transitions: list[Transition] = field(default_factory=list)
@@ -238,6 +212,13 @@ class Supervisor:
     _input_mode: InputMode = InputMode.SOLUTION
     _fault_since: float | None = None
     _battery_low_since: float | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.config, SupervisorConfig) or not isinstance(self.geofence, Geofence):
+            raise ConfigError("supervisor needs a SupervisorConfig and a Geofence")
+        tol = self.tol
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol <= 0:
+            raise ConfigError(f"supervisor tol = {tol!r} m must be a positive finite number")
 
     # ---- phase changes ---------------------------------------------------------------------------
 
@@ -321,16 +302,9 @@ class Supervisor:
             add(self.land(t, LandMode.BLIND, "state is not finite (NaN in the log data)"))
         else:
             p = np.asarray(state[:3], dtype=float)
-            lo, hi = np.asarray(c.geofence_min), np.asarray(c.geofence_max)
-            if np.any(p < lo) or np.any(p > hi):
-                add(
-                    self.land(
-                        t,
-                        LandMode.SAFE,
-                        f"geofence: position {np.round(p, 3).tolist()} m outside "
-                        f"[{list(c.geofence_min)}, {list(c.geofence_max)}]",
-                    )
-                )
+            if not self.geofence.contains(p):
+                reason = f"geofence: position {np.round(p, 3).tolist()} m outside {self.geofence.describe()}"
+                add(self.land(t, LandMode.SAFE, reason))
         if obs.battery is not None and math.isfinite(obs.battery) and obs.battery < c.battery_min:
             if self._battery_low_since is None:
                 self._battery_low_since = t
@@ -362,10 +336,10 @@ class Supervisor:
                     )
                 )
         elif self.phase is Phase.TRACK:
-            if dev <= c.tol:
+            if dev <= self.tol:
                 if self.reached_at is None:
                     self.reached_at = t
-                out.append(self._go(t, Phase.HOLD, f"target reached within {c.tol:g} m ({dev:.3f} m)"))
+                out.append(self._go(t, Phase.HOLD, f"target reached within {self.tol:g} m ({dev:.3f} m)"))
             elif self._task_elapsed(t) > c.task_timeout:
                 out.append(
                     self._go(
@@ -376,11 +350,11 @@ class Supervisor:
                     )
                 )
         elif self.phase is Phase.HOLD:
-            if dev > c.tol:
-                out.append(self._go(t, Phase.TRACK, f"left the {c.tol:g} m tolerance while holding ({dev:.3f} m)"))
+            if dev > self.tol:
+                out.append(self._go(t, Phase.TRACK, f"left the {self.tol:g} m tolerance while holding ({dev:.3f} m)"))
             elif elapsed >= c.hold_time:
                 self.held = True
-                out.append(self._go(t, Phase.LAND, f"held within {c.tol:g} m for {c.hold_time:g} s", LandMode.NMPC))
+                out.append(self._go(t, Phase.LAND, f"held within {self.tol:g} m for {c.hold_time:g} s", LandMode.NMPC))
             elif self._task_elapsed(t) > c.task_timeout:
                 out.append(
                     self._go(t, Phase.LAND, f"task timed out after {c.task_timeout:g} s while holding", LandMode.NMPC)

@@ -1,0 +1,501 @@
+"""The flight loop: one period after another from the first state to motors off (see the package's
+docstring for what one period does)."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections import deque
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from crazympc.config import RunConfig
+from crazympc.controller import Controller
+from crazympc.crazyflie.adaptation import ThrustAdaptation
+from crazympc.crazyflie.calibration import VehicleProfile
+from crazympc.crazyflie.flight.course import Course
+from crazympc.crazyflie.flight.inputs import SetpointSource
+from crazympc.crazyflie.flight.prediction import DelayPredictor, Plan, on_the_ground
+from crazympc.crazyflie.flight.result import FlightResult, FlightStats
+from crazympc.crazyflie.flight.worker import Job, SolveOutcome, SolveRunner, status, succeeded
+from crazympc.crazyflie.flightlog import FlightLogWriter
+from crazympc.crazyflie.link import Clock, Link, StateSample, rotation, send_zero_setpoints
+from crazympc.crazyflie.options import FlightOptions
+from crazympc.crazyflie.supervisor import Geofence, InputMode, LandMode, Observation, Phase, Supervisor, Transition
+from crazympc.dynamics import STATE, Dynamics, hover_state
+from crazympc.errors import ConfigError, CrazyMpcError, LinkError
+from crazympc.records import provenance
+from crazympc.setpoint import Setpoint, ThrustMap
+from crazympc.sim.closed_loop import control_period
+
+logger = logging.getLogger(__name__)
+
+#: What a period observed: the latest sample, its state if finite, its age, the battery, the deviation.
+_Seen = tuple[StateSample | None, np.ndarray | None, float | None, float | None, float]
+
+
+class FlightLoop:
+    """One flight from the first state to motors off, on the link's clock.
+
+    Args:
+        cfg: The run configuration (task target, tolerance and start height; the log's header).
+        opts: The flight's options.
+        dynamics: The controller's model.
+        x_min, x_max: The OCP's state bounds (13,): the geofence and the projection box.
+        controller: What is flown (``controller.nlp.N`` gives the reference's node count).
+        thrust_map, link, writer, profile: Force -> command; the vehicle; the log; its calibration.
+    """
+
+    def __init__(
+        self,
+        cfg: RunConfig,
+        opts: FlightOptions,
+        dynamics: Dynamics,
+        bounds: tuple[np.ndarray, np.ndarray],
+        controller: Controller,
+        thrust_map: ThrustMap,
+        link: Link,
+        writer: FlightLogWriter,
+        profile: VehicleProfile | None,
+    ):
+        self.cfg, self.opts, self.dynamics = cfg, opts, dynamics
+        x_min, x_max = (np.asarray(b, float) for b in bounds)
+        self.pos_min, self.pos_max = x_min[STATE.p], x_max[STATE.p]
+        # the projection box: a fraction of the velocity and rate bounds, nothing else
+        self.x_lo, self.x_hi = np.full(STATE.size, -np.inf), np.full(STATE.size, np.inf)
+        for sl in (STATE.v, STATE.w):
+            frac = 1.0 if opts.box_projection is None else opts.box_projection
+            self.x_lo[sl], self.x_hi[sl] = frac * x_min[sl], frac * x_max[sl]
+        self.controller, self.thrust_map, self.link, self.writer = controller, thrust_map, link, writer
+        self.profile = profile
+        self.clock: Clock = link.clock
+        self.h = control_period(controller)
+        self.N = int(getattr(controller.nlp, "N", 20))  # type: ignore[attr-defined]
+        self.period = opts.period
+        fence = Geofence.from_box(self.pos_min, self.pos_max, opts.supervisor.geofence_margin)
+        self.supervisor = Supervisor(opts.supervisor, fence, cfg.task.tol)
+        self.adaptation = ThrustAdaptation(dynamics.params.mass, dynamics.params.gravity, opts.adaptation)
+        self.course = Course(cfg.task.target, self.h, self.N, opts.land_speed, opts.reference_speed)
+        self.inputs = SetpointSource(dynamics, thrust_map, opts, self.course, self.clock)
+        self.predictor = DelayPredictor(dynamics, opts.motor_time_constant, opts.setpoint)
+        self.runner = SolveRunner(controller, self.clock)
+        self.stats = FlightStats()
+        self.plan: Plan | None = None
+        self.warmup_step: Any = None
+        self.interrupts = 0
+        self.latency = 0.5 * self.period  # expected solve duration, s (from the recent solves once measured)
+        self.durations: deque[float] = deque(maxlen=10)
+        self.t_start = 0.0
+        self.t_takeoff: float | None = None
+        self.last_valid: np.ndarray | None = None
+
+    # ---- the whole flight ------------------------------------------------------------------------
+
+    def run(self) -> FlightResult:
+        """Wait for the first state, warm up, take off, fly every period until STOPPED, motors off."""
+        clock, sup = self.clock, self.supervisor
+        self.t_start = clock.now()
+        try:
+            first = self._wait_first_state()
+            self._prepare(first)
+            if self.interrupts:
+                raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            sup.stop(clock.now(), "Ctrl-C before take-off")
+            self._write_event_cycle(clock.now(), list(sup.transitions))
+            return self._finish()
+        self.writer.write(
+            {
+                "type": "start",
+                "t": clock.now() - self.t_start,
+                "first_state": first.x,
+                "takeoff_point": self.course.takeoff_point,
+                "target": self.course.target,
+                "latency_est": self.latency,
+            },
+            sync=True,
+        )
+        self.link.send_setpoint(Setpoint.zero())  # unlocks the thrust (docs/flying.md)
+        t = clock.now()
+        sup.start(t, f"take-off to {np.round(self.course.takeoff_point, 3).tolist()} m")
+        self.t_takeoff = t
+        if self.warmup_step is not None:
+            self._accept(self.warmup_step, t)  # anchored at the take-off: the vehicle is still where it was
+        self.adaptation.reset()
+        self.inputs.hover.reset()
+        self._periods(t)
+        self._motors_off()
+        return self._finish()
+
+    def _periods(self, t: float) -> None:
+        """Every period from the take-off at ``t`` until STOPPED (or ``max_duration``)."""
+        opts, clock, sup = self.opts, self.clock, self.supervisor
+        pending_transitions: list[Transition] = [sup.transitions[-1]]
+        t_next = t
+        while sup.phase is not Phase.STOPPED:
+            try:
+                self._cycle(clock.now(), pending_transitions)
+            except KeyboardInterrupt:
+                self.interrupts += 1
+                logger.warning("Ctrl-C (%d)", self.interrupts)
+            pending_transitions = []
+            if sup.phase is Phase.STOPPED:
+                break
+            if clock.now() - t > opts.max_duration:
+                tr = sup.stop(clock.now(), f"flight exceeded max_duration {opts.max_duration:g} s: motors off")
+                if tr is not None:
+                    self._write_event_cycle(clock.now(), [tr])
+                break
+            t_next += self.period
+            now = clock.now()
+            if t_next < now - self.period:
+                t_next = now  # the loop fell behind (a long stall): do not burst to catch up
+            try:
+                clock.sleep_until(t_next)
+            except KeyboardInterrupt:
+                self.interrupts += 1
+                logger.warning("Ctrl-C (%d)", self.interrupts)
+
+    def _wait_first_state(self) -> StateSample:
+        clock, link = self.clock, self.link
+        deadline = clock.now() + self.opts.first_state_timeout
+        while True:
+            s = link.latest_state()
+            if s is not None and np.isfinite(s.x).all():
+                return s
+            if link.lost is not None:
+                raise LinkError(f"link lost before the first state: {link.lost}")
+            if clock.now() > deadline:
+                raise LinkError(
+                    f"no state from {link.uri} within {self.opts.first_state_timeout:g} s "
+                    "(is logging of stateEstimateZ possible?)"
+                )
+            clock.sleep_until(clock.now() + 0.01)
+
+    def _prepare(self, first: StateSample) -> None:
+        """Check the start against the geofence and the box, set the take-off point, warm the solver up."""
+        x0 = first.x
+        p0 = x0[STATE.p]
+        fence = self.supervisor.geofence
+        if not fence.contains(p0):
+            raise ConfigError(
+                f"the vehicle is at {np.round(p0, 3).tolist()} m, outside the geofence "
+                f"{fence.describe()}: not taking off"
+            )
+        height = self.opts.takeoff_height
+        if height is None:
+            start_z = float(self.cfg.task.start[2])
+            height = start_z if start_z >= 0.1 else 0.3
+        course = self.course
+        course.takeoff_point = np.array([p0[0], p0[1], max(p0[2], 0.0) + height])
+        for name, point in (("take-off point", course.takeoff_point), ("target", course.target)):
+            if np.any(point[:3] < self.pos_min) or np.any(point[:3] > self.pos_max):
+                raise ConfigError(
+                    f"the {name} {np.round(point, 3).tolist()} m is outside the OCP box "
+                    f"[{self.pos_min.tolist()}, {self.pos_max.tolist()}] m"
+                )
+        times = []
+        x_ref = hover_state(course.takeoff_point)
+        for _ in range(self.opts.warmup_solves):  # warm starts; the last plan is the first one flown
+            t0 = time.perf_counter()
+            self.warmup_step = self.controller.step(x0, x_ref)
+            times.append(time.perf_counter() - t0)
+        if times and not self.runner.synchronous:
+            self.latency = float(min(np.median(times), 5.0 * self.period))
+        elif self.runner.synchronous:
+            self.latency = 0.0
+
+    # ---- one period --------------------------------------------------------------------------------
+
+    def _observe(self, t: float) -> tuple[_Seen, list[Transition]]:
+        """Read the link, let the supervisor check it; what was seen and the transitions it made."""
+        sup, link = self.supervisor, self.link
+        sample = link.latest_state()
+        battery = link.latest_battery()
+        x_meas = None if sample is None else sample.x
+        age = None if sample is None else max(t - sample.t, 0.0)
+        valid = x_meas is not None and bool(np.isfinite(x_meas).all())
+        if valid:
+            self.last_valid = x_meas[STATE.p].copy()
+        dev = float(np.linalg.norm(x_meas[STATE.p] - self.course.phase_target(sup.phase))) if valid else math.inf
+        volts = None if battery is None else battery.voltage
+        n_before = len(sup.transitions)
+        sup.check(Observation(t, x_meas, age, volts, link.lost, self.interrupts, dev))
+        return (sample, x_meas if valid else None, age, volts, dev), sup.transitions[n_before:]
+
+    def _cycle(self, t: float, transitions: list[Transition]) -> None:
+        """One period at ``t``: observe, solve, choose the input, send it, log it."""
+        sup = self.supervisor
+        seen, new = self._observe(t)
+        sample, x, age, volts, dev = seen
+        transitions = transitions + new
+        self._after_transitions(t, transitions, x)
+        record: dict[str, Any] = {
+            "type": "cycle",
+            "k": self.stats.cycles,
+            "t": t - self.t_start,
+            "x_meas": None if sample is None else sample.x,
+            "state_age": age,
+            "battery": volts,
+            "deviation": dev,
+        }
+        if sup.phase is Phase.STOPPED:
+            self._send_zero(record)
+            self._log(record, transitions, InputMode.MOTORS_OFF)
+            return
+        if x is not None and sup.phase is Phase.HOLD:
+            self.stats.hold_devs.append(dev)
+        elif sup.phase is Phase.TRACK:
+            self.stats.hold_devs = []
+        ph = sup.phase
+        mode, outcome, more = self._input_mode(t, sample if x is not None else None)
+        transitions = transitions + more
+        self.inputs.note_mode(mode, x)
+        sp, u_model, force, extra = self.inputs.command(mode, t, x, self.plan, self.adaptation.correction)
+        self.link.send_setpoint(sp)
+        self.predictor.record(self.clock.now(), u_model)
+        commanded = self.thrust_map.force(sp.thrust)
+        if x is not None and sample is not None and ph is not Phase.LAND:
+            R = rotation(x[STATE.q])
+            self.adaptation.update(sample.t, float(x[2]), float(sample.v_world[2]), float(R[2, 2]), commanded)
+        record.update(extra)
+        record.update(
+            {
+                "setpoint": sp.to_dict(),
+                "force_planned": force,
+                "force_commanded": commanded,
+                "thrust_correction": self.adaptation.correction,
+                "thrust_estimate": self.adaptation.estimate,
+                "latency_est": self.latency,
+                "target": self.course.phase_target(sup.phase),
+            }
+        )
+        if outcome is not None:
+            record.update(_solve_fields(outcome))
+        self._log(record, transitions, mode)
+
+    def _input_mode(
+        self, t: float, sample: StateSample | None
+    ) -> tuple[InputMode, SolveOutcome | None, list[Transition]]:
+        """The period's input source (solving first where the NMPC flies; ``sample``: a valid one)."""
+        sup = self.supervisor
+        ph, land_mode = sup.phase, sup.land_mode
+        if ph in (Phase.TAKEOFF, Phase.TRACK, Phase.HOLD) or (ph is Phase.LAND and land_mode is LandMode.NMPC):
+            if sample is None:
+                # unreachable: an invalid state makes the supervisor land blind
+                return InputMode.BLIND_LAND, None, []
+            outcome = self._solve(t, sample, self.course.reference(ph, t + self.latency))
+            plan_age = None if self.plan is None else self.clock.now() - self.plan.t0
+            n_before = len(sup.transitions)
+            mode = sup.choose_input(self.clock.now(), outcome.fresh, outcome.reason, plan_age)
+            new = sup.transitions[n_before:]
+            if new:
+                self._after_transitions(t, new, sample.x)
+            return mode, outcome, new
+        if ph is Phase.LAND and land_mode is LandMode.SAFE:
+            return InputMode.SAFE_LAND, None, []
+        return InputMode.BLIND_LAND, None, []
+
+    def _after_transitions(self, t: float, transitions: list[Transition], x: np.ndarray | None) -> None:
+        course = self.course
+        for tr in transitions:
+            logger.info("%.2f s: %s -> %s: %s", t - self.t_start, tr.source.value, tr.target.value, tr.reason)
+            seen = self.last_valid if self.last_valid is not None else course.takeoff_point
+            if course.on_transition(tr, t, x[STATE.p] if x is not None else seen):
+                self.inputs.hover.reset()
+            if tr.target is Phase.LAND and tr.source is Phase.HOLD and x is not None:
+                self.stats.deviation_at_land = float(np.linalg.norm(x[STATE.p] - course.target))
+
+    # ---- solving -----------------------------------------------------------------------------------
+
+    def _launch(self, sample: StateSample, x_ref: np.ndarray) -> None:
+        """Predict the state to when the new plan will take effect and start solving from it."""
+        opts = self.opts
+        t0 = self.clock.now() + self.latency
+        t_state = sample.t - opts.link_latency
+        x_meas = sample.x
+        on_ground = x_meas[2] < opts.supervisor.land_cut_height and self.supervisor.phase is Phase.TAKEOFF
+        if opts.delay_compensation and not on_ground:
+            x_pred = self.predictor.predict(x_meas, t_state, t0, self.plan)
+        else:
+            x_pred = x_meas.copy()
+        x_pred = on_the_ground(x_pred)
+        if opts.box_projection is not None:
+            x_pred = np.clip(x_pred, self.x_lo, self.x_hi)
+        self.runner.launch(x_pred, x_ref, t0, t0 - t_state)
+
+    def _solve(self, t: float, sample: StateSample, x_ref: np.ndarray) -> SolveOutcome:
+        """This period's solve, with a deadline at the end of the period.
+
+        A solve still running from an earlier period is waited for first (its plan, if it succeeded,
+        becomes the fallback); then a new solve starts from the latest state. A solve that misses the
+        deadline keeps running and is collected in a later period.
+        """
+        runner = self.runner
+        deadline = t + self.period - self.opts.deadline_margin
+        late: Job | None = None
+        if runner.busy:
+            late = runner.collect(deadline)
+            if late is None:
+                return SolveOutcome(False, "the previous solve is still running")
+            self._finish_job(late)
+            latest = self.link.latest_state()
+            if latest is not None and np.isfinite(latest.x).all():
+                sample = latest
+        self._launch(sample, x_ref)
+        job = runner.collect(deadline)
+        if job is None:
+            self.stats.overruns += 1
+            if late is not None:
+                reason = (
+                    "late solution (missed its deadline): its plan is the fallback"
+                    if succeeded(late.step)
+                    else f"late solve failed: {status(late.step)}"
+                )
+                return SolveOutcome(False, reason, late.step, late.x_pred, late.horizon, late.wall, late=True)
+            return SolveOutcome(False, f"solve missed its deadline ({1e3 * self.period:.0f} ms period)", late=True)
+        ok = self._finish_job(job)
+        out = SolveOutcome(ok, "", job.step, job.x_pred, job.horizon, job.wall)
+        if not ok:
+            out.reason = f"solver failure: {status(job.step)}"
+        return out
+
+    def _finish_job(self, job: Job) -> bool:
+        """Account for a finished job; keep its plan if it succeeded."""
+        duration = (job.t_done if job.t_done is not None else self.clock.now()) - job.t_launch
+        # the 80th percentile of the last ten: a solver that slows down is not underestimated for long
+        self.durations.append(min(duration, 5.0 * self.period))
+        self.latency = float(np.percentile(self.durations, 80))
+        self.stats.solve_times.append(job.wall if job.wall is not None else duration)
+        if self._accept(job.step, job.t0):
+            return True
+        self.stats.failures += 1
+        return False
+
+    def _accept(self, step: Any, t0: float) -> bool:
+        if not succeeded(step):
+            return False
+        sol = step.solution
+        x, u = np.asarray(sol.x, dtype=float), np.asarray(sol.u, dtype=float)
+        if not (np.isfinite(x).all() and np.isfinite(u).all()):
+            return False
+        self.plan = Plan(t0, x, u, self.h)
+        return True
+
+    # ---- sending, logging and the result -------------------------------------------------------------
+
+    def _send_zero(self, record: dict[str, Any]) -> None:
+        self.link.send_setpoint(Setpoint.zero())
+        record.update(
+            {
+                "setpoint": Setpoint.zero().to_dict(),
+                "force_planned": 0.0,
+                "force_commanded": 0.0,
+                "thrust_correction": self.adaptation.correction,
+                "target": self.course.phase_target(self.supervisor.phase),
+            }
+        )
+
+    def _motors_off(self) -> None:
+        if self.link.lost is not None:
+            return
+        send_zero_setpoints(self.link, self.opts.final_zero_time)
+
+    def _log(self, record: dict[str, Any], transitions: list[Transition], mode: InputMode) -> None:
+        sup, stats = self.supervisor, self.stats
+        stats.sources[mode.value] = stats.sources.get(mode.value, 0) + 1
+        events = [e for e in sup.events if e.t >= record["t"] + self.t_start - 1e-9]
+        record.update(
+            {
+                "phase": sup.phase.value,
+                "land_mode": None if sup.land_mode is None else sup.land_mode.value,
+                "source": mode.value,
+                "transitions": [tr.to_dict() for tr in transitions],
+                "events": [e.to_dict() for e in events],
+            }
+        )
+        self.writer.write(record, sync=bool(transitions or events))
+        stats.cycles += 1
+
+    def _write_event_cycle(self, t: float, transitions: list[Transition]) -> None:
+        record: dict[str, Any] = {"type": "cycle", "k": self.stats.cycles, "t": t - self.t_start, "x_meas": None}
+        self._send_zero(record)
+        self._log(record, transitions, InputMode.MOTORS_OFF)
+
+    def write_header(self) -> None:
+        """The log's first record: what flies, with which options, map, profile, target and geofence."""
+        cfg, fence = self.cfg, self.supervisor.geofence
+        self.writer.write(
+            {
+                "type": "header",
+                "format": 1,
+                "uri": self.link.uri,
+                "method": cfg.method.value,
+                "task": cfg.task_name,
+                "preset": cfg.preset,
+                "config": cfg.to_dict(),
+                "config_hash": cfg.digest(),
+                "options": dataclasses.asdict(self.opts),
+                "rate_hz": self.opts.rate_hz,
+                "h": self.h,
+                "N": self.N,
+                "thrust_map": dataclasses.asdict(self.thrust_map),
+                "thrust_map_text": self.thrust_map.describe(),
+                "profile": None if self.profile is None else self.profile.to_dict(),
+                "target": self.course.target,
+                "tol": cfg.task.tol,
+                "geofence_min": fence.lo,
+                "geofence_max": fence.hi,
+                "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+                "provenance": provenance(),
+            },
+            sync=True,
+        )
+
+    def _finish(self) -> FlightResult:
+        last = self.link.latest_state()
+        res = self.stats.result(
+            self.supervisor,
+            (self.link.uri, self.cfg.method.value, self.cfg.task_name, self.writer.path),
+            self.t_takeoff,
+            self.clock.now(),
+            (self.adaptation.correction, self.thrust_map.describe()),
+            None if last is None else last.x[STATE.p],
+        )
+        try:
+            self.writer.write({"type": "summary", **res.summary()}, sync=True)
+        except CrazyMpcError:
+            pass
+        return res
+
+    def shutdown(self) -> None:
+        self.runner.close()
+
+    def on_sigint(self, _signum: int, _frame: object) -> None:
+        """The Ctrl-C handler during a flight: counted, acted on by the supervisor next period."""
+        self.interrupts += 1
+        logger.warning("Ctrl-C (%d): %s", self.interrupts, "landing" if self.interrupts == 1 else "motors off")
+
+
+def _solve_fields(outcome: SolveOutcome) -> dict[str, Any]:
+    """The log fields of a period's solve."""
+    step = outcome.step
+    sol = getattr(step, "solution", None) if step is not None else None
+    return {
+        "x_pred": outcome.x_pred,
+        "pred_horizon": outcome.horizon,
+        "solve_s": outcome.solve_s,
+        "late": outcome.late,
+        "solve_note": outcome.reason,
+        "solver_success": None if sol is None else bool(getattr(sol, "success", False)),
+        "solver_status": None if sol is None else str(getattr(sol, "status", "")),
+        "solver_iterations": None if sol is None else getattr(sol, "iterations", None),
+        "solver_time_s": None if step is None else getattr(step, "t_solver", None),
+        "solver_calls": None if step is None else getattr(step, "solves", None),
+        "plan_u0": None if sol is None else np.asarray(sol.u)[0],
+        "plan_x1": None if sol is None else np.asarray(sol.x)[1],
+    }

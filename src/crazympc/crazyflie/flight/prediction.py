@@ -1,0 +1,177 @@
+"""Delay compensation: the measured state carried forward to the time a new plan takes effect.
+
+A :class:`Plan` is a solved plan anchored on the loop's clock; :class:`DelayPredictor` integrates
+the project's dynamics over the inputs already sent and those of the plan being flown.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from crazympc.crazyflie.link import rotation
+from crazympc.dynamics import STATE, Dynamics
+from crazympc.integrators import rk4
+from crazympc.setpoint import SetpointOptions, inputs_for_thrust, mean_thrust, sample_inputs, total_thrust
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A solved plan anchored in time: node 0 applies at ``t0`` on the loop's clock.
+
+    Attributes:
+        t0: Time of node 0, s. x: States (N+1, 13). u: Inputs (N, 4). h: Interval length, s.
+    """
+
+    t0: float
+    x: np.ndarray
+    u: np.ndarray
+    h: float
+
+
+def on_the_ground(x: np.ndarray) -> np.ndarray:
+    """``x`` with the position kept at z >= 0 and, at z = 0, no downward velocity (the ground stops it;
+    a state on the z = 0 bound that still descends would make every NLP infeasible)."""
+    if x[2] > 0.0:
+        return x
+    x = x.copy()
+    x[2] = 0.0
+    R = rotation(x[STATE.q])
+    v_world = R @ x[STATE.v]
+    if v_world[2] < 0.0:
+        v_world[2] = 0.0
+        x[STATE.v] = R.T @ v_world
+    return x
+
+
+def flown_input(plan: Plan, tau: float, dynamics: Dynamics, options: SetpointOptions) -> np.ndarray:
+    """The input the vehicle flies when ``plan`` is sampled at ``tau``: the plan's motor-speed pattern
+    (its torques), scaled to the collective actually sent (the window mean of
+    :func:`~crazympc.setpoint.plan_to_setpoint`)."""
+    u = sample_inputs(plan.u, plan.h, tau + options.thrust_lookahead_s)
+    if options.thrust_window_s <= 0:
+        return u
+    wanted = mean_thrust(plan.u, plan.h, tau + options.thrust_lookahead_s, options.thrust_window_s, dynamics)
+    have = total_thrust(u, dynamics)
+    if have <= 1e-9:
+        return inputs_for_thrust(wanted, dynamics)
+    ratio = wanted / have  # forces scale with the square of motor speeds
+    return u * math.sqrt(ratio) if dynamics.input_model.value == "motor_speed_krpm" else u * ratio
+
+
+class DelayPredictor:
+    """Carries a measured state forward with the project's dynamics (RK4, steps of at most 5 ms) over
+    the inputs sent, each rotor force passed through the first-order motor lag.
+
+    Not :class:`crazympc.estimation.PredictiveController`'s predictor: that one advances the model's
+    (augmented) state by a fixed delay below one period under the last input; this one carries the
+    measured 13-state over a varying horizon (state age plus solve latency, possibly several periods)
+    through the history of inputs sent and then the plan being flown, with the lag outside the model.
+
+    Args:
+        dynamics: The model (13 states, 4 inputs).
+        motor_time_constant: First-order lag of each rotor force, s (0: none).
+        setpoint_options: How plans become setpoints (the collective actually sent).
+    """
+
+    MAX_STEP = 0.005
+
+    def __init__(
+        self, dynamics: Dynamics, motor_time_constant: float = 0.0, setpoint_options: SetpointOptions | None = None
+    ):
+        self.dynamics = dynamics
+        self.setpoint_options = setpoint_options or SetpointOptions()
+        hs = ca.SX.sym("h")
+        self._F = rk4(dynamics.f, hs, substeps=1, name="predict")
+        self.tau = float(motor_time_constant)
+        self._speed = dynamics.input_model.value == "motor_speed_krpm"
+        self._ct = dynamics.params.thrust_coefficient
+        self.history: deque[tuple[float, np.ndarray]] = deque(maxlen=400)  # (t sent, rotor forces N)
+
+    def _forces(self, u: np.ndarray) -> np.ndarray:
+        u = np.maximum(np.asarray(u, dtype=float), 0.0)
+        return self._ct * u**2 if self._speed else u
+
+    def _inputs(self, f: np.ndarray) -> np.ndarray:
+        f = np.maximum(f, 0.0)
+        return np.sqrt(f / self._ct) if self._speed else f
+
+    def _lag(self, f: np.ndarray, target: np.ndarray, dt: float) -> np.ndarray:
+        if self.tau <= 0:
+            return target.copy()
+        return target + (f - target) * math.exp(-dt / self.tau)
+
+    def flown_input(self, plan: Plan, tau: float) -> np.ndarray:
+        """:func:`flown_input` with this predictor's model and setpoint options."""
+        return flown_input(plan, tau, self.dynamics, self.setpoint_options)
+
+    def record(self, t: float, u: np.ndarray) -> None:
+        """The input ``u`` (model units) was sent at ``t``."""
+        self.history.append((t, self._forces(u)))
+
+    def predict(self, x: np.ndarray, t_from: float, t_to: float, plan: Plan | None = None) -> np.ndarray:
+        """The state ``x`` measured at ``t_from`` carried to ``t_to``: with the inputs sent (each held
+        until the next), and after the last one with the inputs of ``plan`` (the one being flown,
+        which keeps being sampled until a new plan takes over), else the last input held."""
+        if t_to <= t_from or not self.history:
+            return x.copy()
+        hist = list(self.history)
+        f = self._forces_at(hist, t_from)
+        pieces = self._pieces(hist, t_from, t_to, plan)
+        xk = np.asarray(x, dtype=float).copy()
+        for a, b, fc in pieces:
+            span = b - a
+            if span <= 0:
+                continue
+            n = max(1, math.ceil(span / self.MAX_STEP - 1e-9))
+            dt = span / n
+            for _ in range(n):
+                f_mid = self._lag(f, fc, dt / 2)  # the force at the middle of the step
+                xk = np.asarray(self._F(xk, self._inputs(f_mid), dt)).ravel()
+                f = self._lag(f, fc, dt)
+            q = xk[STATE.q]
+            xk[STATE.q] = q / np.linalg.norm(q)
+        return on_the_ground(xk)
+
+    def _forces_at(self, hist: list[tuple[float, np.ndarray]], t_from: float) -> np.ndarray:
+        """The rotor forces at ``t_from``: the commands so far through the motor lag."""
+        f = hist[0][1].copy()
+        for (ta, fa), (tb, _) in zip(hist, [*hist[1:], (t_from, None)], strict=True):
+            a, b = ta, min(tb, t_from)
+            if b > a:
+                f = self._lag(f, fa, b - a)
+            if tb >= t_from:
+                break
+        return f
+
+    def _pieces(
+        self, hist: list[tuple[float, np.ndarray]], t_from: float, t_to: float, plan: Plan | None
+    ) -> list[tuple[float, float, np.ndarray]]:
+        """``[t_from, t_to]`` cut into spans of constant commanded rotor forces."""
+        pieces: list[tuple[float, float, np.ndarray]] = []
+        times = [h[0] for h in hist]
+        idx = int(np.searchsorted(times, t_from, side="right")) - 1
+        t = t_from
+        fc = hist[max(idx, 0)][1]
+        for tk, fk in hist[idx + 1 :]:
+            if tk >= t_to:
+                break
+            if tk > t:
+                pieces.append((t, tk, fc))
+                t = tk
+            fc = fk
+        if plan is not None and t < t_to:
+            # from the last input sent on, the loop keeps sampling the current plan (node by node)
+            k = math.floor(max(t - plan.t0, 0.0) / plan.h + 1e-9)
+            while t < t_to:
+                t_edge = max(min(plan.t0 + (k + 1) * plan.h, t_to), t + 1e-6)
+                pieces.append((t, min(t_edge, t_to), self._forces(self.flown_input(plan, t - plan.t0))))
+                t = t_edge
+                k += 1
+        else:
+            pieces.append((t, t_to, fc))
+        return pieces
