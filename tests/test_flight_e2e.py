@@ -1,9 +1,9 @@
 """End to end through the REAL cflib 0.1.34 client: the virtual Crazyflie serves in a child process on a
 free UDP port, the flight loop connects with cflib, logs stateEstimateZ at 100 Hz and sends setpoints.
 
-The controller is the real-time iteration backend (``rti``; condensed collocation for dc), about
-1 ms (dms) and 3 ms (dc) per step here, so both fly at 50 Hz: the plan is re-solved from the latest
-state every period. (IPOPT, 25-80 ms per step, can only keep 10-20 Hz and overruns under load.)
+The controller is the real-time iteration backend (``rti``; condensed collocation for dc), fast
+enough for both to fly at 50 Hz: the plan is re-solved from the latest state every period. (IPOPT
+keeps only lower rates and overruns under load.) Every test here is marked ``realtime``.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ command (times cos(tilt)) while the vehicle is steady, lands, and writes a :clas
 (TOML) to ``<folder>/<name>.toml`` with ``folder`` by default ``~/.config/crazympc/vehicles``
 (``$XDG_CONFIG_HOME/crazympc/vehicles`` when set) and ``name`` derived from the URI unless given.
 :func:`crazympc.crazyflie.flight.fly` given the profile selects the ``calibrated`` thrust map
-``thrust = hover_command * T_total / (m g)`` (crazyflie.md: "what users expect"), m being the mass of
+``thrust = hover_command * T_total / (m g)`` (docs/flying.md: "what users expect"), m being the mass of
 the controller's model: the model's hover force maps to the vehicle's own hover command whatever the
 vehicle really weighs.
 

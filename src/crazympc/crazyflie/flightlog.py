@@ -231,13 +231,23 @@ def report_flight(log_path: str | Path, out_dir: str | Path) -> list[Path]:
         f"{head.get('method', '?')} / {head.get('task', '?')} / {head.get('preset', '?')} at "
         f"{head.get('rate_hz', '?')} Hz — {head.get('uri', '')}"
     )
-    t = log.column("t")
-    x = log.column("x_meas")
-    target = log.column("target")
-    spans = _phase_spans(log, t)
+    figures = (
+        ("trajectory.png", _trajectory_figure),
+        ("deviation.png", _deviation_figure),
+        ("setpoints.png", _setpoints_figure),
+        ("solve_times.png", _solve_times_figure),
+    )
     paths = []
+    for name, draw in figures:
+        fig = draw(plt, log, head, title)
+        paths.append(_save(fig, out / name))
+    return paths
 
-    # trajectory
+
+def _trajectory_figure(plt: Any, log: FlightLog, head: dict[str, Any], title: str) -> Any:
+    """The 3-D path and the top view, with the start, take-off point, target (and its tolerance) and,
+    when the view reaches it, the geofence."""
+    x = log.column("x_meas")
     fig = plt.figure(figsize=(12, 5.5))
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     ax3.plot(x[:, 0], x[:, 1], x[:, 2], color="C0", label="measured path")
@@ -266,10 +276,26 @@ def report_flight(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     pts += [np.atleast_2d(np.asarray(v, dtype=float)[:2]) for v in (tgt, tko) if v is not None]
     allp = np.vstack(pts)
     lo, hi = allp.min(axis=0) - 0.25, allp.max(axis=0) + 0.25
+    _geofence_patch(plt, ax2, head, lo, hi)
+    ax2.set_xlim(lo[0], hi[0])
+    ax2.set_ylim(lo[1], hi[1])
+    ax2.set_xlabel("x [m]")
+    ax2.set_ylabel("y [m]")
+    ax2.set_aspect("equal", adjustable="box")
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=8, loc="best")
+    ax2.set_title("top view")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _geofence_patch(plt: Any, ax: Any, head: dict[str, Any], lo: np.ndarray, hi: np.ndarray) -> None:
+    """The geofence's (x, y) rectangle, only when the view ``[lo, hi]`` reaches it (a flight that went
+    near or out of the fence)."""
     fence_lo, fence_hi = head.get("geofence_min"), head.get("geofence_max")
     if fence_lo and fence_hi and (np.any(lo < np.asarray(fence_lo[:2])) or np.any(hi > np.asarray(fence_hi[:2]))):
-        # only when the view reaches it (a flight that went near or out of the fence)
-        ax2.add_patch(
+        ax.add_patch(
             plt.Rectangle(
                 (fence_lo[0], fence_lo[1]),
                 fence_hi[0] - fence_lo[0],
@@ -281,19 +307,12 @@ def report_flight(log_path: str | Path, out_dir: str | Path) -> list[Path]:
                 label="geofence (x, y)",
             )
         )
-    ax2.set_xlim(lo[0], hi[0])
-    ax2.set_ylim(lo[1], hi[1])
-    ax2.set_xlabel("x [m]")
-    ax2.set_ylabel("y [m]")
-    ax2.set_aspect("equal", adjustable="box")
-    ax2.grid(True, alpha=0.3)
-    ax2.legend(fontsize=8, loc="best")
-    ax2.set_title("top view")
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    paths.append(_save(fig, out / "trajectory.png"))
 
-    # deviation
+
+def _deviation_figure(plt: Any, log: FlightLog, head: dict[str, Any], title: str) -> Any:
+    """The position error from the phase's target per axis, and its norm against the tolerance."""
+    t, x, target = log.column("t"), log.column("x_meas"), log.column("target")
+    spans = _phase_spans(log, t)
     fig, axes = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
     err = x[:, :3] - target
     for i, name in enumerate("xyz"):
@@ -314,9 +333,13 @@ def report_flight(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     axes[1].legend(fontsize=8, loc="upper right")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    paths.append(_save(fig, out / "deviation.png"))
+    return fig
 
-    # setpoints
+
+def _setpoints_figure(plt: Any, log: FlightLog, head: dict[str, Any], title: str) -> Any:
+    """Roll, pitch, yaw rate and thrust as sent, with the fallback input sources marked."""
+    t = log.column("t")
+    spans = _phase_spans(log, t)
     sp = [c.get("setpoint") or {} for c in log.cycles]
     fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
     specs = [
@@ -347,9 +370,14 @@ def report_flight(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     axes[3].set_xlabel("time since connect [s]")
     fig.suptitle(title + "\nsetpoints as passed to cf.commander.send_setpoint", fontsize=10)
     fig.tight_layout()
-    paths.append(_save(fig, out / "setpoints.png"))
+    return fig
 
-    # solve times
+
+def _solve_times_figure(plt: Any, log: FlightLog, head: dict[str, Any], title: str) -> Any:
+    """The solve time per cycle against the control period (late and failed solves marked), and the
+    online thrust correction."""
+    t = log.column("t")
+    spans = _phase_spans(log, t)
     fig, axes = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
     solve = 1e3 * log.column("solve_s")
     late = np.array([bool(c.get("late")) for c in log.cycles])
@@ -380,8 +408,7 @@ def report_flight(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     axes[1].legend(fontsize=8, loc="upper right")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    paths.append(_save(fig, out / "solve_times.png"))
-    return paths
+    return fig
 
 
 def _save(fig: Any, path: Path) -> Path:

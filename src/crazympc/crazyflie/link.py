@@ -1,7 +1,7 @@
 """The link to a (real or virtual) Crazyflie through cflib 0.1.34, and the clock the flight loop runs on.
 
 :class:`CflibLink` connects with a timeout (cflib's ``SyncCrazyflie.open_link`` blocks forever when
-nothing answers, and over UDP cflib never resends: crazyflie.md), logs the state at 100 Hz in the
+nothing answers, and over UDP cflib never resends: docs/flying.md), logs the state at 100 Hz in the
 compact ``stateEstimateZ`` block (one 22-byte block: x, y, z in mm; world vx, vy, vz in mm/s; the
 compressed quaternion, decoded with ``cflib.utils.encoding.decompress_quaternion``; rateRoll,
 ratePitch, rateYaw in mrad/s with the legacy ratePitch = -gyro.y) and ``pm.vbat`` in a second block,
@@ -32,7 +32,7 @@ from crazympc.setpoint import Setpoint
 
 logger = logging.getLogger(__name__)
 
-#: The compact state block (crazyflie.md, "Reading the state"): 10 variables, 22 bytes.
+#: The compact state block (docs/flying.md, "Reading the state"): 10 variables, 22 bytes.
 STATE_LOG_VARIABLES: tuple[str, ...] = (
     "stateEstimateZ.x",
     "stateEstimateZ.y",

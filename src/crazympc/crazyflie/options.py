@@ -190,7 +190,7 @@ class FlightOptions:
             rates within one interval with violent motor-speed differences, and the solver needs many
             iterations near the bound.
         motor_time_constant: First-order lag of each rotor force assumed by the delay compensation, s
-            (0 = none).
+            (docs/model.md: 0.07-0.15 s; rotorpy 0.072 s; 0 = none).
         supervisor: The safety thresholds (:class:`SupervisorConfig`).
     """
 

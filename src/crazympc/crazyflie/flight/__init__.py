@@ -12,7 +12,8 @@ One period of :func:`fly` (rate ``FlightOptions.rate_hz``, independent of the co
 3. the NMPC is solved from that state for the phase's reference (:mod:`.course`: take-off point; the
    task target, approached along a straight-line ramp at ``reference_speed``; a descending landing
    ramp), with the OCP's motor-speed bound lowered to what the thrust map can deliver
-   (:mod:`.thrust`), in a worker thread with a deadline of one period (:mod:`.worker`): a late solve
+   (:mod:`.thrust`), in a worker thread with a deadline of one period (:mod:`.planning`,
+   :mod:`.worker`): a late solve
    is not applied in its period; once it has finished its plan becomes the fallback plan and the next
    solve starts at once (a solver slower than the period flies on its late plans, sampled at the
    current time);

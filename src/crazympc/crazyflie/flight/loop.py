@@ -7,7 +7,6 @@ import dataclasses
 import logging
 import math
 import time
-from collections import deque
 from datetime import UTC, datetime
 from typing import Any
 
@@ -19,9 +18,9 @@ from crazympc.crazyflie.adaptation import ThrustAdaptation
 from crazympc.crazyflie.calibration import VehicleProfile
 from crazympc.crazyflie.flight.course import Course
 from crazympc.crazyflie.flight.inputs import SetpointSource
-from crazympc.crazyflie.flight.prediction import DelayPredictor, Plan, on_the_ground
+from crazympc.crazyflie.flight.planning import Planner
 from crazympc.crazyflie.flight.result import FlightResult, FlightStats
-from crazympc.crazyflie.flight.worker import Job, SolveOutcome, SolveRunner, status, succeeded
+from crazympc.crazyflie.flight.worker import SolveOutcome
 from crazympc.crazyflie.flightlog import FlightLogWriter
 from crazympc.crazyflie.link import Clock, Link, StateSample, rotation, send_zero_setpoints
 from crazympc.crazyflie.options import FlightOptions
@@ -45,7 +44,8 @@ class FlightLoop:
         cfg: The run configuration (task target, tolerance and start height; the log's header).
         opts: The flight's options.
         dynamics: The controller's model.
-        x_min, x_max: The OCP's state bounds (13,): the geofence and the projection box.
+        bounds: The OCP's state bounds (x_min, x_max), (13,) each: the geofence (their position part
+            enlarged by ``supervisor.geofence_margin``), the start checks and the projection box.
         controller: What is flown (``controller.nlp.N`` gives the reference's node count).
         thrust_map, link, writer, profile: Force -> command; the vehicle; the log; its calibration.
     """
@@ -63,13 +63,7 @@ class FlightLoop:
         profile: VehicleProfile | None,
     ):
         self.cfg, self.opts, self.dynamics = cfg, opts, dynamics
-        x_min, x_max = (np.asarray(b, float) for b in bounds)
-        self.pos_min, self.pos_max = x_min[STATE.p], x_max[STATE.p]
-        # the projection box: a fraction of the velocity and rate bounds, nothing else
-        self.x_lo, self.x_hi = np.full(STATE.size, -np.inf), np.full(STATE.size, np.inf)
-        for sl in (STATE.v, STATE.w):
-            frac = 1.0 if opts.box_projection is None else opts.box_projection
-            self.x_lo[sl], self.x_hi[sl] = frac * x_min[sl], frac * x_max[sl]
+        self.pos_min, self.pos_max = (np.asarray(b, float)[STATE.p] for b in bounds)
         self.controller, self.thrust_map, self.link, self.writer = controller, thrust_map, link, writer
         self.profile = profile
         self.clock: Clock = link.clock
@@ -81,14 +75,10 @@ class FlightLoop:
         self.adaptation = ThrustAdaptation(dynamics.params.mass, dynamics.params.gravity, opts.adaptation)
         self.course = Course(cfg.task.target, self.h, self.N, opts.land_speed, opts.reference_speed)
         self.inputs = SetpointSource(dynamics, thrust_map, opts, self.course, self.clock)
-        self.predictor = DelayPredictor(dynamics, opts.motor_time_constant, opts.setpoint)
-        self.runner = SolveRunner(controller, self.clock)
         self.stats = FlightStats()
-        self.plan: Plan | None = None
+        self.planner = Planner(controller, link, dynamics, opts, bounds, self.h, self.stats)
         self.warmup_step: Any = None
         self.interrupts = 0
-        self.latency = 0.5 * self.period  # expected solve duration, s (from the recent solves once measured)
-        self.durations: deque[float] = deque(maxlen=10)
         self.t_start = 0.0
         self.t_takeoff: float | None = None
         self.last_valid: np.ndarray | None = None
@@ -115,7 +105,7 @@ class FlightLoop:
                 "first_state": first.x,
                 "takeoff_point": self.course.takeoff_point,
                 "target": self.course.target,
-                "latency_est": self.latency,
+                "latency_est": self.planner.latency,
             },
             sync=True,
         )
@@ -124,7 +114,7 @@ class FlightLoop:
         sup.start(t, f"take-off to {np.round(self.course.takeoff_point, 3).tolist()} m")
         self.t_takeoff = t
         if self.warmup_step is not None:
-            self._accept(self.warmup_step, t)  # anchored at the take-off: the vehicle is still where it was
+            self.planner.accept(self.warmup_step, t)  # anchored at the take-off: the vehicle is still where it was
         self.adaptation.reset()
         self.inputs.hover.reset()
         self._periods(t)
@@ -204,10 +194,11 @@ class FlightLoop:
             t0 = time.perf_counter()
             self.warmup_step = self.controller.step(x0, x_ref)
             times.append(time.perf_counter() - t0)
-        if times and not self.runner.synchronous:
-            self.latency = float(min(np.median(times), 5.0 * self.period))
-        elif self.runner.synchronous:
-            self.latency = 0.0
+        synchronous = self.planner.runner.synchronous
+        if times and not synchronous:
+            self.planner.latency = float(min(np.median(times), 5.0 * self.period))
+        elif synchronous:
+            self.planner.latency = 0.0
 
     # ---- one period --------------------------------------------------------------------------------
 
@@ -255,9 +246,10 @@ class FlightLoop:
         mode, outcome, more = self._input_mode(t, sample if x is not None else None)
         transitions = transitions + more
         self.inputs.note_mode(mode, x)
-        sp, u_model, force, extra = self.inputs.command(mode, t, x, self.plan, self.adaptation.correction)
+        planner = self.planner
+        sp, u_model, force, extra = self.inputs.command(mode, t, x, planner.plan, self.adaptation.correction)
         self.link.send_setpoint(sp)
-        self.predictor.record(self.clock.now(), u_model)
+        planner.predictor.record(self.clock.now(), u_model)
         commanded = self.thrust_map.force(sp.thrust)
         if x is not None and sample is not None and ph is not Phase.LAND:
             R = rotation(x[STATE.q])
@@ -270,12 +262,12 @@ class FlightLoop:
                 "force_commanded": commanded,
                 "thrust_correction": self.adaptation.correction,
                 "thrust_estimate": self.adaptation.estimate,
-                "latency_est": self.latency,
+                "latency_est": planner.latency,
                 "target": self.course.phase_target(sup.phase),
             }
         )
         if outcome is not None:
-            record.update(_solve_fields(outcome))
+            record.update(outcome.log_fields())
         self._log(record, transitions, mode)
 
     def _input_mode(
@@ -288,8 +280,9 @@ class FlightLoop:
             if sample is None:
                 # unreachable: an invalid state makes the supervisor land blind
                 return InputMode.BLIND_LAND, None, []
-            outcome = self._solve(t, sample, self.course.reference(ph, t + self.latency))
-            plan_age = None if self.plan is None else self.clock.now() - self.plan.t0
+            planner = self.planner
+            outcome = planner.solve(t, sample, self.course.reference(ph, t + planner.latency), ph)
+            plan_age = None if planner.plan is None else self.clock.now() - planner.plan.t0
             n_before = len(sup.transitions)
             mode = sup.choose_input(self.clock.now(), outcome.fresh, outcome.reason, plan_age)
             new = sup.transitions[n_before:]
@@ -309,82 +302,6 @@ class FlightLoop:
                 self.inputs.hover.reset()
             if tr.target is Phase.LAND and tr.source is Phase.HOLD and x is not None:
                 self.stats.deviation_at_land = float(np.linalg.norm(x[STATE.p] - course.target))
-
-    # ---- solving -----------------------------------------------------------------------------------
-
-    def _launch(self, sample: StateSample, x_ref: np.ndarray) -> None:
-        """Predict the state to when the new plan will take effect and start solving from it."""
-        opts = self.opts
-        t0 = self.clock.now() + self.latency
-        t_state = sample.t - opts.link_latency
-        x_meas = sample.x
-        on_ground = x_meas[2] < opts.supervisor.land_cut_height and self.supervisor.phase is Phase.TAKEOFF
-        if opts.delay_compensation and not on_ground:
-            x_pred = self.predictor.predict(x_meas, t_state, t0, self.plan)
-        else:
-            x_pred = x_meas.copy()
-        x_pred = on_the_ground(x_pred)
-        if opts.box_projection is not None:
-            x_pred = np.clip(x_pred, self.x_lo, self.x_hi)
-        self.runner.launch(x_pred, x_ref, t0, t0 - t_state)
-
-    def _solve(self, t: float, sample: StateSample, x_ref: np.ndarray) -> SolveOutcome:
-        """This period's solve, with a deadline at the end of the period.
-
-        A solve still running from an earlier period is waited for first (its plan, if it succeeded,
-        becomes the fallback); then a new solve starts from the latest state. A solve that misses the
-        deadline keeps running and is collected in a later period.
-        """
-        runner = self.runner
-        deadline = t + self.period - self.opts.deadline_margin
-        late: Job | None = None
-        if runner.busy:
-            late = runner.collect(deadline)
-            if late is None:
-                return SolveOutcome(False, "the previous solve is still running")
-            self._finish_job(late)
-            latest = self.link.latest_state()
-            if latest is not None and np.isfinite(latest.x).all():
-                sample = latest
-        self._launch(sample, x_ref)
-        job = runner.collect(deadline)
-        if job is None:
-            self.stats.overruns += 1
-            if late is not None:
-                reason = (
-                    "late solution (missed its deadline): its plan is the fallback"
-                    if succeeded(late.step)
-                    else f"late solve failed: {status(late.step)}"
-                )
-                return SolveOutcome(False, reason, late.step, late.x_pred, late.horizon, late.wall, late=True)
-            return SolveOutcome(False, f"solve missed its deadline ({1e3 * self.period:.0f} ms period)", late=True)
-        ok = self._finish_job(job)
-        out = SolveOutcome(ok, "", job.step, job.x_pred, job.horizon, job.wall)
-        if not ok:
-            out.reason = f"solver failure: {status(job.step)}"
-        return out
-
-    def _finish_job(self, job: Job) -> bool:
-        """Account for a finished job; keep its plan if it succeeded."""
-        duration = (job.t_done if job.t_done is not None else self.clock.now()) - job.t_launch
-        # the 80th percentile of the last ten: a solver that slows down is not underestimated for long
-        self.durations.append(min(duration, 5.0 * self.period))
-        self.latency = float(np.percentile(self.durations, 80))
-        self.stats.solve_times.append(job.wall if job.wall is not None else duration)
-        if self._accept(job.step, job.t0):
-            return True
-        self.stats.failures += 1
-        return False
-
-    def _accept(self, step: Any, t0: float) -> bool:
-        if not succeeded(step):
-            return False
-        sol = step.solution
-        x, u = np.asarray(sol.x, dtype=float), np.asarray(sol.u, dtype=float)
-        if not (np.isfinite(x).all() and np.isfinite(u).all()):
-            return False
-        self.plan = Plan(t0, x, u, self.h)
-        return True
 
     # ---- sending, logging and the result -------------------------------------------------------------
 
@@ -473,29 +390,9 @@ class FlightLoop:
         return res
 
     def shutdown(self) -> None:
-        self.runner.close()
+        self.planner.close()
 
     def on_sigint(self, _signum: int, _frame: object) -> None:
         """The Ctrl-C handler during a flight: counted, acted on by the supervisor next period."""
         self.interrupts += 1
         logger.warning("Ctrl-C (%d): %s", self.interrupts, "landing" if self.interrupts == 1 else "motors off")
-
-
-def _solve_fields(outcome: SolveOutcome) -> dict[str, Any]:
-    """The log fields of a period's solve."""
-    step = outcome.step
-    sol = getattr(step, "solution", None) if step is not None else None
-    return {
-        "x_pred": outcome.x_pred,
-        "pred_horizon": outcome.horizon,
-        "solve_s": outcome.solve_s,
-        "late": outcome.late,
-        "solve_note": outcome.reason,
-        "solver_success": None if sol is None else bool(getattr(sol, "success", False)),
-        "solver_status": None if sol is None else str(getattr(sol, "status", "")),
-        "solver_iterations": None if sol is None else getattr(sol, "iterations", None),
-        "solver_time_s": None if step is None else getattr(step, "t_solver", None),
-        "solver_calls": None if step is None else getattr(step, "solves", None),
-        "plan_u0": None if sol is None else np.asarray(sol.u)[0],
-        "plan_x1": None if sol is None else np.asarray(sol.x)[1],
-    }

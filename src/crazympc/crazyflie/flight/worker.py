@@ -39,6 +39,25 @@ class SolveOutcome:
     solve_s: float | None = None
     late: bool = False
 
+    def log_fields(self) -> dict[str, Any]:
+        """The flight log's fields of this solve."""
+        step = self.step
+        sol = getattr(step, "solution", None) if step is not None else None
+        return {
+            "x_pred": self.x_pred,
+            "pred_horizon": self.horizon,
+            "solve_s": self.solve_s,
+            "late": self.late,
+            "solve_note": self.reason,
+            "solver_success": None if sol is None else bool(getattr(sol, "success", False)),
+            "solver_status": None if sol is None else str(getattr(sol, "status", "")),
+            "solver_iterations": None if sol is None else getattr(sol, "iterations", None),
+            "solver_time_s": None if step is None else getattr(step, "t_solver", None),
+            "solver_calls": None if step is None else getattr(step, "solves", None),
+            "plan_u0": None if sol is None else np.asarray(sol.u)[0],
+            "plan_x1": None if sol is None else np.asarray(sol.x)[1],
+        }
+
 
 @dataclass
 class Job:
