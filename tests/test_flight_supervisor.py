@@ -204,6 +204,10 @@ def test_one_supervisor_configuration_for_flights_and_calibrations() -> None:
         (lambda: SupervisorConfig(geofence_margin=math.nan), "supervisor.geofence_margin = nan must be a finite"),
         (lambda: CalibrationOptions(guess_preset="calibrated"), "calibration.guess_preset = 'calibrated' must be"),
         (lambda: CalibrationOptions(height=0.0), "calibration.height = 0.0 must be a positive"),
+        (lambda: CalibrationOptions(box_min=(0.0, 0.0)), "calibration.box_min = (0.0, 0.0) must be 3 finite"),
+        (lambda: CalibrationOptions(box_max=(1.0, -2.0, 1.0)), "calibration.box_min = (-1.2, -1.2, 0.0) must be"),
+        (lambda: FlightOptions(delay_compensation=1), "flight.delay_compensation = 1 must be true or false"),
+        (lambda: AdaptationOptions(bounds=(0.5,)), "adaptation.bounds = (0.5,) must be 2 finite numbers"),
     ],
 )
 def test_option_errors_name_the_field_the_value_and_what_is_allowed(make: object, words: str) -> None:

@@ -8,23 +8,27 @@ lines::
     def fly_cmd(uri: str, method: str = "dms", ...):  # the options below, with typer defaults
         raise typer.Exit(fly_command(uri, method, ...))
 
-These signatures hold the commands' defaults, the only copy: a front end passes ``None`` for an
-option the user did not give, which means the default shown, or for an option of
-:class:`~crazympc.crazyflie.options.FlightOptions`, ``CalibrationOptions`` or
-:class:`~crazympc.virtual_cf.vehicle.VehicleConfig` (shown as ``None``), that class's default.
+The defaults live here and in the option dataclasses, nowhere else: a front end passes ``None`` for
+an option the user did not give. ``None`` means the command's default (:data:`FLY_PRESET`,
+:data:`FLY_RATE_HZ`, ...) or, for an option of :class:`~crazympc.crazyflie.options.FlightOptions`,
+:class:`~crazympc.crazyflie.options.CalibrationOptions` or
+:class:`~crazympc.virtual_cf.vehicle.VehicleConfig`, that class's default. ``options`` takes the
+flight's or calibration's options whole (a configuration's section); the arguments given override
+their fields.
 
-Signatures (SI units)::
+Signatures (SI units; ``None``: the default)::
 
     fly_command(uri, method="dms", task="setpoint", preset="default", config=None, overrides=(),
-                rate_hz=50.0, log_dir="flights", vehicle_profile=None, profile_dir=None,
+                rate_hz=None (50 Hz), log_dir="flights", vehicle_profile=None, profile_dir=None,
                 thrust_preset=None, hold_time=None, timeout=None, takeoff_height=None,
-                cache_dir=None, report=False) -> int
+                cache_dir=None, report=False, options=None) -> int
         0: reached within the task tolerance, held, landed; 1: landed (or stopped) safely without
         that; 2: an error (bad option, no connection, link lost in flight). The controller is the
         real-time iteration backend (condensed collocation for dc) unless ``config`` or
-        ``overrides`` choose another; with IPOPT use rate_hz=20 for dms and 10 for dc.
-    calibrate_command(uri, name=None, profile_dir=None, params_set="seed_corrected", height=None,
-                      guess_preset=None, timeout=None, log_path=None, cache_dir=None) -> int
+        ``overrides`` choose another; with IPOPT use a lower rate_hz (docs/flying.md).
+    calibrate_command(uri, name=None, profile_dir=None, params_set=None ("seed_corrected"),
+                      height=None, guess_preset=None, timeout=None, log_path=None, cache_dir=None,
+                      options=None) -> int
         0: profile written; 2: error (including a calibration that could not hover steadily).
     virtual_cf_command(port=19850, host="127.0.0.1", params=None, mass=None, thrust_preset=None,
                        thrust_max=None, hover_command=None, motor_time_constant=None,
@@ -37,11 +41,17 @@ Signatures (SI units)::
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from crazympc.crazyflie.options import CalibrationOptions, FlightOptions
 from crazympc.errors import CrazyMpcError
+
+if TYPE_CHECKING:
+    from crazympc.crazyflie.flight import FlightResult
 
 
 def _given(**options: object) -> dict[str, object]:
@@ -55,15 +65,21 @@ def _error(exc: BaseException) -> int:
     return 2
 
 
+#: ``fly_command``'s own defaults (the others are those of the option dataclasses).
+FLY_METHOD, FLY_TASK, FLY_PRESET, FLY_LOG_DIR = "dms", "setpoint", "default", "flights"
+#: The control rate of ``fly_command``, Hz: the real-time iteration's (``FlightOptions.rate_hz`` is IPOPT's).
+FLY_RATE_HZ = 50.0
+
+
 def fly_command(
     uri: str,
-    method: str | None = "dms",
-    task: str | None = "setpoint",
-    preset: str | None = "default",
+    method: str | None = FLY_METHOD,
+    task: str | None = FLY_TASK,
+    preset: str | None = FLY_PRESET,
     config: str | Path | None = None,
     overrides: Sequence[str] | None = (),
-    rate_hz: float | None = 50.0,
-    log_dir: str | Path | None = "flights",
+    rate_hz: float | None = None,
+    log_dir: str | Path | None = FLY_LOG_DIR,
     vehicle_profile: str | Path | None = None,
     profile_dir: str | Path | None = None,
     thrust_preset: str | None = None,
@@ -72,49 +88,37 @@ def fly_command(
     takeoff_height: float | None = None,
     cache_dir: str | Path | None = None,
     report: bool = False,
+    options: FlightOptions | None = None,
 ) -> int:
     """Fly ``task`` with ``method`` on the Crazyflie at ``uri`` and print the outcome.
 
     The vehicle profile is ``vehicle_profile`` (a name in ``profile_dir`` or a path), else the profile
     derived from the URI if one exists; with a profile the ``calibrated`` thrust map is used unless
-    ``thrust_preset`` names a firmware preset. ``None`` for any option: its default (see above).
+    ``thrust_preset`` names a firmware preset. ``options`` (e.g. a configuration's ``[flight]``
+    section) are flown with the arguments given overriding their fields; ``rate_hz`` defaults to
+    ``options.rate_hz`` when ``options`` are given, else to :data:`FLY_RATE_HZ`. ``None`` for any
+    option: its default.
     """
-    method, task, preset = method or "dms", task or "setpoint", preset or "default"
-    rate_hz = 50.0 if rate_hz is None else rate_hz
-    log_dir = "flights" if log_dir is None else log_dir
+    method, task, preset = method or FLY_METHOD, task or FLY_TASK, preset or FLY_PRESET
     try:
         from crazympc.config import load_config
         from crazympc.crazyflie.calibration import find_profile
         from crazympc.crazyflie.flight import default_log_path, fly
         from crazympc.crazyflie.flightlog import report_flight
-        from crazympc.crazyflie.options import FlightOptions, SupervisorConfig
 
         flight_defaults = ["solver.backend=rti"] + (["transcription.condensed=true"] if method == "dc" else [])
         cfg = load_config(method, task, preset, config, [*flight_defaults, *(overrides or ())])
         profile = find_profile(uri, vehicle_profile, profile_dir)
-        supervisor = SupervisorConfig(**_given(hold_time=hold_time))
-        opts = FlightOptions(
-            rate_hz=rate_hz,
-            takeoff_height=takeoff_height,
-            thrust_preset=thrust_preset,  # type: ignore[arg-type]
-            supervisor=supervisor,
-            **_given(connect_timeout=timeout),
-        )
-        log_path = default_log_path(cfg, log_dir)
+        if rate_hz is None and options is None:
+            rate_hz = FLY_RATE_HZ
+        opts = _flight_options(options, rate_hz, hold_time, timeout, takeoff_height, thrust_preset)
+        log_path = default_log_path(cfg, FLY_LOG_DIR if log_dir is None else log_dir)
         print(
-            f"flying {cfg.method.value}/{cfg.task_name} ({cfg.preset}) on {uri} at {rate_hz:g} Hz, "
+            f"flying {cfg.method.value}/{cfg.task_name} ({cfg.preset}) on {uri} at {opts.rate_hz:g} Hz, "
             f"target {list(cfg.task.target)} m; log {log_path}"
         )
         res = fly(uri, cfg, opts, log_path=log_path, profile=profile, cache_dir=cache_dir)
-        for tr in res.transitions:
-            print(f"  {tr.source.value:>8} -> {tr.target.value:<8} {tr.reason}")
-        med, p95, mx = res.solve_ms
-        solve = "no solves" if med is None else f"solve median {med:.1f} ms, p95 {p95:.1f} ms, max {mx:.1f} ms"
-        print(
-            f"reached: {res.reached} (after {res.time_to_reach or 0:.2f} s), held: {res.held}, landed: "
-            f"{res.landed}; {res.cycles} cycles, {solve}, {res.overruns} late, {res.failures} failed; "
-            f"thrust map {res.thrust_map}, correction {res.thrust_correction:.3f}"
-        )
+        _print_flight(res)
         if report:
             out = log_path.with_name(log_path.stem + "_report")
             for p in report_flight(log_path, out):
@@ -126,24 +130,57 @@ def fly_command(
         return _error(exc)
 
 
+def _flight_options(
+    options: FlightOptions | None,
+    rate_hz: float | None,
+    hold_time: float | None,
+    timeout: float | None,
+    takeoff_height: float | None,
+    thrust_preset: str | None,
+) -> FlightOptions:
+    """``options`` (default :class:`FlightOptions`) with the command's arguments that were given."""
+    base = options if options is not None else FlightOptions()
+    supervisor = dataclasses.replace(base.supervisor, **_given(hold_time=hold_time))
+    given = _given(rate_hz=rate_hz, connect_timeout=timeout, takeoff_height=takeoff_height, thrust_preset=thrust_preset)
+    return dataclasses.replace(base, supervisor=supervisor, **given)  # type: ignore[arg-type]
+
+
+def _print_flight(res: FlightResult) -> None:
+    for tr in res.transitions:
+        print(f"  {tr.source.value:>8} -> {tr.target.value:<8} {tr.reason}")
+    med, p95, mx = res.solve_ms
+    solve = "no solves" if med is None else f"solve median {med:.1f} ms, p95 {p95:.1f} ms, max {mx:.1f} ms"
+    print(
+        f"reached: {res.reached} (after {res.time_to_reach or 0:.2f} s), held: {res.held}, landed: "
+        f"{res.landed}; {res.cycles} cycles, {solve}, {res.overruns} late, {res.failures} failed; "
+        f"thrust map {res.thrust_map}, correction {res.thrust_correction:.3f}"
+    )
+
+
+#: The model whose mass the calibration's guess map and height controller use.
+CALIBRATE_PARAMS = "seed_corrected"
+
+
 def calibrate_command(
     uri: str,
     name: str | None = None,
     profile_dir: str | Path | None = None,
-    params_set: str | None = "seed_corrected",
+    params_set: str | None = None,
     height: float | None = None,
     guess_preset: str | None = None,
     timeout: float | None = None,
     log_path: str | Path | None = None,
     cache_dir: str | Path | None = None,
+    options: CalibrationOptions | None = None,
 ) -> int:
-    """Measure the hover command of the vehicle at ``uri`` and write its profile (``None``: the default)."""
-    params_set = params_set or "seed_corrected"
+    """Measure the hover command of the vehicle at ``uri`` and write its profile (``None``: the default;
+    ``options`` with the arguments given overriding their fields)."""
+    params_set = params_set or CALIBRATE_PARAMS
     try:
         from crazympc.crazyflie.calibration import calibrate
-        from crazympc.crazyflie.options import CalibrationOptions
 
-        opts = CalibrationOptions(**_given(height=height, guess_preset=guess_preset, connect_timeout=timeout))
+        given = _given(height=height, guess_preset=guess_preset, connect_timeout=timeout)
+        opts = dataclasses.replace(options if options is not None else CalibrationOptions(), **given)
         print(f"calibrating {uri}: hover at {opts.height:g} m above the start")
         res = calibrate(
             uri,

@@ -32,6 +32,24 @@ def _non_negative(section: str, obj: object, *names: str) -> None:
         _number(section, name, getattr(obj, name), "a finite number >= 0", lambda v: v >= 0)
 
 
+def _flag(section: str, obj: object, *names: str) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if not isinstance(v, bool):
+            raise ConfigError(f"{section}.{name} = {v!r} must be true or false")
+
+
+def _numbers(section: str, name: str, value: object, n: int) -> tuple[float, ...]:
+    """``value`` as ``n`` finite floats."""
+    items = list(value) if isinstance(value, (list, tuple)) else []
+    if len(items) != n or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+        raise ConfigError(f"{section}.{name} = {value!r} must be {n} finite numbers")
+    out = tuple(float(v) for v in items)
+    if not all(math.isfinite(v) for v in out):
+        raise ConfigError(f"{section}.{name} = {value!r} must be {n} finite numbers")
+    return out
+
+
 def _optional(section: str, name: str, value: object, allowed: str, ok: Callable[[float], bool]) -> None:
     if value is not None:
         _number(section, name, value, f"{allowed} or None", ok)
@@ -96,9 +114,11 @@ class AdaptationOptions:
     def __post_init__(self) -> None:
         _positive("adaptation", self, "window_s", "time_constant_s")
         _non_negative("adaptation", self, "lag_s", "min_height", "min_force_fraction")
-        lo, hi = self.bounds
+        _flag("adaptation", self, "enabled")
+        lo, hi = _numbers("adaptation", "bounds", self.bounds, 2)
         if not 0 < lo <= 1 <= hi:
             raise ConfigError(f"adaptation.bounds = {self.bounds!r} must satisfy 0 < low <= 1 <= high")
+        object.__setattr__(self, "bounds", (lo, hi))
 
 
 @dataclass(frozen=True)
@@ -223,6 +243,7 @@ class FlightOptions:
         _optional(s, "takeoff_height", self.takeoff_height, "a positive height, m", lambda v: v > 0)
         _positive(s, self, "land_speed", "connect_timeout", "first_state_timeout", "max_duration")
         _non_negative(s, self, "link_latency", "deadline_margin", "final_zero_time", "motor_time_constant")
+        _flag(s, self, "delay_compensation")
         if self.deadline_margin >= 0.5 / self.rate_hz:
             raise ConfigError(f"flight.deadline_margin = {self.deadline_margin!r} s must be below half the period")
         for name in ("warmup_solves", "fsync_every"):
@@ -299,6 +320,11 @@ class CalibrationOptions:
         _positive(s, self, "height", "rate_hz", "climb_speed", "land_speed", "settle_time", "average_time")
         _positive(s, self, "steady_speed", "steady_tol", "connect_timeout")
         _non_negative(s, self, "final_zero_time")
+        lo, hi = _numbers(s, "box_min", self.box_min, 3), _numbers(s, "box_max", self.box_max, 3)
+        if not all(a < b for a, b in zip(lo, hi, strict=True)):
+            raise ConfigError(f"calibration.box_min = {self.box_min!r} must be below box_max = {self.box_max!r}")
+        object.__setattr__(self, "box_min", lo)
+        object.__setattr__(self, "box_max", hi)
         preset = _choice(s, "guess_preset", self.guess_preset, ThrustMapPreset)
         if preset is ThrustMapPreset.CALIBRATED:
             raise ConfigError(
