@@ -1,9 +1,9 @@
 """End to end through the REAL cflib 0.1.34 client: the virtual Crazyflie serves in a child process on a
 free UDP port, the flight loop connects with cflib, logs stateEstimateZ at 100 Hz and sends setpoints.
 
-The controller is the real-time iteration backend (``rti``; condensed collocation for dc), about
-1 ms (dms) and 3 ms (dc) per step here, so both fly at 50 Hz: the plan is re-solved from the latest
-state every period. (IPOPT, 25-80 ms per step, can only keep 10-20 Hz and overruns under load.)
+The controller is the real-time iteration backend (``rti``; condensed collocation for dc), fast
+enough for both to fly at 50 Hz: the plan is re-solved from the latest state every period. (IPOPT
+keeps only lower rates and overruns under load.) Every test here is marked ``realtime``.
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ RATE_HZ = {"dms": 50.0, "dc": 50.0}
 RTI = ["solver.backend=rti"]
 RTI_DC = ["solver.backend=rti", "transcription.condensed=true"]
 TARGET = (-0.5, 0.5, 0.5)
+
+pytestmark = pytest.mark.realtime  # every test here flies the virtual Crazyflie in real time
 
 
 def _check_log(path: Path, res: FlightResult | None = None) -> None:
@@ -153,15 +155,19 @@ def test_link_loss_when_the_server_dies_mid_flight(tmp_path: Path) -> None:
 
     watcher = threading.Thread(target=kill_when_tracking, daemon=True)
     watcher.start()
+    options = FlightOptions(rate_hz=RATE_HZ["dms"])
     try:
-        res = fly(vcf.uri, cfg, FlightOptions(rate_hz=RATE_HZ["dms"]), log_path=log_path, cache_dir=tmp_path / "cache")
-        returned = time.monotonic()
+        res = fly(vcf.uri, cfg, options, log_path=log_path, cache_dir=tmp_path / "cache")
     finally:
         vcf.stop()
     assert "t" in killed
-    assert returned - killed["t"] < 8.0  # blind descent (2 s) at most, plus closing the link
     assert res.phase is Phase.STOPPED and not res.succeeded
     reasons = " | ".join(tr.reason for tr in res.transitions)
     assert res.link_lost or "stale" in reasons, reasons
+    # it stopped at once (link lost) or after the blind descent, counted in periods, not wall time:
+    # no more than blind_land_time of periods in the landing, and nothing else ended the flight
+    assert res.link_lost or ("stale" in reasons and "blind descent" in (res.stop_reason or "")), reasons
+    landing = [c for c in read_flight_log(log_path).cycles if c["phase"] == "land"]
+    assert len(landing) <= options.supervisor.blind_land_time * options.rate_hz + 2
     assert res.exit_code in (1, 2)
     _check_log(log_path, res)
