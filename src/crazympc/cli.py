@@ -6,23 +6,28 @@ one line on stderr and exit code 2, before any output file is written.
 
 from __future__ import annotations
 
+import inspect
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from crazympc.config import TASKS, Method, Preset, RunConfig, load_config
+from crazympc.config import DEFAULT_TASK, TASKS, Method, Preset, RunConfig, load_config
+from crazympc.crazyflie import commands
 from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.params import UNITS, available_sets, load_params
 from crazympc.records import prepare_out_dir
 from crazympc.results import write_run
-from crazympc.runner import RunResult, simulate
+from crazympc.runner import RunResult, check, simulate
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="NMPC for the Crazyflie 2.1.")
+# Help texts are plain text: rich markup would eat every [bracketed] word ("[ocp]", "[default: ...]").
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, help="NMPC for the Crazyflie 2.1.")
 # Tables are wide: off a terminal (CI logs, pipes) render them at 160 columns, not rich's 80.
 console = Console(width=None if sys.stdout.isatty() else 160)
 err_console = Console(stderr=True, width=None if sys.stderr.isatty() else 160)
@@ -31,14 +36,8 @@ MethodOpt = Annotated[
     Method, typer.Option("--method", "-m", help="Transcription: dms (multiple shooting) or dc (collocation).")
 ]
 TaskOpt = Annotated[str, typer.Option("--task", "-t", help=f"Task: {', '.join(TASKS)}.")]
-PresetOpt = Annotated[
-    Preset,
-    typer.Option(
-        "--preset",
-        "-p",
-        help="default: soft constraints, RTI; fair: same grid, hard bounds, IPOPT; paper: the report's settings.",
-    ),
-]
+PRESET_HELP = "default: soft constraints, RTI; fair: same grid, hard bounds, IPOPT; paper: the report's settings."
+PresetOpt = Annotated[Preset, typer.Option("--preset", "-p", help=PRESET_HELP)]
 ConfigOpt = Annotated[
     Path | None, typer.Option("--config", "-c", help="TOML file with [ocp], [transcription], ... sections.")
 ]
@@ -49,8 +48,19 @@ OutOpt = Annotated[Path, typer.Option("--out", "-o", help="Folder for the JSON a
 
 
 def _fail(message: str) -> None:
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
+
+
+def _given(**options: Any) -> dict[str, Any]:
+    """The options given on the command line (not None): the command function owns the defaults."""
+    return {name: value for name, value in options.items() if value is not None}
+
+
+def _shown(command: Callable[..., Any], name: str) -> str | bool:
+    """The default of ``command``'s parameter ``name``, for the help (the function states it once)."""
+    parameter = inspect.signature(command).parameters.get(name)
+    return False if parameter is None or parameter.default is None else str(parameter.default)
 
 
 def _progress() -> Progress:
@@ -109,7 +119,7 @@ def _ms(v: float | None) -> str:
 @app.command("simulate")
 def simulate_cmd(
     method: MethodOpt = Method.DMS,
-    task: TaskOpt = "setpoint",
+    task: TaskOpt = DEFAULT_TASK,
     preset: PresetOpt = Preset.DEFAULT,
     config: ConfigOpt = None,
     set_: SetOpt = None,
@@ -118,6 +128,7 @@ def simulate_cmd(
     """Closed-loop NMPC of one method on one task; prints a summary, writes JSON + CSV."""
     try:
         cfg = load_config(method, task, preset, config, set_ or [])
+        check(cfg)
         out_dir = prepare_out_dir(out)
         result = _run_with_progress(cfg, f"{cfg.preset} {cfg.method.value} {task}")
     except CrazyMpcError as exc:
@@ -129,7 +140,7 @@ def simulate_cmd(
 
 @app.command("compare")
 def compare_cmd(
-    task: TaskOpt = "setpoint",
+    task: TaskOpt = DEFAULT_TASK,
     presets: Annotated[
         list[Preset] | None, typer.Option("--preset", "-p", help="Presets to run (default: fair and paper).")
     ] = None,
@@ -141,6 +152,8 @@ def compare_cmd(
     chosen = presets or [Preset.FAIR, Preset.PAPER]
     try:
         configs = [load_config(m, task, p, config, set_ or []) for p in chosen for m in Method]
+        for cfg in configs:
+            check(cfg)
         out_dir = prepare_out_dir(out)
         results = []
         for cfg in configs:
@@ -303,24 +316,46 @@ def robustness_cmd(
     console.print(f"results: {Path(out) / 'robustness.html'}  {Path(out) / 'summary.csv'}")
 
 
+_FLY, _CALIBRATE, _VIRTUAL_CF = commands.fly_command, commands.calibrate_command, commands.virtual_cf_command
+
+
 @app.command("fly")
 def fly_cmd(
     uri: Annotated[
         str, typer.Option("--uri", help="Crazyflie URI: radio://0/80/2M/E7E7E7E7E7 or udp://127.0.0.1:19850.")
     ],
-    method: MethodOpt = Method.DMS,
-    task: TaskOpt = "setpoint",
-    preset: PresetOpt = Preset.DEFAULT,
+    method: Annotated[
+        Method | None,
+        typer.Option("--method", "-m", help="Transcription: dms or dc.", show_default=_shown(_FLY, "method")),
+    ] = None,
+    task: Annotated[
+        str | None, typer.Option("--task", "-t", help=f"Task: {', '.join(TASKS)}.", show_default=_shown(_FLY, "task"))
+    ] = None,
+    preset: Annotated[
+        Preset | None,
+        typer.Option("--preset", "-p", help=PRESET_HELP, show_default=_shown(_FLY, "preset")),
+    ] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
-    rate_hz: Annotated[float, typer.Option("--rate", help="Control rate, Hz.")] = 50.0,
-    log_dir: Annotated[Path, typer.Option("--log-dir", help="Folder of the flight logs.")] = Path("flights"),
+    rate_hz: Annotated[
+        float | None, typer.Option("--rate", help="Control rate, Hz.", show_default=_shown(_FLY, "rate_hz"))
+    ] = None,
+    log_dir: Annotated[
+        Path | None,
+        typer.Option("--log-dir", help="Folder of the flight logs.", show_default=_shown(_FLY, "log_dir")),
+    ] = None,
     vehicle: Annotated[str | None, typer.Option("--vehicle", help="Vehicle profile name or path.")] = None,
     thrust_preset: Annotated[
         str | None, typer.Option("--thrust-preset", help="fw_2025_09 | fw_2025_02 | calibrated.")
     ] = None,
-    hold_time: Annotated[float, typer.Option("--hold", help="Hold the target this long, s.")] = 1.0,
-    timeout: Annotated[float, typer.Option("--timeout", help="Connection timeout, s.")] = 10.0,
+    hold_time: Annotated[
+        float | None,
+        typer.Option("--hold", help="Hold the target this long, s.", show_default=_shown(_FLY, "hold_time")),
+    ] = None,
+    timeout: Annotated[
+        float | None,
+        typer.Option("--timeout", help="Connection timeout, s.", show_default=_shown(_FLY, "timeout")),
+    ] = None,
     report: Annotated[bool, typer.Option("--report", help="Write the flight's figures after landing.")] = False,
 ) -> None:
     """Fly a real or virtual Crazyflie with the NMPC, behind the safety supervisor.
@@ -328,68 +363,96 @@ def fly_cmd(
     The controller is the real-time iteration backend (condensed collocation for dc) unless --config
     or --set choose another (IPOPT cannot keep 50 Hz).
     """
-    from crazympc.crazyflie.commands import fly_command
-
-    code = fly_command(
-        uri,
-        method.value,
-        task,
-        preset.value,
-        config,
-        set_ or [],
+    given = _given(
+        method=None if method is None else method.value,
+        task=task,
+        preset=None if preset is None else preset.value,
+        config=config,
+        overrides=set_,
         rate_hz=rate_hz,
         log_dir=log_dir,
         vehicle_profile=vehicle,
         thrust_preset=thrust_preset,
         hold_time=hold_time,
         timeout=timeout,
-        report=report,
     )
-    raise typer.Exit(code)
+    raise typer.Exit(_FLY(uri, **given, report=report))
 
 
 @app.command("calibrate")
 def calibrate_cmd(
     uri: Annotated[str, typer.Option("--uri", help="Crazyflie URI.")],
     name: Annotated[str | None, typer.Option("--name", help="Profile name (default: from the URI).")] = None,
-    params_set: Annotated[str, typer.Option("--params", help="Parameter set of the vehicle model.")] = "seed_corrected",
-    height: Annotated[float, typer.Option("--height", help="Hover height above the start, m.")] = 0.3,
-    timeout: Annotated[float, typer.Option("--timeout", help="Connection timeout, s.")] = 10.0,
+    params_set: Annotated[
+        str | None,
+        typer.Option(
+            "--params", help="Parameter set of the vehicle model.", show_default=_shown(_CALIBRATE, "params_set")
+        ),
+    ] = None,
+    height: Annotated[
+        float | None,
+        typer.Option("--height", help="Hover height above the start, m.", show_default=_shown(_CALIBRATE, "height")),
+    ] = None,
+    timeout: Annotated[
+        float | None,
+        typer.Option("--timeout", help="Connection timeout, s.", show_default=_shown(_CALIBRATE, "timeout")),
+    ] = None,
 ) -> None:
     """Measure the vehicle's hover thrust command and store it in its profile (read by fly)."""
-    from crazympc.crazyflie.commands import calibrate_command
-
-    raise typer.Exit(calibrate_command(uri, name=name, params_set=params_set, height=height, timeout=timeout))
+    raise typer.Exit(_CALIBRATE(uri, **_given(name=name, params_set=params_set, height=height, timeout=timeout)))
 
 
 @app.command("virtual-cf")
 def virtual_cf_cmd(
-    port: Annotated[int, typer.Option("--port", help="UDP port.")] = 19850,
+    port: Annotated[
+        int | None, typer.Option("--port", help="UDP port.", show_default=_shown(_VIRTUAL_CF, "port"))
+    ] = None,
     host: Annotated[
-        str, typer.Option("--host", help="Address to bind (loopback unless told otherwise).")
-    ] = "127.0.0.1",
-    params_set: Annotated[str, typer.Option("--params", help="Parameter set of the vehicle.")] = "seed_corrected",
+        str | None,
+        typer.Option(
+            "--host",
+            help="Address to bind (loopback unless told otherwise).",
+            show_default=_shown(_VIRTUAL_CF, "host"),
+        ),
+    ] = None,
+    params_set: Annotated[
+        str | None,
+        typer.Option("--params", help="Parameter set of the vehicle.", show_default=_shown(_VIRTUAL_CF, "params")),
+    ] = None,
     mass: Annotated[float | None, typer.Option("--mass", help="Vehicle mass, kg (default: the set's).")] = None,
-    thrust_preset: Annotated[str, typer.Option("--thrust-preset", help="Firmware thrust map.")] = "fw_2025_09",
-    thrust_max: Annotated[float, typer.Option("--thrust-max", help="Per-motor THRUST_MAX, N.")] = 0.12,
-    motor_tau: Annotated[float, typer.Option("--motor-tau", help="Motor time constant, s.")] = 0.07,
-    noise: Annotated[float, typer.Option("--noise", help="Std of the logged position noise, m.")] = 0.0,
+    thrust_preset: Annotated[
+        str | None,
+        typer.Option("--thrust-preset", help="Firmware thrust map.", show_default=_shown(_VIRTUAL_CF, "thrust_preset")),
+    ] = None,
+    thrust_max: Annotated[
+        float | None,
+        typer.Option("--thrust-max", help="Per-motor THRUST_MAX, N.", show_default=_shown(_VIRTUAL_CF, "thrust_max")),
+    ] = None,
+    motor_tau: Annotated[
+        float | None,
+        typer.Option(
+            "--motor-tau", help="Motor time constant, s.", show_default=_shown(_VIRTUAL_CF, "motor_time_constant")
+        ),
+    ] = None,
+    noise: Annotated[
+        float | None,
+        typer.Option(
+            "--noise", help="Std of the logged position noise, m.", show_default=_shown(_VIRTUAL_CF, "noise_position")
+        ),
+    ] = None,
 ) -> None:
     """Serve a virtual Crazyflie that cflib flies over UDP (udp://HOST:PORT) until Ctrl-C."""
-    from crazympc.crazyflie.commands import virtual_cf_command
-
-    raise typer.Exit(
-        virtual_cf_command(
-            port=port,
-            host=host,
-            params=params_set,
-            mass=mass,
-            thrust_preset=thrust_preset,
-            thrust_max=thrust_max,
-            motor_time_constant=motor_tau,
-            noise_position=noise,
-        )
+    given = _given(
+        port=port,
+        host=host,
+        params=params_set,
+        mass=mass,
+        thrust_preset=thrust_preset,
+        thrust_max=thrust_max,
+        motor_time_constant=motor_tau,
+        noise_position=noise,
     )
+    raise typer.Exit(_VIRTUAL_CF(**given))
 
 
 @app.command("report-flight")
@@ -398,13 +461,12 @@ def report_flight_cmd(
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder for the figures.")] = None,
 ) -> None:
     """Turn a flight log into figures."""
-    from crazympc.crazyflie.commands import report_flight_command
-
-    raise typer.Exit(report_flight_command(log, out))
+    raise typer.Exit(commands.report_flight_command(log, out))
 
 
 hpipm_app = typer.Typer(
     no_args_is_help=True,
+    rich_markup_mode=None,
     help="The HPIPM/BLASFEO build of the sqp and rti backends: CasADi's (portable) or acados' (vectorised).",
 )
 app.add_typer(hpipm_app, name="hpipm")

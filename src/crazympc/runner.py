@@ -9,22 +9,21 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from crazympc.config import Method, RunConfig
-from crazympc.controller import Controller, ControllerOptions, NmpcController
+from crazympc.config import RunConfig
+from crazympc.controller import Controller, NmpcController
 from crazympc.dynamics import STATE, Dynamics, euler_to_quat, hover_state
+from crazympc.errors import ConfigError
 from crazympc.estimation import PredictionOptions, PredictiveController
 from crazympc.ocp import Ocp, SoftConstraints
 from crazympc.params import load_params
-from crazympc.references import Reference
+from crazympc.references import PathKind, Reference, feasibility
 from crazympc.sim.closed_loop import ClosedLoopResult, LoopOptions, run_closed_loop
-from crazympc.sim.plant import Plant, PlantConfig
-from crazympc.solvers import FatropOptions, IpoptOptions, SqpOptions, make_solver
-from crazympc.solvers.codegen import CompileOptions
-from crazympc.transcription import DirectCollocation, MultipleShooting, Nlp, Transcription
+from crazympc.sim.plant import Plant
+from crazympc.solvers import make_solver
+from crazympc.transcription import Nlp, Transcription
 
 
 def build_dynamics(cfg: RunConfig, params_set: str | None = None) -> Dynamics:
@@ -37,7 +36,11 @@ def build_dynamics(cfg: RunConfig, params_set: str | None = None) -> Dynamics:
 
 
 def build_ocp(cfg: RunConfig, dynamics: Dynamics) -> Ocp:
-    """The OCP of a configuration: weights, box and soft-constraint settings."""
+    """The OCP of a configuration: weights, box and soft-constraint settings.
+
+    Raises:
+        ConfigError: a path task that the OCP's box or bounds make infeasible (:func:`check_reference`).
+    """
     o = cfg.ocp
     inf = math.inf
     x_min = np.r_[o.position_min, [-inf] * 4, [-o.velocity_max] * 3, [-o.rate_max] * 3]
@@ -48,7 +51,7 @@ def build_ocp(cfg: RunConfig, dynamics: Dynamics) -> Ocp:
     if extra:
         Q = np.r_[Q, np.zeros(extra)]
         x_min, x_max = np.r_[x_min, [-inf] * extra], np.r_[x_max, [inf] * extra]
-    return Ocp(
+    ocp = Ocp(
         dynamics=dynamics,
         Q=Q,
         R=np.asarray(o.R),
@@ -60,20 +63,58 @@ def build_ocp(cfg: RunConfig, dynamics: Dynamics) -> Ocp:
         soft=SoftConstraints(o.soft_l1, o.soft_l2) if o.soft else None,
         cost_scaling=o.cost_scaling,
     )
+    check_reference(cfg, ocp)
+    return ocp
+
+
+def check_reference(cfg: RunConfig, ocp: Ocp) -> None:
+    """A path task's feasibility within ``ocp`` over the run and the horizon beyond it (the
+    controller looks ``N h`` ahead); nothing for a set-point task (its box check is the config's).
+
+    Raises:
+        ConfigError: naming the path's keys and the bound it breaks.
+    """
+    t, tr = cfg.task, cfg.transcription
+    reference = t.reference()
+    if reference is None:
+        return
+    try:
+        feasibility(reference, ocp, duration=t.max_time + tr.N * tr.h)
+    except ConfigError as exc:
+        keys = ", ".join(f"task.{k} = {_show(getattr(t, k))}" for k in _PATH_KEYS[t.path])
+        raise ConfigError(f"task.path = {t.path.value!r} with {keys}: {exc}") from None
+
+
+#: The keys that shape each path (for error messages).
+_PATH_KEYS: dict[PathKind, tuple[str, ...]] = {
+    PathKind.CIRCLE: ("path_center", "path_radius", "path_period"),
+    PathKind.FIGURE8: ("path_center", "path_amplitudes", "path_period"),
+    PathKind.HELIX: ("path_center", "path_radius", "path_period", "path_climb"),
+}
+
+
+def _show(value: object) -> str:
+    return str([float(v) for v in value]) if isinstance(value, tuple) else f"{value:g}"
+
+
+def check(cfg: RunConfig) -> None:
+    """What the build step checks before anything costly is built: the OCP of ``cfg`` and its task's
+    reference against it (:func:`build_ocp`). Call it before writing anything for a run.
+
+    Raises:
+        ConfigError: as :func:`build_ocp`.
+    """
+    build_ocp(cfg, build_dynamics(cfg))
 
 
 def build_transcription(cfg: RunConfig) -> Transcription:
-    t = cfg.transcription
-    if cfg.method is Method.DMS:
-        return MultipleShooting(N=t.N, h=t.h, substeps=t.substeps)
-    return DirectCollocation(N=t.N, h=t.h, degree=t.degree, scheme=t.scheme, condensed=t.condensed)
+    """The transcription of the configured method, from ``[transcription]``."""
+    return cfg.transcription.for_method(cfg.method)
 
 
 def prediction_options(cfg: RunConfig) -> PredictionOptions:
-    p = cfg.prediction
-    return PredictionOptions(
-        motor_tau=p.motor_tau, offset_free=p.offset_free, observer_gain=p.observer_gain, delay=p.delay
-    )
+    """The ``[prediction]`` section: the state predictor's options."""
+    return cfg.prediction
 
 
 def build_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController | PredictiveController:
@@ -87,38 +128,14 @@ def build_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController | PredictiveCon
 
 def _nmpc_controller(cfg: RunConfig, nlp: Nlp) -> NmpcController:
     s = cfg.solver
-    ipopt = IpoptOptions(
-        tol=s.tol,
-        max_iter=s.max_iter,
-        acceptable=s.acceptable,
-        mu_init_warm=s.mu_init_warm,
-        warm_bound_push=s.warm_bound_push,
-    )
-    sqp = SqpOptions(
-        max_iter=s.sqp_max_iter,
-        tol=s.sqp_tol,
-        qp_tol=s.qp_tol,
-        qp_mode=s.qp_mode,
-        hpipm=s.hpipm,
-        hessian=s.hessian,
-        rti_correction=s.rti_correction,
-        prepare_threads=s.prepare_threads,
-        compile=CompileOptions(
-            enabled=s.compile,
-            compiler=s.compiler,
-            flags=tuple(s.compile_flags.split()),
-            cache_dir=None if s.cache_dir is None else Path(s.cache_dir),
-        ),
-    )
-    fatrop = FatropOptions(tol=s.fatrop_tol, max_iter=s.max_iter)
-    solver = make_solver(nlp, s.backend, ipopt=ipopt, fatrop=fatrop, sqp=sqp)
-    return NmpcController(nlp, solver, ControllerOptions(warm_start=s.warm_start, retry_cold=s.retry_cold))
+    solver = make_solver(nlp, s.backend, ipopt=s.ipopt(), fatrop=s.fatrop(), sqp=s.sqp())
+    return NmpcController(nlp, solver, s.controller())
 
 
 def build_plant(cfg: RunConfig) -> Plant:
     """The plant: its parameter set (default the controller's), step, integrator and realism options."""
     dyn = build_dynamics(cfg, cfg.plant.set or cfg.params.set)
-    return Plant(dyn, PlantConfig(dt=cfg.plant.dt, integrator=cfg.plant.integrator), cfg.plant.realism())
+    return Plant(dyn, cfg.plant.integration(), cfg.plant.realism())
 
 
 def task_states(cfg: RunConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -149,6 +166,7 @@ def task_reference(cfg: RunConfig) -> np.ndarray | Reference:
 
 
 def loop_options(cfg: RunConfig) -> LoopOptions:
+    """The closed loop's stopping rule, from ``[task]``."""
     t = cfg.task
     return LoopOptions(tol=t.tol, max_time=t.max_time, hold_time=t.hold_time, stop_at_tolerance=t.stop_at_tolerance)
 

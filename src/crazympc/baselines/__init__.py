@@ -5,7 +5,8 @@
   :mod:`crazympc.firmware.firmware` (2 ms control period).
 * :mod:`~crazympc.baselines.linear_mpc`: a linear MPC around hover, the project's OCP on the
   exact discretisation of the linearised dynamics, one QP per step by OSQP through CasADi.
-* :func:`simulate_baseline`: either one on the task of a :class:`~crazympc.config.RunConfig`.
+* :mod:`~crazympc.baselines.run` (a higher layer, not imported here): either one on the task of a
+  :class:`~crazympc.config.RunConfig` (``from crazympc.baselines.run import simulate_baseline``).
 """
 
 from crazympc.baselines.linear_mpc import (
@@ -18,11 +19,8 @@ from crazympc.baselines.linear_mpc import (
     linearise_at_hover,
 )
 from crazympc.baselines.pid import PidBaseline, PidOptions, PositionPid
-from crazympc.baselines.run import Baseline, BaselineRunResult, build_baseline, simulate_baseline
 
 __all__ = [
-    "Baseline",
-    "BaselineRunResult",
     "HoverLinearisation",
     "LinearShooting",
     "PidBaseline",
@@ -31,8 +29,6 @@ __all__ = [
     "QpOptions",
     "QpPlugin",
     "QpSolver",
-    "build_baseline",
     "build_linear_mpc",
     "linearise_at_hover",
-    "simulate_baseline",
 ]

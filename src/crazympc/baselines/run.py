@@ -18,7 +18,7 @@ from crazympc import runner
 from crazympc.baselines.linear_mpc import QpOptions, build_linear_mpc
 from crazympc.baselines.pid import PidBaseline, PidOptions
 from crazympc.config import RunConfig
-from crazympc.controller import Controller, ControllerOptions
+from crazympc.controller import Controller
 from crazympc.errors import ConfigError
 from crazympc.sim.closed_loop import ClosedLoopResult
 
@@ -71,9 +71,7 @@ def build_baseline(
         desc = "Crazyflie firmware PID: position/velocity 100 Hz, attitude/rate 500 Hz, default gains"
         return ctrl, desc
     ocp = runner.build_ocp(cfg, dynamics)
-    s = cfg.solver
-    opts = ControllerOptions(warm_start=s.warm_start, retry_cold=s.retry_cold)
-    nmpc = build_linear_mpc(ocp, cfg.transcription.N, cfg.transcription.h, qp, opts)
+    nmpc = build_linear_mpc(ocp, cfg.transcription.N, cfg.transcription.h, qp, cfg.solver.controller())
     return nmpc, nmpc.nlp.description
 
 

@@ -1,0 +1,218 @@
+"""Layering a run configuration: defaults, preset, task, file, ``--set``; and the checks across keys.
+
+Everything that needs no built object is checked here, so that a bad value fails before a run
+starts; what needs the OCP (a path task's feasibility within its box and bounds) is checked when
+the OCP is built (:func:`crazympc.runner.build_ocp`).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from crazympc.errors import ConfigError
+from crazympc.params import load_params
+from crazympc.references import PathKind
+from crazympc.sim.onboard import check_plant_step
+from crazympc.sim.plant import steps_per_period
+from crazympc.sim.realism import CommandPath
+
+from .schema import build, check_parts, check_table, enum_value, keys_of, merge, subsections_of
+from .sections import SECTIONS, Method, Preset, RunConfig
+
+#: Task name -> its settings (overriding the task defaults). Set-point navigation is the seed's
+#: (0, 0, 0) -> (-0.5, 0.5, 0.5) from rest on the ground; hover holds (0, 0, 0.5), from rest there or
+#: from a perturbed start (0.1 m off in x, y and z, tilted and turned). The path tasks track two
+#: turns (8 s each) from rest at the start point, the error measured over the second: a circle of
+#: 0.5 m radius at 0.5 m height; a figure-8 of +-0.6 m in x and +-0.3 m in y at 0.5 m; a helix of
+#: 0.5 m radius climbing 0.2 m per turn from 0.3 m. All stay 0.4 m inside the seed's box in x and y
+#: and need at most 0.47 m/s and 0.12 rad/s (figure-8; ``references.feasibility``).
+TASKS: dict[str, dict[str, Any]] = {
+    "setpoint": {},
+    "hover": {"start": (0.0, 0.0, 0.5), "target": (0.0, 0.0, 0.5), "max_time": 2.0, "stop_at_tolerance": False},
+    "hover-perturbed": {
+        "start": (0.1, -0.1, 0.4),
+        "start_rpy_deg": (5.0, -5.0, 15.0),
+        "target": (0.0, 0.0, 0.5),
+        "max_time": 3.0,
+        "stop_at_tolerance": False,
+    },
+    "circle": {"path": "circle", "max_time": 16.0, "stop_at_tolerance": False},
+    "figure8": {"path": "figure8", "max_time": 16.0, "stop_at_tolerance": False},
+    "helix": {"path": "helix", "path_center": (0.0, 0.0, 0.3), "max_time": 16.0, "stop_at_tolerance": False},
+}
+
+#: What :func:`load_config` runs without being told.
+DEFAULT_TASK = "setpoint"
+DEFAULT_PRESET = Preset.FAIR
+
+
+def load_config(
+    method: Method | str,
+    task: str = DEFAULT_TASK,
+    preset: Preset | str = DEFAULT_PRESET,
+    file: str | Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+) -> RunConfig:
+    """Build and validate a run configuration (see :mod:`crazympc.config` for the layers).
+
+    Raises:
+        ConfigError: unknown method, task, preset, section or key; unreadable file; a value of the
+            wrong type or out of range.
+    """
+    meth = enum_value(Method, method, "method")
+    pre = enum_value(Preset, preset, "preset")
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; allowed: {sorted(TASKS)}")
+    layered: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
+    preset_text = (resources.files("crazympc") / "data" / "configs" / f"{pre.value}.toml").read_text("utf-8")
+    _merge(layered, _parse(preset_text, f"preset {pre.value!r}"), meth, f"preset {pre.value!r}")
+    layered["task"].update(TASKS[task])
+    if file is not None:
+        path = Path(file)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"config file {str(path)!r} cannot be read: {exc.strerror}") from None
+        _merge(layered, _parse(text, str(path)), meth, str(path))
+    for item in overrides:
+        _apply_override(layered, item)
+    built = {name: build(cls, layered[name], name) for name, cls in SECTIONS.items()}
+    cfg = RunConfig(method=meth, task_name=task, preset=pre.value, **built)
+    for value in built.values():
+        check_parts(value)
+    _check(cfg)
+    return cfg
+
+
+def _parse(text: str, origin: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
+
+
+def _merge(layered: dict[str, dict[str, Any]], data: dict[str, Any], method: Method, origin: str) -> None:
+    allowed = set(SECTIONS) | {m.value for m in Method}
+    for name, body in data.items():
+        if name not in allowed:
+            raise ConfigError(f"{origin}: unknown section [{name}]; allowed: {sorted(allowed)}")
+        if not isinstance(body, dict):
+            raise ConfigError(f"{origin}: [{name}] must be a table")
+        if name in SECTIONS:
+            check_table(SECTIONS[name], body, f"{origin} [{name}]")
+            merge(layered[name], body, SECTIONS[name])
+    per_method = data.get(method.value, {})
+    for name, body in per_method.items():
+        if name not in SECTIONS or not isinstance(body, dict):
+            raise ConfigError(f"{origin}: unknown section [{method.value}.{name}]; allowed: {sorted(SECTIONS)}")
+        check_table(SECTIONS[name], body, f"{origin} [{method.value}.{name}]")
+        merge(layered[name], body, SECTIONS[name])
+
+
+def _apply_override(layered: dict[str, dict[str, Any]], item: str) -> None:
+    """``section[.subsection...].key=value`` (the value in TOML syntax, or a bare word: a string)."""
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected section.key=value, e.g. transcription.N=40")
+    lhs, rhs = item.split("=", 1)
+    *path, key = lhs.strip().split(".")
+    if not path or path[0] not in SECTIONS:
+        raise ConfigError(f"--set {item!r}: the key must be section.key with a section in {sorted(SECTIONS)}")
+    cls, table = SECTIONS[path[0]], layered[path[0]]
+    for i, name in enumerate(path[1:], start=1):
+        subs = subsections_of(cls)
+        if name not in subs:
+            check_table(cls, {name: None}, f"--set {item!r} [{'.'.join(path[:i])}]")
+        cls, table = subs[name], table.setdefault(name, {})
+    if key in subsections_of(cls):
+        raise ConfigError(f"--set {item!r}: {lhs.strip()} is a section; set one of its keys: {sorted(keys_of(cls))}")
+    check_table(cls, {key: None}, f"--set {item!r} [{'.'.join(path)}]")
+    try:
+        table[key] = tomllib.loads(f"v = {rhs.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        table[key] = rhs.strip()  # a bare word: a string
+
+
+# ---- checks across keys ------------------------------------------------------------------------
+
+
+def _check(cfg: RunConfig) -> None:
+    """Cross-field checks that the sections cannot do alone."""
+    o, t, tr = cfg.ocp, cfg.task, cfg.transcription
+    load_params(cfg.params.set)
+    if cfg.plant.set is not None:
+        load_params(cfg.plant.set)
+    steps_per_period(tr.h, cfg.plant.dt, "transcription.h")
+    _check_lengths(cfg)
+    for name in ("tol", "max_time"):  # also the closed loop's own (LoopOptions), built by the runner
+        if not getattr(t, name) > 0:
+            raise ConfigError(f"task.{name} must be positive, got {getattr(t, name)!r}")
+    if not t.hold_time >= 0:
+        raise ConfigError(f"task.hold_time must be >= 0, got {t.hold_time!r}")
+    for name in ("terminal_factor", "velocity_max", "rate_max", "soft_l1"):
+        if not getattr(o, name) > 0:
+            raise ConfigError(f"ocp.{name} must be positive, got {getattr(o, name)!r}")
+    if not t.abort_outside > 0:
+        raise ConfigError(f"task.abort_outside must be positive (m beyond the box), got {t.abort_outside!r}")
+    if o.u_max is not None and not o.u_max > 0:
+        raise ConfigError(f"ocp.u_max must be positive, got {o.u_max!r}")
+    s = cfg.solver
+    if not s.tol > 0 or s.max_iter < 1:
+        raise ConfigError(f"solver.tol must be > 0 and solver.max_iter >= 1, got {s.tol!r}, {s.max_iter!r}")
+    cfg.plant.realism().check(cfg.plant.dt, load_params(cfg.plant.set or cfg.params.set))
+    if cfg.plant.command_path is CommandPath.SETPOINTS:
+        check_plant_step(cfg.plant.dt)
+    _check_box(cfg)
+    _check_path(cfg)
+
+
+def _check_lengths(cfg: RunConfig) -> None:
+    o, t = cfg.ocp, cfg.task
+    for name, val, n in (
+        ("ocp.Q", o.Q, 13),
+        ("ocp.R", o.R, 4),
+        ("ocp.position_min", o.position_min, 3),
+        ("ocp.position_max", o.position_max, 3),
+        ("task.start", t.start, 3),
+        ("task.target", t.target, 3),
+        ("task.start_rpy_deg", t.start_rpy_deg, 3),
+        ("task.path_center", t.path_center, 3),
+        ("task.path_amplitudes", t.path_amplitudes, 2),
+    ):
+        if len(val) != n:
+            raise ConfigError(f"{name} must have {n} entries, got {len(val)}: {list(val)}")
+
+
+def _check_box(cfg: RunConfig) -> None:
+    """The box is a box, and the set-point task's start and target lie in it."""
+    o, t = cfg.ocp, cfg.task
+    for i, axis in enumerate("xyz"):
+        lo, hi = o.position_min[i], o.position_max[i]
+        if not lo < hi:
+            raise ConfigError(f"ocp.position_min[{i}] = {lo} must be below ocp.position_max[{i}] = {hi}")
+        for name, point in (("task.target", t.target), ("task.start", t.start)):
+            if not lo <= point[i] <= hi:
+                raise ConfigError(
+                    f"{name} {axis} = {point[i]} m is outside the OCP box [{lo}, {hi}] m: "
+                    f"the reference would be unreachable"
+                )
+
+
+def _check_path(cfg: RunConfig) -> None:
+    """The path keys (their feasibility within the OCP is checked when the OCP is built)."""
+    t = cfg.task
+    for name, unit in (("path_radius", "m"), ("path_period", "s")):
+        if not getattr(t, name) > 0:
+            raise ConfigError(f"task.{name} must be a positive number of {unit}, got {getattr(t, name)!r}")
+    for i, a in enumerate(t.path_amplitudes):
+        if not a > 0:
+            raise ConfigError(f"task.path_amplitudes[{i}] must be a positive number of m, got {a!r}")
+    if t.settle_time is not None and not 0 <= t.settle_time < t.max_time:
+        raise ConfigError(
+            f"task.settle_time = {t.settle_time!r} s must be >= 0 and below task.max_time = {t.max_time:g} s "
+            f"(the tracking error is measured after it)"
+        )
+    if t.path is not PathKind.SETPOINT and t.stop_at_tolerance:
+        raise ConfigError(f"task.stop_at_tolerance must be false for a path task (task.path = {t.path.value!r})")
