@@ -319,43 +319,31 @@ def robustness_cmd(
 _FLY, _CALIBRATE, _VIRTUAL_CF = commands.fly_command, commands.calibrate_command, commands.virtual_cf_command
 
 
+def _owned(command: Callable[..., Any], param: str, *names: str, help: str) -> Any:
+    """An option whose default ``command`` owns: None here, its default shown in the help."""
+    return typer.Option(*names, help=help, show_default=_shown(command, param))
+
+
 @app.command("fly")
 def fly_cmd(
     uri: Annotated[
         str, typer.Option("--uri", help="Crazyflie URI: radio://0/80/2M/E7E7E7E7E7 or udp://127.0.0.1:19850.")
     ],
-    method: Annotated[
-        Method | None,
-        typer.Option("--method", "-m", help="Transcription: dms or dc.", show_default=_shown(_FLY, "method")),
-    ] = None,
-    task: Annotated[
-        str | None, typer.Option("--task", "-t", help=f"Task: {', '.join(TASKS)}.", show_default=_shown(_FLY, "task"))
-    ] = None,
-    preset: Annotated[
-        Preset | None,
-        typer.Option("--preset", "-p", help=PRESET_HELP, show_default=_shown(_FLY, "preset")),
-    ] = None,
+    method: Annotated[Method | None, _owned(_FLY, "method", "--method", "-m", help="Transcription: dms or dc.")] = None,
+    task: Annotated[str | None, _owned(_FLY, "task", "--task", "-t", help=f"Task: {', '.join(TASKS)}.")] = None,
+    preset: Annotated[Preset | None, _owned(_FLY, "preset", "--preset", "-p", help=PRESET_HELP)] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
-    rate_hz: Annotated[
-        float | None, typer.Option("--rate", help="Control rate, Hz.", show_default=_shown(_FLY, "rate_hz"))
-    ] = None,
-    log_dir: Annotated[
-        Path | None,
-        typer.Option("--log-dir", help="Folder of the flight logs.", show_default=_shown(_FLY, "log_dir")),
-    ] = None,
+    rate_hz: Annotated[float | None, _owned(_FLY, "rate_hz", "--rate", help="Control rate, Hz.")] = None,
+    log_dir: Annotated[Path | None, _owned(_FLY, "log_dir", "--log-dir", help="Folder of the flight logs.")] = None,
     vehicle: Annotated[str | None, typer.Option("--vehicle", help="Vehicle profile name or path.")] = None,
     thrust_preset: Annotated[
         str | None, typer.Option("--thrust-preset", help="fw_2025_09 | fw_2025_02 | calibrated.")
     ] = None,
     hold_time: Annotated[
-        float | None,
-        typer.Option("--hold", help="Hold the target this long, s.", show_default=_shown(_FLY, "hold_time")),
+        float | None, _owned(_FLY, "hold_time", "--hold", help="Hold the target this long, s.")
     ] = None,
-    timeout: Annotated[
-        float | None,
-        typer.Option("--timeout", help="Connection timeout, s.", show_default=_shown(_FLY, "timeout")),
-    ] = None,
+    timeout: Annotated[float | None, _owned(_FLY, "timeout", "--timeout", help="Connection timeout, s.")] = None,
     report: Annotated[bool, typer.Option("--report", help="Write the flight's figures after landing.")] = False,
 ) -> None:
     """Fly a real or virtual Crazyflie with the NMPC, behind the safety supervisor.
@@ -384,19 +372,12 @@ def calibrate_cmd(
     uri: Annotated[str, typer.Option("--uri", help="Crazyflie URI.")],
     name: Annotated[str | None, typer.Option("--name", help="Profile name (default: from the URI).")] = None,
     params_set: Annotated[
-        str | None,
-        typer.Option(
-            "--params", help="Parameter set of the vehicle model.", show_default=_shown(_CALIBRATE, "params_set")
-        ),
+        str | None, _owned(_CALIBRATE, "params_set", "--params", help="Parameter set of the vehicle model.")
     ] = None,
     height: Annotated[
-        float | None,
-        typer.Option("--height", help="Hover height above the start, m.", show_default=_shown(_CALIBRATE, "height")),
+        float | None, _owned(_CALIBRATE, "height", "--height", help="Hover height above the start, m.")
     ] = None,
-    timeout: Annotated[
-        float | None,
-        typer.Option("--timeout", help="Connection timeout, s.", show_default=_shown(_CALIBRATE, "timeout")),
-    ] = None,
+    timeout: Annotated[float | None, _owned(_CALIBRATE, "timeout", "--timeout", help="Connection timeout, s.")] = None,
 ) -> None:
     """Measure the vehicle's hover thrust command and store it in its profile (read by fly)."""
     raise typer.Exit(_CALIBRATE(uri, **_given(name=name, params_set=params_set, height=height, timeout=timeout)))
@@ -404,41 +385,25 @@ def calibrate_cmd(
 
 @app.command("virtual-cf")
 def virtual_cf_cmd(
-    port: Annotated[
-        int | None, typer.Option("--port", help="UDP port.", show_default=_shown(_VIRTUAL_CF, "port"))
-    ] = None,
+    port: Annotated[int | None, _owned(_VIRTUAL_CF, "port", "--port", help="UDP port.")] = None,
     host: Annotated[
-        str | None,
-        typer.Option(
-            "--host",
-            help="Address to bind (loopback unless told otherwise).",
-            show_default=_shown(_VIRTUAL_CF, "host"),
-        ),
+        str | None, _owned(_VIRTUAL_CF, "host", "--host", help="Address to bind (loopback unless told otherwise).")
     ] = None,
     params_set: Annotated[
-        str | None,
-        typer.Option("--params", help="Parameter set of the vehicle.", show_default=_shown(_VIRTUAL_CF, "params")),
+        str | None, _owned(_VIRTUAL_CF, "params", "--params", help="Parameter set of the vehicle.")
     ] = None,
     mass: Annotated[float | None, typer.Option("--mass", help="Vehicle mass, kg (default: the set's).")] = None,
     thrust_preset: Annotated[
-        str | None,
-        typer.Option("--thrust-preset", help="Firmware thrust map.", show_default=_shown(_VIRTUAL_CF, "thrust_preset")),
+        str | None, _owned(_VIRTUAL_CF, "thrust_preset", "--thrust-preset", help="Firmware thrust map.")
     ] = None,
     thrust_max: Annotated[
-        float | None,
-        typer.Option("--thrust-max", help="Per-motor THRUST_MAX, N.", show_default=_shown(_VIRTUAL_CF, "thrust_max")),
+        float | None, _owned(_VIRTUAL_CF, "thrust_max", "--thrust-max", help="Per-motor THRUST_MAX, N.")
     ] = None,
     motor_tau: Annotated[
-        float | None,
-        typer.Option(
-            "--motor-tau", help="Motor time constant, s.", show_default=_shown(_VIRTUAL_CF, "motor_time_constant")
-        ),
+        float | None, _owned(_VIRTUAL_CF, "motor_time_constant", "--motor-tau", help="Motor time constant, s.")
     ] = None,
     noise: Annotated[
-        float | None,
-        typer.Option(
-            "--noise", help="Std of the logged position noise, m.", show_default=_shown(_VIRTUAL_CF, "noise_position")
-        ),
+        float | None, _owned(_VIRTUAL_CF, "noise_position", "--noise", help="Std of the logged position noise, m.")
     ] = None,
 ) -> None:
     """Serve a virtual Crazyflie that cflib flies over UDP (udp://HOST:PORT) until Ctrl-C."""

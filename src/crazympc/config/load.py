@@ -8,6 +8,7 @@ the OCP is built (:func:`crazympc.runner.build_ocp`).
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Iterable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,9 @@ TASKS: dict[str, dict[str, Any]] = {
     "helix": {"path": "helix", "path_center": (0.0, 0.0, 0.3), "max_time": 16.0, "stop_at_tolerance": False},
 }
 
+#: Section name -> its raw values (as TOML gives them), nested sections as nested tables.
+Tables = dict[str, dict[str, Any]]
+
 #: What :func:`load_config` runs without being told.
 DEFAULT_TASK = "setpoint"
 DEFAULT_PRESET = Preset.FAIR
@@ -66,19 +70,19 @@ def load_config(
     pre = enum_value(Preset, preset, "preset")
     if task not in TASKS:
         raise ConfigError(f"unknown task {task!r}; allowed: {sorted(TASKS)}")
-    layered: dict[str, dict[str, Any]] = {name: {} for name in SECTIONS}
     preset_text = (resources.files("crazympc") / "data" / "configs" / f"{pre.value}.toml").read_text("utf-8")
-    _merge(layered, _parse(preset_text, f"preset {pre.value!r}"), meth, f"preset {pre.value!r}")
-    layered["task"].update(TASKS[task])
+    layers = [
+        (_parse(preset_text, f"preset {pre.value!r}"), f"preset {pre.value!r}"),
+        ({"task": TASKS[task]}, f"task {task!r}"),
+    ]
     if file is not None:
         path = Path(file)
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError(f"config file {str(path)!r} cannot be read: {exc.strerror}") from None
-        _merge(layered, _parse(text, str(path)), meth, str(path))
-    for item in overrides:
-        _apply_override(layered, item)
+        layers.append((_parse(text, str(path)), str(path)))
+    layered = layer(SECTIONS, meth, layers, overrides)
     built = {name: build(cls, layered[name], name) for name, cls in SECTIONS.items()}
     cfg = RunConfig(method=meth, task_name=task, preset=pre.value, **built)
     for value in built.values():
@@ -94,37 +98,65 @@ def _parse(text: str, origin: str) -> dict[str, Any]:
         raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
 
 
-def _merge(layered: dict[str, dict[str, Any]], data: dict[str, Any], method: Method, origin: str) -> None:
-    allowed = set(SECTIONS) | {m.value for m in Method}
+def layer(
+    sections: Mapping[str, type],
+    method: Method,
+    tables: Iterable[tuple[Mapping[str, Any], str]],
+    overrides: Iterable[str] = (),
+) -> Tables:
+    """The raw values of every section: ``tables`` (each a parsed TOML document and where it came
+    from), then ``overrides``, later ones winning; ``[dms.*]``/``[dc.*]`` tables apply to ``method`` only.
+
+    Raises:
+        ConfigError: an unknown section or key (naming where it was and what is allowed), a
+            section that is not a table, or a malformed override.
+    """
+    layered: Tables = {name: {} for name in sections}
+    for data, origin in tables:
+        _merge(sections, layered, data, method, origin)
+    for item in overrides:
+        _apply_override(sections, layered, item)
+    return layered
+
+
+def _merge(
+    sections: Mapping[str, type],
+    layered: dict[str, dict[str, Any]],
+    data: Mapping[str, Any],
+    method: Method,
+    origin: str,
+) -> None:
+    allowed = set(sections) | {m.value for m in Method}
     for name, body in data.items():
         if name not in allowed:
             raise ConfigError(f"{origin}: unknown section [{name}]; allowed: {sorted(allowed)}")
         if not isinstance(body, dict):
             raise ConfigError(f"{origin}: [{name}] must be a table")
-        if name in SECTIONS:
-            check_table(SECTIONS[name], body, f"{origin} [{name}]")
-            merge(layered[name], body, SECTIONS[name])
+        if name in sections:
+            check_table(sections[name], body, f"{origin} [{name}]")
+            merge(layered[name], body, sections[name])
     per_method = data.get(method.value, {})
     for name, body in per_method.items():
-        if name not in SECTIONS or not isinstance(body, dict):
-            raise ConfigError(f"{origin}: unknown section [{method.value}.{name}]; allowed: {sorted(SECTIONS)}")
-        check_table(SECTIONS[name], body, f"{origin} [{method.value}.{name}]")
-        merge(layered[name], body, SECTIONS[name])
+        if name not in sections or not isinstance(body, dict):
+            raise ConfigError(f"{origin}: unknown section [{method.value}.{name}]; allowed: {sorted(sections)}")
+        check_table(sections[name], body, f"{origin} [{method.value}.{name}]")
+        merge(layered[name], body, sections[name])
 
 
-def _apply_override(layered: dict[str, dict[str, Any]], item: str) -> None:
+def _apply_override(sections: Mapping[str, type], layered: Tables, item: str) -> None:
     """``section[.subsection...].key=value`` (the value in TOML syntax, or a bare word: a string)."""
     if "=" not in item:
         raise ConfigError(f"--set {item!r}: expected section.key=value, e.g. transcription.N=40")
     lhs, rhs = item.split("=", 1)
     *path, key = lhs.strip().split(".")
-    if not path or path[0] not in SECTIONS:
-        raise ConfigError(f"--set {item!r}: the key must be section.key with a section in {sorted(SECTIONS)}")
-    cls, table = SECTIONS[path[0]], layered[path[0]]
+    if not path or path[0] not in sections:
+        raise ConfigError(f"--set {item!r}: the key must be section.key with a section in {sorted(sections)}")
+    cls, table = sections[path[0]], layered[path[0]]
     for i, name in enumerate(path[1:], start=1):
         subs = subsections_of(cls)
         if name not in subs:
             check_table(cls, {name: None}, f"--set {item!r} [{'.'.join(path[:i])}]")
+            raise ConfigError(f"--set {item!r}: [{'.'.join(path[:i])}] {name} is a key, not a section")
         cls, table = subs[name], table.setdefault(name, {})
     if key in subsections_of(cls):
         raise ConfigError(f"--set {item!r}: {lhs.strip()} is a section; set one of its keys: {sorted(keys_of(cls))}")
