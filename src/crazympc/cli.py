@@ -19,6 +19,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from crazympc.config import DEFAULT_TASK, TASKS, Method, Preset, RunConfig, load_config
+from crazympc.config.schema import to_toml
 from crazympc.crazyflie import commands
 from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.params import UNITS, available_sets, load_params
@@ -57,10 +58,10 @@ def _given(**options: Any) -> dict[str, Any]:
     return {name: value for name, value in options.items() if value is not None}
 
 
-def _shown(command: Callable[..., Any], name: str) -> str | bool:
-    """The default of ``command``'s parameter ``name``, for the help (the function states it once)."""
+def _shown(command: Callable[..., Any], name: str) -> str:
+    """`` (default: ...)`` of ``command``'s parameter ``name``, for the help (the function states it once)."""
     parameter = inspect.signature(command).parameters.get(name)
-    return False if parameter is None or parameter.default is None else str(parameter.default)
+    return "" if parameter is None or parameter.default is None else f" (default: {parameter.default})"
 
 
 def _progress() -> Progress:
@@ -136,6 +137,23 @@ def simulate_cmd(
     console.print(_summary_table([result], f"closed loop: {result.nlp_description}"))
     paths = write_run(result, out_dir)
     console.print(f"results: {paths['json']}  {paths['csv']}")
+
+
+@app.command("config")
+def config_cmd(
+    method: MethodOpt = Method.DMS,
+    task: TaskOpt = DEFAULT_TASK,
+    preset: PresetOpt = Preset.DEFAULT,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Print the configuration a run would use, every section and key, as TOML (a --config file)."""
+    try:
+        cfg = load_config(method, task, preset, config, set_ or [])
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+    header = f"# crazympc simulate -m {cfg.method.value} -t {cfg.task_name} -p {cfg.preset}; config {cfg.digest()}"
+    console.print(header + "\n\n" + to_toml(cfg.to_dict()), markup=False, highlight=False, soft_wrap=True)
 
 
 @app.command("compare")
@@ -320,8 +338,8 @@ _FLY, _CALIBRATE, _VIRTUAL_CF = commands.fly_command, commands.calibrate_command
 
 
 def _owned(command: Callable[..., Any], param: str, *names: str, help: str) -> Any:
-    """An option whose default ``command`` owns: None here, its default shown in the help."""
-    return typer.Option(*names, help=help, show_default=_shown(command, param))
+    """An option whose default ``command`` owns: None here, its default named in the help."""
+    return typer.Option(*names, help=help + _shown(command, param))
 
 
 @app.command("fly")

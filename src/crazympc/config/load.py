@@ -158,8 +158,9 @@ def _apply_override(sections: Mapping[str, type], layered: Tables, item: str) ->
             check_table(cls, {name: None}, f"--set {item!r} [{'.'.join(path[:i])}]")
             raise ConfigError(f"--set {item!r}: [{'.'.join(path[:i])}] {name} is a key, not a section")
         cls, table = subs[name], table.setdefault(name, {})
-    if key in subsections_of(cls):
-        raise ConfigError(f"--set {item!r}: {lhs.strip()} is a section; set one of its keys: {sorted(keys_of(cls))}")
+    if key in (subs := subsections_of(cls)):
+        keys = sorted(keys_of(subs[key]))
+        raise ConfigError(f"--set {item!r}: {lhs.strip()} is a section; set one of its keys: {keys}")
     check_table(cls, {key: None}, f"--set {item!r} [{'.'.join(path)}]")
     try:
         table[key] = tomllib.loads(f"v = {rhs.strip()}")["v"]

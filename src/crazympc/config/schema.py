@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import json
 import math
 import types
 import typing
@@ -304,3 +305,34 @@ def _path(value: Any, key: str) -> Path:
 
 
 _SCALARS: dict[Any, Callable[[Any, str], Any]] = {bool: _bool, int: _int, float: _float, str: _str, Path: _path}
+
+
+# ---- back to TOML -------------------------------------------------------------------------------
+
+
+def to_toml(tables: Mapping[str, Any], prefix: str = "") -> str:
+    """TOML text of JSON-ready section tables (``RunConfig.to_dict()``'s): read back by
+    :func:`~crazympc.config.load_config` (``--config``) to the same values; ``None`` is written
+    ``"none"``, nested sections as ``[section.sub]``."""
+    out: list[str] = []
+    for name, body in tables.items():
+        if not isinstance(body, Mapping):
+            continue
+        plain = [f"{key} = {_toml_value(value)}" for key, value in body.items() if not isinstance(value, Mapping)]
+        out.append("\n".join([f"[{prefix}{name}]", *plain]))
+        nested = to_toml({k: v for k, v in body.items() if isinstance(v, Mapping)}, f"{prefix}{name}.")
+        if nested:
+            out.append(nested)
+    return "\n\n".join(out)
+
+
+def _toml_value(value: Any) -> str:
+    if value is None:
+        return '"none"'
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    return json.dumps(str(value))
