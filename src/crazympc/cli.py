@@ -26,6 +26,7 @@ from crazympc.params import UNITS, available_sets, load_params
 from crazympc.records import prepare_out_dir
 from crazympc.results import write_run
 from crazympc.runner import RunResult, check, simulate
+from crazympc.setpoint import ThrustMapPreset
 
 # Help texts are plain text: rich markup would eat every [bracketed] word ("[ocp]", "[default: ...]").
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None, help="NMPC for the Crazyflie 2.1.")
@@ -356,7 +357,10 @@ def fly_cmd(
     log_dir: Annotated[Path | None, _owned(_FLY, "log_dir", "--log-dir", help="Folder of the flight logs.")] = None,
     vehicle: Annotated[str | None, typer.Option("--vehicle", help="Vehicle profile name or path.")] = None,
     thrust_preset: Annotated[
-        str | None, typer.Option("--thrust-preset", help="fw_2025_09 | fw_2025_02 | calibrated.")
+        ThrustMapPreset | None,
+        typer.Option(
+            "--thrust-preset", help="Thrust map (default: calibrated with a vehicle profile, else fw_2025_09)."
+        ),
     ] = None,
     hold_time: Annotated[
         float | None, _owned(_FLY, "hold_time", "--hold", help="Hold the target this long, s.")
@@ -378,7 +382,7 @@ def fly_cmd(
         rate_hz=rate_hz,
         log_dir=log_dir,
         vehicle_profile=vehicle,
-        thrust_preset=thrust_preset,
+        thrust_preset=None if thrust_preset is None else thrust_preset.value,
         hold_time=hold_time,
         timeout=timeout,
     )

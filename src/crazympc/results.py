@@ -13,9 +13,10 @@ from typing import Any
 
 from crazympc.dynamics import STATE
 from crazympc.records import jsonable, provenance, write_atomic
+from crazympc.runner import RunResult
 
 
-def trajectory_csv(run) -> str:
+def trajectory_csv(run: RunResult) -> str:
     """One row per plant state: time, state, applied input, planned input, deviation, solver record
     (solver-internal, wall-clock latency and real-time-iteration preparation times in ms), and the
     reference position at that time (m)."""
@@ -72,7 +73,7 @@ def trajectory_csv(run) -> str:
     return buf.getvalue()
 
 
-def write_run(run, out_dir: Path) -> dict[str, Path]:
+def write_run(run: RunResult, out_dir: Path) -> dict[str, Path]:
     """Write a run's summary (JSON) and trajectory (CSV) into ``out_dir``; returns the paths."""
     stem = f"{run.config.preset}_{run.config.method.value}_{run.config.task_name}"
     summary = {"summary": run.summary(), "config": run.config.to_dict(), "provenance": provenance()}
