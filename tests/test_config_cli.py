@@ -201,6 +201,7 @@ def test_solver_section_keeps_its_keys_and_builds_the_options_each_backend_takes
     s = load_config("dms", "setpoint", "fair").solver
     assert s.ipopt() == IpoptOptions(tol=1e-6, max_iter=200, acceptable=True, mu_init_warm=1e-3, warm_bound_push=1e-3)
     assert s.fatrop() == FatropOptions(tol=1e-4, max_iter=200)
+    assert load_config("dms", overrides=["solver.max_iter=30"]).solver.fatrop().max_iter == 30  # shared with IPOPT
     assert s.controller() == ControllerOptions(warm_start=True, retry_cold=True)
     sqp = s.sqp()
     assert (sqp.max_iter, sqp.tol, sqp.qp_tol, sqp.rti_correction, sqp.prepare_threads) == (50, 1e-7, 1e-8, 1e-8, 1)

@@ -112,7 +112,13 @@ class TranscriptionSection:
         },
         defaults={"qp_mode": "auto", "compiler": "gcc"},
     ),
-    fatrop=Part(FatropOptions, prefix="fatrop_", defaults={"fatrop_tol": 1e-4, "fatrop_max_iter": 200}),
+    fatrop=Part(
+        FatropOptions,
+        prefix="fatrop_",
+        keys={"max_iter": "max_iter"},
+        shared=("max_iter",),
+        defaults={"fatrop_tol": 1e-4},
+    ),
 )
 class SolverSection:
     """Backend and its settings: the fields of the options each backend takes.
@@ -125,8 +131,9 @@ class SolverSection:
     SQP and RTI backends, with their code generation (:class:`~crazympc.solvers.codegen.CompileOptions`)
     as ``compile`` (on/off), ``compiler``, ``compile_flags`` (a list, or one string split on spaces),
     ``cache_dir`` (default ``$CRAZYMPC_CACHE`` or ``~/.cache/crazympc``) and ``compile_timeout``;
-    ``fatrop_tol``, ``fatrop_max_iter``, ... : :class:`~crazympc.solvers.FatropOptions` (``fatrop()``;
-    with the rate bound active FATROP's multipliers grow large and a tight tolerance is never met).
+    ``fatrop_tol``, ``fatrop_print_level``, ``fatrop_lift`` and the shared ``max_iter``:
+    :class:`~crazympc.solvers.FatropOptions` (``fatrop()``; with the rate bound active FATROP's
+    multipliers grow large and a tight tolerance is never met).
     """
 
     backend: Backend = Backend.IPOPT
