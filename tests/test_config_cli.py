@@ -290,6 +290,8 @@ def test_a_flat_section_takes_each_part_field_as_a_key():
     assert both.first() == _Widget(1e-3, 3) and both.second() == _Widget(0.5, 2)
     with pytest.raises(TypeError, match=r"key 'tol' \(_Widget.tol\) is taken; give the part a prefix or a key"):
         section(a=Part(_Widget), b=Part(_Widget))(type("Clash", (), {}))
+    with pytest.raises(TypeError, match=r"_Widget has no \['tl'\] for its defaults"):
+        section(a=Part(_Widget, defaults={"tl": 1.0}))(type("Typo", (), {}))
 
 
 @pytest.mark.parametrize(("method", "preset"), [(m, p) for m in Method for p in Preset])

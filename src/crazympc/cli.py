@@ -48,6 +48,9 @@ SetOpt = Annotated[
 ]
 OutOpt = Annotated[Path, typer.Option("--out", "-o", help="Folder for the JSON and CSV results.")]
 
+#: What ``simulate`` runs unless told (``config`` shows that run's configuration).
+RUN_METHOD, RUN_PRESET = Method.DMS, Preset.DEFAULT
+
 
 def _fail(message: str) -> None:
     err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
@@ -120,9 +123,9 @@ def _ms(v: float | None) -> str:
 
 @app.command("simulate")
 def simulate_cmd(
-    method: MethodOpt = Method.DMS,
+    method: MethodOpt = RUN_METHOD,
     task: TaskOpt = DEFAULT_TASK,
-    preset: PresetOpt = Preset.DEFAULT,
+    preset: PresetOpt = RUN_PRESET,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     out: OutOpt = Path("results/simulate"),
@@ -142,9 +145,9 @@ def simulate_cmd(
 
 @app.command("config")
 def config_cmd(
-    method: MethodOpt = Method.DMS,
+    method: MethodOpt = RUN_METHOD,
     task: TaskOpt = DEFAULT_TASK,
-    preset: PresetOpt = Preset.DEFAULT,
+    preset: PresetOpt = RUN_PRESET,
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:

@@ -84,6 +84,7 @@ def section(**parts: Part) -> Callable[[type], type]:
         layouts: dict[str, _Layout] = {}
         for name, part in parts.items():
             layouts[name] = _part_layout(cls, part, part.cls, part.prefix, "", annotations)
+            _check_part(cls, part, layouts[name])
             setattr(cls, name, _accessor(name, part.cls))
         cls.__annotations__ = annotations
         cls.__parts__ = layouts  # type: ignore[attr-defined]
@@ -117,6 +118,27 @@ def _part_layout(target: type, part: Part, cls: type, prefix: str, dotted: str, 
         taken[key] = hint
         setattr(target, key, _field_default(target, part, f, key, hint))
     return _Layout(cls, entries)
+
+
+def _paths(layout: _Layout, dotted: str = "") -> dict[str, str]:
+    """Field path (dotted) -> key of every field of ``layout``."""
+    out: dict[str, str] = {}
+    for name, e in layout.entries.items():
+        out.update(_paths(e, f"{dotted}{name}.") if isinstance(e, _Layout) else {f"{dotted}{name}": e})
+    return out
+
+
+def _check_part(target: type, part: Part, layout: _Layout) -> None:
+    """A part names only fields and keys it has (a misspelt default would be silently ignored)."""
+    paths = _paths(layout)
+    for what, names, known in (
+        ("keys", part.keys, paths),
+        ("defaults", part.defaults, set(paths.values())),
+        ("shared", part.shared, set(paths.values())),
+    ):
+        unknown = sorted(set(names) - set(known))
+        if unknown:
+            raise TypeError(f"{target.__name__}: {part.cls.__name__} has no {unknown} for its {what}")
 
 
 def _field_default(target: type, part: Part, f: dataclasses.Field, key: str, hint: Any) -> Any:
