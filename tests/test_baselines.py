@@ -25,8 +25,10 @@ from crazympc.config import load_config
 from crazympc.controller import InputSource
 from crazympc.dynamics import STATE, Dynamics, InputModel, hover_state, quat_to_euler
 from crazympc.errors import ConfigError
-from crazympc.firmware.firmware import AxisMode, Firmware, Setpoint, ThrustMap
+from crazympc.firmware.commander import AxisMode, FirmwareSetpoint
+from crazympc.firmware.firmware import Firmware
 from crazympc.params import load_params
+from crazympc.setpoint import ThrustMap
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant, PlantConfig
 
@@ -167,7 +169,7 @@ def test_pid_with_the_firmware_thrust_base_sags_then_recovers(runs: dict) -> Non
 def test_pid_with_a_calibrated_thrust_base_holds_hover() -> None:
     cfg = _cfg("hover")
     dyn = runner.build_dynamics(cfg)
-    base = ThrustMap().command_for_total_force(dyn.params.mass * dyn.params.gravity)
+    base = ThrustMap().raw_command(dyn.params.mass * dyn.params.gravity)
     lp = simulate_baseline(cfg, "pid", pid=PidOptions(thrust_base=base)).loop
     assert max(lp.deviation) < 1e-3
 
@@ -240,7 +242,7 @@ def test_position_errors_give_the_right_attitude_targets(
 ) -> None:
     pid = PositionPid()
     pid.reset(HOVER)
-    sp = Setpoint(mode_x=AxisMode.ABS, mode_y=AxisMode.ABS, mode_z=AxisMode.ABS, position=target)
+    sp = FirmwareSetpoint(mode_x=AxisMode.ABS, mode_y=AxisMode.ABS, mode_z=AxisMode.ABS, position=target)
     roll, pitch, thrust = pid.update(sp, HOVER, np.zeros(3), yaw_deg)
     assert np.sign(round(pitch, 9)) == pitch_sign and np.sign(round(roll, 9)) == roll_sign
     # velocity setpoint kp_pos * 0.3 m = 0.6 m/s; angle kp_vel * 0.6 + ki_vel * (0.6 * 0.01 s)
@@ -268,15 +270,15 @@ def test_without_the_gyro_filter_the_rate_loop_is_unstable_on_a_plant_without_ro
 
 
 def test_firmware_position_setpoints_need_a_position_controller_and_state() -> None:
-    with pytest.raises(ConfigError, match="position controller"):
+    with pytest.raises(ConfigError, match=r"position setpoints need a position controller \(Firmware\("):
         Firmware().handle_position_setpoint(0.0, 0.0, 0.5, 0.0)
     fw = Firmware(motor_time_constant=0.0, position_controller=PositionPid())
     for _ in range(60):
         fw.step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     fw.handle_position_setpoint(0.0, 0.0, 0.5, 0.0)
-    with pytest.raises(ConfigError, match="position and world velocity"):
+    with pytest.raises(ConfigError, match=r"position setpoints need the position and world velocity in Firmware\.step"):
         fw.step((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    with pytest.raises(ConfigError, match="finite"):
+    with pytest.raises(ConfigError, match=r"position setpoint \(x, y, z, yaw_deg\) must be finite numbers"):
         fw.handle_position_setpoint(0.0, float("nan"), 0.5, 0.0)
 
 

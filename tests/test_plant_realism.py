@@ -22,6 +22,7 @@ from crazympc.params import load_params
 from crazympc.runner import build_controller, build_dynamics, build_ocp, build_plant, build_transcription, simulate
 from crazympc.setpoint import ThrustMap, attitude_setpoint
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
+from crazympc.sim.onboard import OnboardFirmware
 from crazympc.sim.plant import Plant, PlantConfig
 from crazympc.sim.realism import (
     CRAZYFLIE_LINEAR_DRAG,
@@ -349,11 +350,22 @@ def _fly_setpoint(roll_deg=0.0, pitch_deg=0.0, duration=1.0, **realism):
     plant = Plant(dyn, realism=PlantRealism(command_path="setpoints", motor_tau=VIRTUAL_CF_MOTOR_TAU, **realism))
     weight = dyn.params.mass * dyn.params.gravity
     sp = attitude_setpoint(math.radians(roll_deg), math.radians(pitch_deg), 0.0, weight, ThrustMap())
-    run = plant.start(hover_state((0, 0, 0.5)), rng(), sp)
+    onboard = OnboardFirmware(plant.nominal_dynamics, plant.config.dt)
+    run = plant.start(hover_state((0, 0, 0.5)), rng(), sp, onboard)
     xs = [run.x]
     for _ in range(round(duration / 0.02)):  # re-sent at 50 Hz, as a ground station does
         xs.append(run.advance(20, [(0, sp)]))
     return np.asarray(xs)
+
+
+def test_the_setpoints_path_needs_its_onboard_controller_and_the_motors_path_refuses_one(seed_dynamics):
+    x0, u0 = hover_state((0, 0, 0.5)), seed_dynamics.hover_input()
+    setpoints = Plant(seed_dynamics, realism=PlantRealism(command_path="setpoints", motor_tau=VIRTUAL_CF_MOTOR_TAU))
+    with pytest.raises(ConfigError, match=r"command_path = 'setpoints' needs an onboard controller"):
+        setpoints.start(x0, rng(), u0)
+    motors = Plant(seed_dynamics)
+    with pytest.raises(ConfigError, match=r"command_path = 'motors' drives the motors directly"):
+        motors.start(x0, rng(), u0, OnboardFirmware(seed_dynamics, motors.config.dt))
 
 
 def test_the_pid_path_uses_the_virtual_crazyflies_motor_lag():

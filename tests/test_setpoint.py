@@ -1,4 +1,4 @@
-"""Setpoint conversion: thrust maps and their inverse, the signs of send_setpoint, the plan's yaw rate.
+"""RpytSetpoint conversion: thrust maps and their inverse, the signs of send_setpoint, the plan's yaw rate.
 
 Sign facts (crazyflie.md, cflib 0.1.34 ``commander.py``, firmware ``crtp_commander_rpyt.c``) are checked
 twice: against the project's dynamics (the acceleration a commanded attitude produces) and through
@@ -21,7 +21,7 @@ from crazympc.params import load_params
 from crazympc.setpoint import (
     THRUST_COMMAND_MAX,
     THRUST_COMMAND_MIN,
-    Setpoint,
+    RpytSetpoint,
     SetpointOptions,
     ThrustMap,
     ThrustMapPreset,
@@ -95,6 +95,104 @@ def test_round_trip_force_command_force_within_one_command(preset: ThrustMapPres
         assert abs(tmap.force(cmd) - force) <= 0.5 * tmap.newtons_per_command + 1e-12
 
 
+# The numbers of the two maps this one replaced (setpoint.ThrustMap: total force per base command;
+# the firmware emulation's ThrustMap: force per motor command), evaluated before they were merged.
+_OLD = {
+    "fw_2025_09": (
+        [0.0, 6826.5625, 44199.2615625, 68265.625],
+        [
+            0.0,
+            0.0,
+            0.0073243305104142824,
+            0.09041886015106432,
+            0.3237354085603113,
+            0.43945983062485694,
+            0.43945983062485694,
+            0.43945983062485694,
+        ],
+        [
+            0.0,
+            0.001829251544975967,
+            0.0018310826276035706,
+            0.02260471503776608,
+            0.08093385214007782,
+            0.10986495765621423,
+            0.10986678873884184,
+            0.12,
+        ],
+        0.43945983062485694,
+    ),
+    "fw_2025_02": (
+        [0.0, 5563.32767402377, 36020.3213582343, 55633.27674023769],
+        [
+            0.0,
+            0.0,
+            0.0089874267578125,
+            0.11094978332519531,
+            0.3972442626953125,
+            0.53924560546875,
+            0.53924560546875,
+            0.53924560546875,
+        ],
+        [
+            0.0,
+            0.0022446098327636717,
+            0.002246856689453125,
+            0.027737445831298828,
+            0.09931106567382812,
+            0.1348114013671875,
+            0.13481364822387695,
+            0.14724775314331054,
+        ],
+        0.53924560546875,
+    ),
+    "calibrated": (
+        [0.0, 6542.489111296451, 42360.0, 65424.8911129645],
+        [
+            0.0,
+            0.0,
+            0.007642351274787537,
+            0.09434482648725213,
+            0.3377919263456091,
+            0.4585410764872522,
+            0.4585410764872522,
+            0.4585410764872522,
+        ],
+        [
+            0.0,
+            0.0019086772308781871,
+            0.0019105878186968842,
+            0.023586206621813034,
+            0.08444798158640228,
+            0.11463526912181304,
+            0.11463717970963175,
+            0.1252103726983003,
+        ],
+        0.4585410764872522,
+    ),
+}
+
+
+@pytest.mark.parametrize("tmap", MAPS, ids=lambda m: m.preset.value)
+def test_one_map_gives_both_old_maps_numbers_bit_for_bit(tmap: ThrustMap) -> None:
+    raw, total, per_motor, max_force = _OLD[tmap.preset.value]
+    forces = [0.0, 0.05, 0.033 * 9.81, 0.5]
+    commands = [0, 999, 1000, 12345, 44200, 60000, 60001, 65535]
+    assert [tmap.raw_command(f) for f in forces] == raw
+    assert [tmap.force(c) for c in commands] == total
+    assert tmap.motor_force(np.array(commands, dtype=float)).tolist() == per_motor
+    assert tmap.max_force == max_force
+
+
+def test_the_calibrated_map_from_a_mass_is_the_one_from_its_weight() -> None:
+    by_mass = ThrustMap.calibrated(40000.0, 0.040, 9.80665)
+    by_weight = ThrustMap(ThrustMapPreset.CALIBRATED, hover_command=40000.0, weight=0.040 * 9.80665)
+    assert by_mass == by_weight and by_mass.newtons_per_command == 9.80665e-06
+    assert by_mass.describe() == f"calibrated (hover command 40000 for {0.040 * 9.80665:g} N)"
+    with pytest.raises(ConfigError, match=r"thrust_map\.mass = -0\.1 must be a positive"):
+        ThrustMap.calibrated(40000.0, -0.1)
+
+
 def test_bad_thrust_maps_and_setpoints_are_config_errors() -> None:
     with pytest.raises(ConfigError, match="unknown"):
         ThrustMap("fw_1999")  # type: ignore[arg-type]
@@ -105,9 +203,9 @@ def test_bad_thrust_maps_and_setpoints_are_config_errors() -> None:
     with pytest.raises(ConfigError, match="thrust_max"):
         ThrustMap(thrust_max=-0.1)
     with pytest.raises(ConfigError, match="thrust"):
-        Setpoint(0.0, 0.0, 0.0, 70000)
+        RpytSetpoint(0.0, 0.0, 0.0, 70000)
     with pytest.raises(ConfigError, match="pitch_deg"):
-        Setpoint(0.0, math.nan, 0.0, 1000)
+        RpytSetpoint(0.0, math.nan, 0.0, 1000)
     with pytest.raises(ConfigError, match="max_tilt"):
         SetpointOptions(max_tilt_deg=95)
 
@@ -115,7 +213,7 @@ def test_bad_thrust_maps_and_setpoints_are_config_errors() -> None:
 # ---- signs ----------------------------------------------------------------------------------------
 
 
-def _world_acceleration(sp: Setpoint, tmap: ThrustMap) -> np.ndarray:
+def _world_acceleration(sp: RpytSetpoint, tmap: ThrustMap) -> np.ndarray:
     """World acceleration at rest of the attitude and thrust a setpoint asks for, with the project's model."""
     x = hover_state((0.0, 0.0, 0.5))
     x[STATE.q] = setpoint_attitude(sp)
@@ -127,9 +225,9 @@ def _world_acceleration(sp: Setpoint, tmap: ThrustMap) -> np.ndarray:
 def test_nose_down_pitch_accelerates_plus_x_and_positive_roll_minus_y() -> None:
     tmap = MAPS[0]
     hover = tmap.command(DYN.params.mass * DYN.params.gravity / math.cos(math.radians(10)))
-    a = _world_acceleration(Setpoint(0.0, 10.0, 0.0, hover), tmap)
+    a = _world_acceleration(RpytSetpoint(0.0, 10.0, 0.0, hover), tmap)
     assert a[0] > 1.0 and abs(a[1]) < 1e-9 and abs(a[2]) < 0.02
-    a = _world_acceleration(Setpoint(10.0, 0.0, 0.0, hover), tmap)
+    a = _world_acceleration(RpytSetpoint(10.0, 0.0, 0.0, hover), tmap)
     assert a[1] < -1.0 and abs(a[0]) < 1e-9
 
 
@@ -212,21 +310,21 @@ class _Capture:
         self.packets.append(pk)
 
 
-def _fly_setpoint(sp: Setpoint, seconds: float) -> SimulatedCrazyflie:
+def _fly_setpoint(sp: RpytSetpoint, seconds: float) -> SimulatedCrazyflie:
     """Hold the vehicle at 1 m, spin up at hover, then send ``sp`` through cflib's Commander for ``seconds``."""
     sim = SimulatedCrazyflie(VehicleConfig(initial_position=(0.0, 0.0, 1.0), motor_time_constant=0.0))
     cap = _Capture()
     commander = Commander(cap)
 
-    def send(s: Setpoint) -> None:
+    def send(s: RpytSetpoint) -> None:
         commander.send_setpoint(*s.cflib_args())
         pk = cap.packets.pop()
         assert sim.firmware.handle_packet(pk.port, pk.channel, bytes(pk.data))  # type: ignore[attr-defined]
 
-    hover = sim.vehicle.thrust_map.command_for_total_force(sim.vehicle.weight)
-    send(Setpoint.zero())
+    hover = sim.vehicle.thrust_map.raw_command(sim.vehicle.weight)
+    send(RpytSetpoint.zero())
     sim.run(0.2, hold=True)
-    send(Setpoint(0.0, 0.0, 0.0, round(hover)))
+    send(RpytSetpoint(0.0, 0.0, 0.0, round(hover)))
     sim.run(0.3, hold=True)
     for _ in range(round(seconds / 0.02)):
         send(sp)
@@ -238,13 +336,13 @@ def _fly_setpoint(sp: Setpoint, seconds: float) -> SimulatedCrazyflie:
 def test_signs_through_cflib_and_the_virtual_firmware() -> None:
     tmap = MAPS[0]
     hover = round(tmap.command(0.033 * 9.81 / math.cos(math.radians(8))))
-    sim = _fly_setpoint(Setpoint(0.0, 8.0, 0.0, hover), 0.6)  # pitch +8: nose down
+    sim = _fly_setpoint(RpytSetpoint(0.0, 8.0, 0.0, hover), 0.6)  # pitch +8: nose down
     v = sim.vehicle.world_velocity()
     assert sim.vehicle.attitude_deg()[1] > 5.0 and v[0] > 0.2 and abs(v[1]) < 0.05
-    sim = _fly_setpoint(Setpoint(8.0, 0.0, 0.0, hover), 0.6)  # roll +8: right side down
+    sim = _fly_setpoint(RpytSetpoint(8.0, 0.0, 0.0, hover), 0.6)  # roll +8: right side down
     v = sim.vehicle.world_velocity()
     assert sim.vehicle.attitude_deg()[0] > 5.0 and v[1] < -0.2 and abs(v[0]) < 0.05
     psi_dot = 0.5  # CCW
-    sim = _fly_setpoint(Setpoint(0.0, 0.0, -math.degrees(psi_dot), round(tmap.command(0.033 * 9.81))), 1.0)
+    sim = _fly_setpoint(RpytSetpoint(0.0, 0.0, -math.degrees(psi_dot), round(tmap.command(0.033 * 9.81))), 1.0)
     yaw = math.radians(sim.vehicle.attitude_deg()[2])
     assert yaw > 0.25 and sim.vehicle.state[12] > 0.3  # the nose turned left

@@ -24,20 +24,12 @@ from cflib.utils.encoding import decompress_quaternion
 
 from crazympc.errors import ConfigError, LinkError
 from crazympc.firmware import crtp
-from crazympc.firmware.firmware import (
-    CONTROL_DT,
-    Firmware,
-    SupervisorState,
-    ThrustMap,
-    ThrustPreset,
-)
-from crazympc.virtual_cf.server import (
-    LOG_VARIABLES,
-    VirtualCrazyflie,
-    _compress_quaternion,
-    serve,
-    toc_crc,
-)
+from crazympc.firmware.firmware import Firmware
+from crazympc.firmware.rates import CONTROL_DT
+from crazympc.firmware.supervisor import SupervisorState
+from crazympc.setpoint import ThrustMap, ThrustMapPreset
+from crazympc.virtual_cf.log_toc import LOG_VARIABLES, _compress_quaternion, toc_crc
+from crazympc.virtual_cf.server import VirtualCrazyflie, serve
 from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, Vehicle, VehicleConfig
 
 # ---- helpers ---------------------------------------------------------------------------------------
@@ -89,7 +81,7 @@ def _airborne(config: VehicleConfig | None = None) -> tuple[SimulatedCrazyflie, 
     """A simulated Crazyflie held at 1 m, unlocked, motors spun up at the hover command."""
     cfg = config or VehicleConfig()
     sim = SimulatedCrazyflie(cfg.with_values(initial_position=(0.0, 0.0, 1.0)))
-    hover = round(sim.vehicle.thrust_map.command_for_total_force(sim.vehicle.weight))
+    hover = round(sim.vehicle.thrust_map.raw_command(sim.vehicle.weight))
     _send(sim.firmware, 0, 0, 0, 0)
     sim.run(0.2, hold=True)
     for _ in range(25):
@@ -148,17 +140,22 @@ def test_header_matches_cflib_for_every_port_and_channel() -> None:
 
 @pytest.mark.timeout(10)
 def test_decode_rejects_malformed_datagrams() -> None:
-    for bad in (b"", bytes(32), b"\x50abc", b"\x03"):  # empty, too long, reserved bits missing
-        with pytest.raises(crtp.CrtpError):
+    for bad, why in (
+        (b"", "empty datagram"),
+        (bytes(32), "exceeds the CRTP maximum of 31"),
+        (b"\x50abc", "lacks the reserved bits"),
+        (b"\x03", "lacks the reserved bits"),
+    ):
+        with pytest.raises(crtp.CrtpError, match=why):
             crtp.decode(bad)
         assert crtp.try_decode(bad) is None
     assert crtp.decode(b"\x0c" + bytes(30)).payload == bytes(30)  # 30 bytes is the maximum
     assert crtp.decode(b"\xff").is_null
-    with pytest.raises(crtp.CrtpError):
+    with pytest.raises(crtp.CrtpError, match=r"port must be an integer 0\.\.15, got 16"):
         crtp.encode(16, 0)
-    with pytest.raises(crtp.CrtpError):
+    with pytest.raises(crtp.CrtpError, match=r"channel must be an integer 0\.\.3, got 4"):
         crtp.encode(3, 4)
-    with pytest.raises(crtp.CrtpError):
+    with pytest.raises(crtp.CrtpError, match="payload is at most 30 bytes, got 31"):
         crtp.encode(3, 0, bytes(31))
 
 
@@ -169,9 +166,9 @@ def test_rpyt_payload_is_what_cflib_sends() -> None:
     sp = crtp.decode_rpyt(payload)
     assert (sp.roll, sp.pitch, sp.yawrate, sp.thrust) == (3.0, -4.0, -5.0, 12345)  # cflib negates pitch
     assert crtp.encode_rpyt(3.0, -4.0, -5.0, 12345) == payload
-    with pytest.raises(crtp.CrtpError):
+    with pytest.raises(crtp.CrtpError, match="payload must be 14 bytes, got 13"):
         crtp.decode_rpyt(payload[:-1])
-    with pytest.raises(crtp.CrtpError):
+    with pytest.raises(crtp.CrtpError, match="non-finite values roll=nan"):
         crtp.decode_rpyt(struct.pack("<fffH", float("nan"), 0.0, 0.0, 0))
     port, channel, payload = _cflib_packet(lambda c: c.send_notify_setpoint_stop(250))
     assert (port, channel) == (7, 1)
@@ -333,7 +330,7 @@ def test_mixer_signs_follow_the_legacy_power_distribution() -> None:
     _run_fw(fw, 0.01)
     m = fw.motor_commands
     assert m[1] > m[0] and m[2] > m[3]
-    assert np.allclose(fw.motor_forces, fw.thrust_map.force(m))  # no lag with tau = 0
+    assert np.allclose(fw.motor_forces, fw.thrust_map.motor_force(m))  # no lag with tau = 0
 
 
 @pytest.mark.timeout(10)
@@ -353,7 +350,7 @@ def test_motor_lag_is_first_order() -> None:
     _send(fw, 0, 0, 0, 0)
     _send(fw, 0, 0, 0, 40000)
     _run_fw(fw, 0.07)
-    target = fw.thrust_map.force(40000)
+    target = fw.thrust_map.motor_force(40000)
     assert fw.motor_forces[0] == pytest.approx((1 - math.exp(-1.0)) * target, rel=0.05)
     _run_fw(fw, 0.5)
     assert fw.motor_forces[0] == pytest.approx(target, rel=1e-3)
@@ -362,19 +359,21 @@ def test_motor_lag_is_first_order() -> None:
 @pytest.mark.timeout(10)
 def test_thrust_map_presets() -> None:
     weight = 0.033 * 9.81
-    new = ThrustMap(ThrustPreset.FW_2025_09)
-    assert new.force(65535) == pytest.approx(0.12)
-    assert new.command_for_total_force(weight) == pytest.approx(44200, abs=20)  # crazyflie.md: ~44,200 at 33 g
-    assert new.command_for_total_force(0.029 * 9.81) == pytest.approx(38800, abs=60)
-    old = ThrustMap(ThrustPreset.FW_2025_02)
-    assert 4 * old.force(65536 - 1) == pytest.approx(0.589, rel=1e-4)
-    cal = ThrustMap(ThrustPreset.CALIBRATED, hover_command=40000.0, weight=weight)
-    assert 4 * cal.force(40000) == pytest.approx(weight)
-    assert new.max_total_force == pytest.approx(0.4394, abs=1e-3)  # the 60000 clamp caps thrust
-    with pytest.raises(ConfigError, match="preset"):
+    new = ThrustMap(ThrustMapPreset.FW_2025_09)
+    assert new.motor_force(65535) == pytest.approx(0.12)
+    assert new.raw_command(weight) == pytest.approx(44200, abs=20)  # crazyflie.md: ~44,200 at 33 g
+    assert new.raw_command(0.029 * 9.81) == pytest.approx(38800, abs=60)
+    old = ThrustMap(ThrustMapPreset.FW_2025_02)
+    assert 4 * old.motor_force(65536 - 1) == pytest.approx(0.589, rel=1e-4)
+    cal = ThrustMap(ThrustMapPreset.CALIBRATED, hover_command=40000.0, weight=weight)
+    assert 4 * cal.motor_force(40000) == pytest.approx(weight)
+    assert new.max_force == pytest.approx(0.4394, abs=1e-3)  # the 60000 clamp caps thrust
+    with pytest.raises(ConfigError, match="preset = 'fw_1999' is unknown"):
         ThrustMap("fw_1999")  # type: ignore[arg-type]
-    with pytest.raises(ConfigError, match="hover_command"):
-        ThrustMap(ThrustPreset.CALIBRATED, hover_command=-1.0)
+    with pytest.raises(ConfigError, match=r"thrust_map\.hover_command = -1\.0 must be a positive"):
+        ThrustMap(ThrustMapPreset.CALIBRATED, hover_command=-1.0, weight=weight)
+    with pytest.raises(ConfigError, match="'calibrated' needs hover_command and weight"):
+        ThrustMap(ThrustMapPreset.CALIBRATED, hover_command=40000.0)
 
 
 # ---- physics: signs and hover --------------------------------------------------------------------------
@@ -413,16 +412,16 @@ def test_negated_degrees_yaw_rate_turns_the_nose_left_for_positive_psi_dot(psi_d
 @pytest.mark.parametrize(
     "config",
     [
-        VehicleConfig(thrust_preset=ThrustPreset.FW_2025_09),
-        VehicleConfig(thrust_preset=ThrustPreset.FW_2025_02),
-        VehicleConfig(thrust_preset=ThrustPreset.CALIBRATED, hover_command=40000.0),
-        VehicleConfig(thrust_preset=ThrustPreset.FW_2025_09, mass=0.040, params="foerster2015"),
+        VehicleConfig(thrust_preset=ThrustMapPreset.FW_2025_09),
+        VehicleConfig(thrust_preset=ThrustMapPreset.FW_2025_02),
+        VehicleConfig(thrust_preset=ThrustMapPreset.CALIBRATED, hover_command=40000.0),
+        VehicleConfig(thrust_preset=ThrustMapPreset.FW_2025_09, mass=0.040, params="foerster2015"),
     ],
     ids=["fw_2025_09", "fw_2025_02", "calibrated", "heavier"],
 )
 def test_hover_command_holds_altitude_for_each_preset(config: VehicleConfig) -> None:
     sim, hover = _airborne(config)
-    if config.thrust_preset is ThrustPreset.CALIBRATED:
+    if config.thrust_preset is ThrustMapPreset.CALIBRATED:
         assert hover == 40000
     z0 = sim.vehicle.state[2]
     _fly(sim, 1.5, 0.0, 0.0, 0.0, hover)
@@ -440,7 +439,7 @@ def test_ground_contact() -> None:
     x = sim.vehicle.state
     assert x[2] == 0.0 and np.allclose(x[7:], 0.0) and sim.vehicle.on_ground
     assert x[:2] == pytest.approx([0.2, -0.1])
-    hover = round(sim.vehicle.thrust_map.command_for_total_force(sim.vehicle.weight))
+    hover = round(sim.vehicle.thrust_map.raw_command(sim.vehicle.weight))
     _send(sim.firmware, 0, 0, 0, 0)
     _fly(sim, 0.5, 0.0, 0.0, 0.0, round(0.8 * hover))  # below weight: stays put, level
     assert sim.vehicle.state[2] == 0.0 and sim.vehicle.on_ground
@@ -558,13 +557,24 @@ def test_log_block_errors_match_the_firmware() -> None:
 # ---- the server on a socket -------------------------------------------------------------------------
 
 
+class _Clock:
+    """A wall clock the test moves by hand: the server's simulation follows it, not the real one."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
 @pytest.mark.timeout(20)
 def test_scan_probe_stop_and_port_release() -> None:
-    vcf = VirtualCrazyflie(port=0).start()
+    clock = _Clock()
+    vcf = VirtualCrazyflie(port=0, clock=clock).start()
     port = vcf.port
     try:
         assert port != 0 and vcf.uri == f"udp://127.0.0.1:{port}"
-        with pytest.raises(LinkError, match="cannot bind"):
+        with pytest.raises(LinkError, match=f"cannot bind UDP 127.0.0.1:{port}"):
             VirtualCrazyflie(port=port).start()
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
             probe.settimeout(1.0)
@@ -572,12 +582,18 @@ def test_scan_probe_stop_and_port_release() -> None:
             probe.send(b"\xff")  # cflib UdpDriver.scan_interface's probe
             assert probe.recv(64) == b"\xff"
         t = vcf.snapshot().time
-        time.sleep(0.2)
-        assert vcf.snapshot().time - t == pytest.approx(0.2, abs=0.1)  # runs in real time
+        for k in range(1, 21):  # the clock moves 0.2 s in 10 ms steps: the simulation follows it
+            clock.now = k * 0.01
+            _wait_until(lambda k=k: vcf.snapshot().time >= t + k * 0.01 - 1e-9, 5.0, f"simulated time {k * 0.01} s")
+            assert vcf.snapshot().time <= clock.now + 1e-9  # never ahead of its clock
+        assert vcf.snapshot().time - t == pytest.approx(0.2, abs=1e-9)  # runs in (its clock's) real time
+        clock.now += 1.0  # a 1 s stall: it catches up 0.1 s, then drops the rest of the time
+        _wait_until(lambda: vcf.stats.overruns == 1, 5.0, "the overrun after a stall")
+        assert vcf.snapshot().time - t == pytest.approx(0.3, abs=1e-9)
     finally:
-        t0 = time.monotonic()
+        thread = vcf._thread
         vcf.stop()
-        assert time.monotonic() - t0 < 0.5
+        assert thread is not None and not thread.is_alive()  # joined within stop's timeout
     assert not vcf.running
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as again:
         again.bind(("127.0.0.1", port))  # released
@@ -588,12 +604,17 @@ def test_serve_returns_on_keyboard_interrupt() -> None:
     if threading.current_thread() is not threading.main_thread():
         pytest.skip("SIGINT is delivered to the main thread only")
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # SIGINT may be ignored in background jobs
-    timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal.SIGINT))
+    interrupted = threading.Event()
+
+    def interrupt() -> None:
+        interrupted.set()
+        os.kill(os.getpid(), signal.SIGINT)
+
+    timer = threading.Timer(1.0, interrupt)
     try:
         timer.start()
-        t0 = time.monotonic()
         serve(VehicleConfig(), port=0)
-        assert 0.9 < time.monotonic() - t0 < 5.0
+        assert interrupted.is_set()  # it served until the interrupt, and returned after it
     finally:
         timer.cancel()
         signal.signal(signal.SIGINT, previous)
@@ -642,14 +663,16 @@ class _Client:
         _in_thread(self.scf.close_link, timeout)
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(60)
 def test_cflib_connects_reads_params_logs_and_flies(cflib_drivers: None, tmp_path: object) -> None:
     vcf = VirtualCrazyflie(VehicleConfig(), port=0).start()
     client = _Client(vcf.uri, str(tmp_path))
     try:
-        t0 = time.monotonic()
         client.connect()
-        assert time.monotonic() - t0 < 5.0
+        # cflib never resends over UDP: the connect finished because every request got its reply
+        _wait_until(lambda: vcf.stats.replies == vcf.stats.datagrams, 5.0, "a reply to every connect request")
+        assert vcf.stats.rejected == 0 and vcf.stats.log_packets == 0
         param = client.cf.param
         assert param.get_value("stabilizer.controller") == "1"
         assert param.get_value("flightmode.stabModeYaw") == "0"
@@ -685,7 +708,7 @@ def test_cflib_connects_reads_params_logs_and_flies(cflib_drivers: None, tmp_pat
         assert np.allclose(q_xyzw, [0.0, 0.0, 0.0, 1.0], atol=3e-3)
         assert full[-1][1]["stateEstimate.z"] == 0.0 and full[-1][1]["supervisor.info"] & 0x0008  # can fly
 
-        hover = vcf.sim.vehicle.thrust_map.command_for_total_force(vcf.sim.vehicle.weight)
+        hover = vcf.sim.vehicle.thrust_map.raw_command(vcf.sim.vehicle.weight)
         for _ in range(5):
             client.cf.commander.send_setpoint(0, 0, 0, 0)  # unlock
             time.sleep(0.02)
@@ -704,6 +727,7 @@ def test_cflib_connects_reads_params_logs_and_flies(cflib_drivers: None, tmp_pat
     assert not client.scf.is_link_open()
 
 
+@pytest.mark.realtime
 @pytest.mark.timeout(60)
 def test_fuzzed_server_keeps_answering_and_cflib_still_connects(cflib_drivers: None, tmp_path: object) -> None:
     vcf = VirtualCrazyflie(VehicleConfig(), port=0).start()
@@ -746,7 +770,7 @@ def test_fuzzed_server_keeps_answering_and_cflib_still_connects(cflib_drivers: N
             _wait_until(lambda: len(samples) >= 10, 5.0, "log samples after the fuzz")
             assert 3.0 <= samples[-1][1]["pm.vbat"] <= 4.2
             # ... and flies: unlock, then 1.2x the hover command lifts it
-            hover = vcf.sim.vehicle.thrust_map.command_for_total_force(vcf.sim.vehicle.weight)
+            hover = vcf.sim.vehicle.thrust_map.raw_command(vcf.sim.vehicle.weight)
             for _ in range(5):
                 client.cf.commander.send_setpoint(0, 0, 0, 0)
                 time.sleep(0.02)

@@ -50,56 +50,57 @@ STANDARD_GRAVITY = 9.81
 
 
 class ThrustMapPreset(StrEnum):
-    """Named maps from the base thrust command to the total rotor force (crazyflie.md)."""
+    """Named maps from a thrust command to rotor force (crazyflie.md, "Thrust command <-> newtons")."""
 
     #: Firmware >= 2025.09 (battery-compensated, default on): per motor F = THRUST_MAX * cmd / 65535.
     FW_2025_09 = "fw_2025_09"
-    #: Firmware <= 2025.02: total F ~= 0.589 N * cmd / 65536.
+    #: Firmware <= 2025.02: total F ~= 0.589 N * cmd / 65536, a quarter per motor.
     FW_2025_02 = "fw_2025_02"
-    #: Measured per vehicle: ``cmd = hover_command * T_total / (m g)``.
+    #: Measured per vehicle, linear: ``hover_command`` holds ``weight``, ``cmd = hover_command * T / weight``.
     CALIBRATED = "calibrated"
 
 
 @dataclass(frozen=True)
 class ThrustMap:
-    """The linear map between the base thrust command (0..65535) and the total force of four motors.
+    """The linear map between a thrust command (0..65535) and rotor force.
+
+    One map serves both sides of the radio: the ground station turns a planned total force into the
+    base command it sends (:meth:`command`, :meth:`force`), the emulated firmware turns its four
+    motor commands into rotor forces (:meth:`motor_force`).
 
     Attributes:
         preset: Which formula.
         thrust_max: ``fw_2025_09``: force of ONE motor at command 65535, N.
         full_scale_total: ``fw_2025_02``: total force of four motors at command 65536, N.
-        hover_command: ``calibrated``: the base command that holds the vehicle in hover (measured by
+        hover_command: ``calibrated``: the base command that holds ``weight`` in hover (measured by
             :func:`crazympc.crazyflie.calibration.calibrate`).
-        mass: ``calibrated``: the mass m of the controller's model, kg; ``hover_command`` then maps
-            the model's hover force m g (whatever the true mass is).
-        gravity: m/s^2.
+        weight: ``calibrated``: the weight that ``hover_command`` holds, N (for the flight path the
+            model's ``m g``, whatever the true mass is: :meth:`calibrated`).
 
     Raises:
         ConfigError: an unknown preset, a non-positive or non-finite value, or ``calibrated``
-            without a hover command in [1000, 60000] and a mass.
+            without a hover command in [1000, 60000] and a weight.
     """
 
     preset: ThrustMapPreset = ThrustMapPreset.FW_2025_09
     thrust_max: float = FW_2025_09_THRUST_MAX
     full_scale_total: float = FW_2025_02_FULL_SCALE_TOTAL
     hover_command: float | None = None
-    mass: float | None = None
-    gravity: float = STANDARD_GRAVITY
+    weight: float | None = None
 
     def __post_init__(self) -> None:
         try:
             object.__setattr__(self, "preset", ThrustMapPreset(self.preset))
         except ValueError:
             raise ConfigError(
-                f"thrust map preset {self.preset!r} is unknown; allowed: {[p.value for p in ThrustMapPreset]}"
+                f"thrust_map.preset = {self.preset!r} is unknown; allowed: {[p.value for p in ThrustMapPreset]}"
             ) from None
-        for name in ("thrust_max", "full_scale_total", "gravity"):
+        for name in ("thrust_max", "full_scale_total"):
             _positive(getattr(self, name), f"thrust_map.{name}")
-        if self.preset is ThrustMapPreset.CALIBRATED:
-            if self.hover_command is None or self.mass is None:
-                raise ConfigError(
-                    "thrust map preset 'calibrated' needs hover_command and mass (run `crazympc calibrate` first)"
-                )
+        if self.preset is ThrustMapPreset.CALIBRATED and (self.hover_command is None or self.weight is None):
+            raise ConfigError(
+                "thrust map preset 'calibrated' needs hover_command and weight (run `crazympc calibrate` first)"
+            )
         if self.hover_command is not None:
             _positive(self.hover_command, "thrust_map.hover_command")
             if not THRUST_COMMAND_MIN <= self.hover_command <= THRUST_COMMAND_MAX:
@@ -107,26 +108,32 @@ class ThrustMap:
                     f"thrust_map.hover_command = {self.hover_command!r} must be in "
                     f"[{THRUST_COMMAND_MIN}, {THRUST_COMMAND_MAX}]: the firmware cannot hold a vehicle otherwise"
                 )
-        if self.mass is not None:
-            _positive(self.mass, "thrust_map.mass")
+        if self.weight is not None:
+            _positive(self.weight, "thrust_map.weight")
 
     @classmethod
     def calibrated(cls, hover_command: float, mass: float, gravity: float = STANDARD_GRAVITY) -> ThrustMap:
-        """The ``calibrated`` map: ``hover_command`` holds the model's weight ``mass * gravity``."""
-        return cls(ThrustMapPreset.CALIBRATED, hover_command=hover_command, mass=mass, gravity=gravity)
+        """The ``calibrated`` map in which ``hover_command`` holds the weight ``mass * gravity`` (kg, m/s^2).
+
+        Raises:
+            ConfigError: a non-positive mass or gravity, or an invalid hover command.
+        """
+        _positive(mass, "thrust_map.mass")
+        _positive(gravity, "thrust_map.gravity")
+        return cls(ThrustMapPreset.CALIBRATED, hover_command=hover_command, weight=mass * gravity)
 
     @property
     def newtons_per_command(self) -> float:
-        """Total force of four motors per unit of base command, N."""
+        """Total force of four equal motors per unit of command, N (every preset is linear)."""
         if self.preset is ThrustMapPreset.FW_2025_09:
             return 4.0 * self.thrust_max / COMMAND_FULL_SCALE
         if self.preset is ThrustMapPreset.FW_2025_02:
             return self.full_scale_total / _FW_2025_02_FULL_SCALE
-        assert self.hover_command is not None and self.mass is not None  # checked in __post_init__
-        return self.mass * self.gravity / self.hover_command
+        assert self.hover_command is not None and self.weight is not None  # checked in __post_init__
+        return self.weight / self.hover_command
 
     def raw_command(self, total_force: float) -> float:
-        """The unclamped, unrounded base command of a total force in N."""
+        """The unclamped, unrounded base command whose four equal motors give ``total_force`` N."""
         return float(total_force) / self.newtons_per_command
 
     def command(self, total_force: float) -> int:
@@ -160,6 +167,11 @@ class ThrustMap:
             return 0.0
         return min(c, THRUST_COMMAND_MAX) * self.newtons_per_command
 
+    def motor_force(self, motor_command: np.ndarray | float) -> np.ndarray:
+        """Force of each motor, N, for motor command(s) after the mixer, clipped to 0..65535 first."""
+        cmd = np.clip(np.asarray(motor_command, dtype=float), 0.0, COMMAND_FULL_SCALE)
+        return cmd * (self.newtons_per_command / 4.0)
+
     @property
     def max_force(self) -> float:
         """Total force at the firmware's clamp 60000, N."""
@@ -175,7 +187,7 @@ class ThrustMap:
             return f"fw_2025_09 (THRUST_MAX {self.thrust_max:g} N per motor)"
         if self.preset is ThrustMapPreset.FW_2025_02:
             return f"fw_2025_02 ({self.full_scale_total:g} N total at full scale)"
-        return f"calibrated (hover command {self.hover_command:.0f} for {self.mass:g} kg)"
+        return f"calibrated (hover command {self.hover_command:.0f} for {self.weight:g} N)"
 
 
 def _positive(value: object, name: str) -> None:
@@ -184,7 +196,7 @@ def _positive(value: object, name: str) -> None:
 
 
 @dataclass(frozen=True)
-class Setpoint:
+class RpytSetpoint:
     """One ``cf.commander.send_setpoint(roll, pitch, yawrate, thrust)`` call, in the caller's convention.
 
     Attributes:
@@ -209,7 +221,7 @@ class Setpoint:
         object.__setattr__(self, "thrust", int(t))
 
     @classmethod
-    def zero(cls) -> Setpoint:
+    def zero(cls) -> RpytSetpoint:
         """The all-zero setpoint: unlocks the thrust at start, stops the motors at the end."""
         return cls(0.0, 0.0, 0.0, 0)
 
@@ -366,7 +378,7 @@ class PlanSetpoint:
         psi_dot: Planned Euler yaw rate, rad/s.
     """
 
-    setpoint: Setpoint
+    setpoint: RpytSetpoint
     total_force: float
     commanded_force: float
     attitude_state: np.ndarray
@@ -380,13 +392,13 @@ def attitude_setpoint(
     total_force: float,
     thrust_map: ThrustMap,
     options: SetpointOptions | None = None,
-) -> Setpoint:
+) -> RpytSetpoint:
     """A setpoint from right-handed ZYX roll and pitch (rad), a CCW Euler yaw rate (rad/s) and a total
     force (N), with the signs and thrust map of ``send_setpoint`` and the options' clips."""
     opts = options or SetpointOptions()
     tilt = opts.max_tilt_deg
     yaw_lim = opts.max_yaw_rate_deg_s
-    return Setpoint(
+    return RpytSetpoint(
         roll_deg=float(np.clip(math.degrees(roll), -tilt, tilt)),
         pitch_deg=float(np.clip(math.degrees(pitch), -tilt, tilt)),  # cflib negates it on the wire
         yawrate_deg_s=float(np.clip(-math.degrees(psi_dot), -yaw_lim, yaw_lim)),  # the firmware inverts it
@@ -441,11 +453,11 @@ def plan_to_setpoint(
     return PlanSetpoint(sp, force, commanded, x_att, psi_dot)
 
 
-def setpoint_attitude(setpoint: Setpoint, yaw: float = 0.0) -> np.ndarray:
+def setpoint_attitude(setpoint: RpytSetpoint, yaw: float = 0.0) -> np.ndarray:
     """The inverse of the attitude part: the quaternion (4,) a setpoint asks for at heading ``yaw`` rad."""
     return euler_to_quat(math.radians(setpoint.roll_deg), math.radians(setpoint.pitch_deg), yaw)
 
 
-def setpoint_yaw_rate(setpoint: Setpoint) -> float:
+def setpoint_yaw_rate(setpoint: RpytSetpoint) -> float:
     """The inverse of the yaw-rate sign: the CCW Euler yaw rate psi_dot, rad/s, a setpoint asks for."""
     return -math.radians(setpoint.yawrate_deg_s)

@@ -10,7 +10,7 @@ generic commander's position packet) and the PID controller (``stabilizer.contro
 2. the attitude PID, rate PID, legacy mixer and thrust map at 500 Hz of
    :class:`~crazympc.firmware.firmware.Firmware` (the same emulation the virtual Crazyflie
    flies), which calls :class:`PositionPid` through its
-   :class:`~crazympc.firmware.firmware.PositionController` hook; the rate PIDs read the
+   :class:`~crazympc.firmware.controller_pid.PositionController` hook; the rate PIDs read the
    body rates through the firmware's 2-pole 80 Hz gyro low-pass filter.
 
 Every gain and limit is the firmware default (``platform_defaults_cf2.h``, ``pid.h``,
@@ -18,7 +18,7 @@ Every gain and limit is the firmware default (``platform_defaults_cf2.h``, ``pid
 crazyflie.md lists only the attitude and rate gains): see :class:`PidOptions`.
 
 Closed loop: the firmware holds its motor commands between two 500 Hz updates, so the baseline's
-control period is that 2 ms (:data:`~crazympc.firmware.firmware.CONTROL_DT`):
+control period is that 2 ms (:data:`~crazympc.firmware.rates.CONTROL_DT`):
 :class:`PidBaseline` has the step interface of :class:`~crazympc.controller.NmpcController`
 (``h``, ``reset()``, ``step(x, x_ref) -> ControlStep``) and :func:`run_closed_loop
 <crazympc.sim.closed_loop.run_closed_loop>` runs it as any controller (it reads ``controller.h``),
@@ -44,18 +44,12 @@ from crazympc.baselines.report_method import BaselineSolution
 from crazympc.controller import ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler, rotation_matrix
 from crazympc.errors import ConfigError, SolverError, checked_replace
-from crazympc.firmware.firmware import (
-    ATTITUDE_RATE_HZ,
-    CONTROL_DT,
-    GYRO_LPF_CUTOFF_HZ,
-    MOTOR_COMMAND_MAX,
-    POSITION_RATE_HZ,
-    AxisMode,
-    Firmware,
-    Pid,
-    Setpoint,
-    ThrustMap,
-)
+from crazympc.firmware.commander import AxisMode, FirmwareSetpoint
+from crazympc.firmware.controller_pid import Pid
+from crazympc.firmware.firmware import Firmware
+from crazympc.firmware.power_distribution import MOTOR_COMMAND_MAX
+from crazympc.firmware.rates import ATTITUDE_RATE_HZ, CONTROL_DT, GYRO_LPF_CUTOFF_HZ, POSITION_RATE_HZ
+from crazympc.setpoint import ThrustMap
 
 #: Position-loop period, s (``position_controller_pid.c`` DT = 1 / POSITION_RATE, 100 Hz).
 POSITION_DT = 1.0 / POSITION_RATE_HZ
@@ -94,7 +88,7 @@ class PidOptions:
         thrust_scale: ``thrustScale`` = 1000, command per unit of the z velocity PID's output.
         integration_limit: DEFAULT_PID_INTEGRATION_LIMIT = 5000 for every PID above.
         thrust_map: Motor command -> rotor force (default: firmware >= 2025.09, 0.12 N per motor at
-            65535, :class:`~crazympc.firmware.firmware.ThrustMap`).
+            65535, :class:`~crazympc.setpoint.ThrustMap`).
         gyro_lpf_cutoff: The firmware's gyro low-pass filter, Hz (GYRO_LPF_CUTOFF_FREQ = 80, 2-pole
             Butterworth); 0 = off. Needed on a plant without rotor lag: the rate PIDs' D term
             (kd = 2.5 at 500 Hz) alternates between the int16 limits on unfiltered rates.
@@ -177,7 +171,7 @@ def _numbers(value: object, n: int, name: str, what: str) -> tuple[float, ...]:
 class PositionPid:
     """``position_controller_pid.c``: position PID -> velocity PID -> roll, pitch and base thrust.
 
-    Implements :class:`~crazympc.firmware.firmware.PositionController`; the firmware calls
+    Implements :class:`~crazympc.firmware.controller_pid.PositionController`; the firmware calls
     :meth:`update` at 100 Hz while a position setpoint is active.
 
     Args:
@@ -218,7 +212,7 @@ class PositionPid:
             axis.reset(0.0)
 
     def update(
-        self, setpoint: Setpoint, position: np.ndarray, velocity: np.ndarray, yaw_deg: float
+        self, setpoint: FirmwareSetpoint, position: np.ndarray, velocity: np.ndarray, yaw_deg: float
     ) -> tuple[float, float, float]:
         """``positionController`` + ``velocityController`` for one 100 Hz tick.
 

@@ -138,8 +138,9 @@ RPYT_FORMAT = struct.Struct("<fffH")
 
 
 @dataclass(frozen=True)
-class RpytSetpoint:
-    """A decoded port-3 channel-0 setpoint, exactly as on the wire.
+class RpytPacket:
+    """A decoded port-3 channel-0 setpoint packet, exactly as on the wire (what
+    :meth:`crazympc.setpoint.RpytSetpoint.cflib_args` became after cflib packed it).
 
     Attributes:
         roll: deg (positive drops the right side).
@@ -165,7 +166,7 @@ def encode_rpyt(roll: float, pitch_wire: float, yawrate: float, thrust: int) -> 
     return RPYT_FORMAT.pack(roll, pitch_wire, yawrate, thrust)
 
 
-def decode_rpyt(payload: bytes) -> RpytSetpoint:
+def decode_rpyt(payload: bytes) -> RpytPacket:
     """Decode an rpyt setpoint payload.
 
     Raises:
@@ -176,7 +177,7 @@ def decode_rpyt(payload: bytes) -> RpytSetpoint:
     roll, pitch, yawrate, thrust = RPYT_FORMAT.unpack(payload)
     if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yawrate)):
         raise CrtpError(f"rpyt setpoint with non-finite values roll={roll}, pitch={pitch}, yawrate={yawrate}")
-    return RpytSetpoint(roll, pitch, yawrate, thrust)
+    return RpytPacket(roll, pitch, yawrate, thrust)
 
 
 #: Generic-commander setpoint types (cflib ``commander.py`` / firmware ``crtp_commander_generic.c``).

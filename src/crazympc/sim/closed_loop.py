@@ -37,9 +37,11 @@ from crazympc.controller import Controller, ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics
 from crazympc.errors import ConfigError
 from crazympc.references import Reference
-from crazympc.setpoint import Setpoint, SetpointOptions, ThrustMap, attitude_setpoint, plan_to_setpoint
-from crazympc.sim.plant import Plant, steps_per_period
+from crazympc.setpoint import RpytSetpoint, SetpointOptions, ThrustMap, attitude_setpoint, plan_to_setpoint
+from crazympc.sim.onboard import OnboardFirmware
+from crazympc.sim.plant import Plant, PlantRun
 from crazympc.sim.realism import CommandPath, estimate_state
+from crazympc.sim.timing import steps_per_period
 
 
 @dataclass(frozen=True)
@@ -103,7 +105,7 @@ class ClosedLoopResult:
     x: list[np.ndarray] = field(default_factory=list)
     x_estimate: list[np.ndarray] = field(default_factory=list)
     u: list[np.ndarray] = field(default_factory=list)
-    setpoints: list[Setpoint] = field(default_factory=list)
+    setpoints: list[RpytSetpoint] = field(default_factory=list)
     u_planned: list[np.ndarray] = field(default_factory=list)
     x_plan: list[np.ndarray] = field(default_factory=list)
     source: list[str] = field(default_factory=list)
@@ -221,16 +223,11 @@ def run_closed_loop(
     max_steps = math.ceil(opts.max_time / h - 1e-9)
     hold_steps = math.ceil(opts.hold_time / h - 1e-9)
     res = ClosedLoopResult(h=h, x_ref=x_ref, tol=opts.tol, reference=reference)
-    res.t.append(0.0)
-    res.x.append(x.copy())
-    res.deviation.append(_deviation(x, x_ref))
-    res.p_ref.append(x_ref[STATE.p].copy())
+    _record_state(res, 0.0, x, x_ref)
     reached_at: int | None = 0 if res.deviation[0] <= opts.tol else None
     realism = plant.realism
     rng = np.random.default_rng(realism.seed)
-    model = controller_dynamics(controller)
-    commands = PlanSetpoints(model, h) if realism.command_path is CommandPath.SETPOINTS else None
-    run = plant.start(x, rng, model.hover_input() if commands is None else commands.hover())
+    commands, run = _start_plant(plant, controller_dynamics(controller), h, x, rng)
     queue: deque[tuple[int, Any]] = deque()  # (plant step at which it arrives, command)
     for k in range(max_steps):
         if opts.stop_at_tolerance and reached_at is not None and k - reached_at >= hold_steps:
@@ -240,39 +237,13 @@ def run_closed_loop(
         step = controller.step(x_est, command_reference(k))
         command: Any = step.u if commands is None else commands.setpoint(step)
         queue.append((k * n + plant.latency_steps, command))
-        events = []
-        while queue and queue[0][0] < (k + 1) * n:
-            arrival, cmd = queue.popleft()
-            events.append((arrival - k * n, cmd))
-        x = run.advance(n, events)
-        sol = step.solution
-        res.x_estimate.append(x_est.copy())
-        if commands is not None:
-            res.setpoints.append(command)
-        res.u.append(step.u)
-        res.u_planned.append(sol.u[0] if np.isfinite(sol.u[0]).all() else np.full(4, np.nan))
-        res.x_plan.append(sol.x)
-        res.source.append(step.source.value)
-        res.success.append(step.source is InputSource.SOLUTION)
-        res.status.append(sol.status)
-        res.iterations.append(sol.iterations)
-        res.solves.append(step.solves)
-        res.t_solver.append(step.t_solver)
-        res.t_wall.append(step.t_wall)
-        res.t_prepare.append(step.t_prepare)
-        res.max_violation.append(sol.max_violation)
-        res.t.append((k + 1) * h)
-        res.x.append(x.copy())
-        ref_k = reference_at(res.t[-1])
-        res.deviation.append(_deviation(x, ref_k))
-        res.p_ref.append(np.array(ref_k[STATE.p]))
+        x = run.advance(n, _arrivals(queue, k * n, (k + 1) * n))
+        _record_step(res, step, x_est, None if commands is None else command)
+        _record_state(res, (k + 1) * h, x, reference_at((k + 1) * h))
         if on_step is not None:
             on_step(res)
-        if not np.isfinite(x).all():
-            res.stopped = "non-finite state"
-            break
-        if abort_box is not None and _outside(x, abort_box, abort_margin):
-            res.stopped = f"left the box by more than {abort_margin:g} m"
+        res.stopped = _abort_reason(x, abort_box, abort_margin)
+        if res.stopped:
             break
         if res.deviation[-1] > opts.tol and hold_steps > 0:
             reached_at = None  # a hold must be unbroken: it starts again when next within tolerance
@@ -282,6 +253,67 @@ def run_closed_loop(
         reached = reached_at is not None and opts.stop_at_tolerance and res.steps - reached_at >= hold_steps
         res.stopped = ("reached" if hold_steps == 0 else "reached and held") if reached else "max time"
     return res
+
+
+def _start_plant(
+    plant: Plant, model: Dynamics, h: float, x: np.ndarray, rng: np.random.Generator
+) -> tuple[PlanSetpoints | None, PlantRun]:
+    """The ground station's setpoint conversion (None on the motors path) and the started plant run.
+
+    On the setpoints path the plant gets the emulated firmware as its onboard controller, and
+    holds a level hover setpoint until the first command; on the motors path the model's hover input.
+    """
+    if plant.realism.command_path is not CommandPath.SETPOINTS:
+        return None, plant.start(x, rng, model.hover_input())
+    commands = PlanSetpoints(model, h)
+    onboard = OnboardFirmware(plant.nominal_dynamics, plant.config.dt)
+    return commands, plant.start(x, rng, commands.hover(), onboard)
+
+
+def _arrivals(queue: deque[tuple[int, Any]], start: int, end: int) -> list[tuple[int, Any]]:
+    """The queued commands that arrive in plant steps [start, end), as offsets from ``start``."""
+    events = []
+    while queue and queue[0][0] < end:
+        arrival, cmd = queue.popleft()
+        events.append((arrival - start, cmd))
+    return events
+
+
+def _record_step(res: ClosedLoopResult, step: ControlStep, x_est: np.ndarray, setpoint: RpytSetpoint | None) -> None:
+    """Append one controller step's outcome (all but the state it led to)."""
+    sol = step.solution
+    res.x_estimate.append(x_est.copy())
+    if setpoint is not None:
+        res.setpoints.append(setpoint)
+    res.u.append(step.u)
+    res.u_planned.append(sol.u[0] if np.isfinite(sol.u[0]).all() else np.full(4, np.nan))
+    res.x_plan.append(sol.x)
+    res.source.append(step.source.value)
+    res.success.append(step.source is InputSource.SOLUTION)
+    res.status.append(sol.status)
+    res.iterations.append(sol.iterations)
+    res.solves.append(step.solves)
+    res.t_solver.append(step.t_solver)
+    res.t_wall.append(step.t_wall)
+    res.t_prepare.append(step.t_prepare)
+    res.max_violation.append(sol.max_violation)
+
+
+def _record_state(res: ClosedLoopResult, t: float, x: np.ndarray, ref: np.ndarray) -> None:
+    """Append a state at time ``t`` with its reference position and deviation."""
+    res.t.append(t)
+    res.x.append(x.copy())
+    res.deviation.append(_deviation(x, ref))
+    res.p_ref.append(np.array(ref[STATE.p]))
+
+
+def _abort_reason(x: np.ndarray, abort_box: tuple[np.ndarray, np.ndarray] | None, margin: float) -> str:
+    """Why the run must stop at state ``x`` ("" to go on): a non-finite state, or outside the box."""
+    if not np.isfinite(x).all():
+        return "non-finite state"
+    if abort_box is not None and _outside(x, abort_box, margin):
+        return f"left the box by more than {margin:g} m"
+    return ""
 
 
 def control_period(controller: Controller) -> float:
@@ -348,12 +380,12 @@ class PlanSetpoints:
         self._plan: tuple[np.ndarray, np.ndarray] | None = None
         self._age = 0
 
-    def hover(self) -> Setpoint:
+    def hover(self) -> RpytSetpoint:
         """Level, no yaw rate, the thrust that holds the controller's model."""
         weight = self.dynamics.params.mass * self.dynamics.params.gravity
         return attitude_setpoint(0.0, 0.0, 0.0, weight, self.thrust_map, self.options)
 
-    def setpoint(self, step: ControlStep) -> Setpoint:
+    def setpoint(self, step: ControlStep) -> RpytSetpoint:
         if step.source is InputSource.SOLUTION:
             self._plan, self._age = (step.solution.x, step.solution.u), 0
         else:

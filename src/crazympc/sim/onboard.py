@@ -28,9 +28,10 @@ import numpy as np
 from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler
 from crazympc.errors import ConfigError
 from crazympc.firmware import crtp
-from crazympc.firmware.firmware import CONTROL_DT, Firmware, ThrustMap
-from crazympc.setpoint import Setpoint
-from crazympc.sim.plant import steps_per_period
+from crazympc.firmware.firmware import Firmware
+from crazympc.firmware.rates import CONTROL_DT
+from crazympc.setpoint import RpytSetpoint, ThrustMap
+from crazympc.sim.timing import steps_per_period
 
 #: Longest boot before the supervisor must allow the motors, s (it needs three 25 Hz updates).
 BOOT_TIMEOUT_S = 1.0
@@ -77,7 +78,7 @@ class OnboardFirmware:
         self.dynamics = dynamics
         self.firmware = Firmware(thrust_map or ThrustMap(), motor_time_constant=0.0)
 
-    def boot(self, x: np.ndarray, command: Setpoint) -> np.ndarray:
+    def boot(self, x: np.ndarray, command: RpytSetpoint) -> np.ndarray:
         """Unlock the thrust, arm, take ``command``, tick once; returns the plant input (4,).
 
         Raises:
@@ -85,7 +86,7 @@ class OnboardFirmware:
                 auto-arming; guards a changed firmware).
         """
         fw = self.firmware
-        self.deliver(Setpoint.zero())
+        self.deliver(RpytSetpoint.zero())
         att, gyro = sensors(x)
         for _ in range(round(BOOT_TIMEOUT_S / CONTROL_DT)):
             if fw.motors_allowed:
@@ -96,7 +97,7 @@ class OnboardFirmware:
         self.deliver(command)
         return self.tick(x)
 
-    def deliver(self, command: Setpoint) -> None:
+    def deliver(self, command: RpytSetpoint) -> None:
         """An rpyt setpoint arrives, packed as cflib's ``send_setpoint`` packs it (pitch negated)."""
         payload = crtp.encode_rpyt(command.roll_deg, -command.pitch_deg, command.yawrate_deg_s, command.thrust)
         self.firmware.handle_packet(crtp.Port.COMMANDER, 0, payload)

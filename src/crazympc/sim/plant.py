@@ -28,6 +28,9 @@ from crazympc.dynamics import STATE, Dynamics, InputModel, quat_rotation
 from crazympc.errors import ConfigError
 from crazympc.integrators import rk4
 from crazympc.sim.realism import CommandPath, GustFilter, PlantRealism, latency_steps, scaled_params
+from crazympc.sim.timing import steps_per_period
+
+__all__ = ["Onboard", "Plant", "PlantConfig", "PlantIntegrator", "PlantRun", "steps_per_period"]
 
 
 class PlantIntegrator(StrEnum):
@@ -60,20 +63,6 @@ class PlantConfig:
             raise ConfigError(
                 f"plant.integrator must be one of {[i.value for i in PlantIntegrator]}, got {self.integrator!r}"
             ) from None
-
-
-def steps_per_period(period: float, dt: float, what: str = "controller step") -> int:
-    """Number of plant steps in one period, which must be an integer multiple of ``dt``.
-
-    Raises:
-        ConfigError: when ``period / dt`` is not (within 1e-9) a positive integer.
-    """
-    if not dt > 0:
-        raise ConfigError(f"plant.dt must be positive, got {dt!r}")
-    n = round(period / dt)
-    if n < 1 or abs(n * dt - period) > 1e-9 * max(1.0, period):
-        raise ConfigError(f"{what} {period!r} s must be an integer multiple of plant.dt = {dt!r} s")
-    return n
 
 
 class Plant:
@@ -228,26 +217,33 @@ class Plant:
         self._require_rigid()
         return np.asarray(self._step(x, u)).ravel()
 
-    def start(self, x0: np.ndarray, rng: np.random.Generator, initial_command: Any) -> PlantRun:
+    def start(
+        self, x0: np.ndarray, rng: np.random.Generator, initial_command: Any, onboard: Onboard | None = None
+    ) -> PlantRun:
         """Begin a run at the true state ``x0`` (13,).
 
         Args:
             x0: Initial state (13,); the motors (with lag) start in steady state for ``initial_command``.
             rng: The run's random generator (gusts draw from it).
             initial_command: What drives the plant until the first command arrives: an input (4,)
-                for ``command_path = motors``, a :class:`crazympc.setpoint.Setpoint` for
+                for ``command_path = motors``, a :class:`crazympc.setpoint.RpytSetpoint` for
                 ``setpoints``.
+            onboard: For ``command_path = setpoints``, what turns the setpoints into plant inputs
+                (:class:`crazympc.sim.onboard.OnboardFirmware`, built by the caller that chose the
+                path); None for ``motors``.
 
         Raises:
-            ConfigError: ``x0`` is not 13 finite numbers; for ``setpoints``, a ``dt`` that does not
-                divide the firmware's 2 ms period.
+            ConfigError: ``x0`` is not 13 finite numbers, or an onboard controller missing for
+                ``setpoints`` or given for ``motors``.
         """
-        onboard = None
-        if self.realism.command_path is CommandPath.SETPOINTS:
-            # Imported here: the firmware's package imports this module (its vehicle uses Plant).
-            from crazympc.sim.onboard import OnboardFirmware
-
-            onboard = OnboardFirmware(self.nominal_dynamics, self.config.dt)
+        setpoints = self.realism.command_path is CommandPath.SETPOINTS
+        if setpoints and onboard is None:
+            raise ConfigError(
+                "plant.command_path = 'setpoints' needs an onboard controller: "
+                "Plant.start(..., onboard=OnboardFirmware(plant.nominal_dynamics, plant.config.dt))"
+            )
+        if not setpoints and onboard is not None:
+            raise ConfigError("plant.command_path = 'motors' drives the motors directly: pass no onboard controller")
         return PlantRun(self, x0, rng, initial_command, onboard)
 
 

@@ -2,14 +2,16 @@
 
 * :mod:`~crazympc.firmware.crtp`: CRTP packet encoding/decoding (pure functions).
 * :mod:`~crazympc.firmware.firmware`: the firmware emulation (thrust lock, watchdog,
-  supervisor, PID cascade, legacy mixer, thrust mapping, motor lag).
+  supervisor, PID cascade, legacy mixer, thrust mapping, motor lag), one module per stage.
 * :mod:`~crazympc.virtual_cf.vehicle`: the physics (the project's dynamics and plant plus a
   ground, a battery and optional estimate noise) and :class:`SimulatedCrazyflie` (no sockets).
 * :mod:`~crazympc.virtual_cf.server`: the UDP server cflib connects to.
 """
 
 from crazympc.firmware.crtp import CrtpError, CrtpPacket, Port
-from crazympc.firmware.firmware import Firmware, SupervisorState, ThrustMap, ThrustPreset
+from crazympc.firmware.firmware import Firmware
+from crazympc.firmware.supervisor import SupervisorState
+from crazympc.setpoint import ThrustMap, ThrustMapPreset
 from crazympc.virtual_cf.server import DEFAULT_PORT, ServerStats, Snapshot, VirtualCrazyflie, serve
 from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, StateEstimate, Vehicle, VehicleConfig
 
@@ -25,7 +27,7 @@ __all__ = [
     "StateEstimate",
     "SupervisorState",
     "ThrustMap",
-    "ThrustPreset",
+    "ThrustMapPreset",
     "Vehicle",
     "VehicleConfig",
     "VirtualCrazyflie",

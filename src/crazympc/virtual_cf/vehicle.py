@@ -27,16 +27,19 @@ import numpy as np
 
 from crazympc.dynamics import STATE, Dynamics, InputModel, euler_to_quat, hover_state, quat_to_euler, rotation_matrix
 from crazympc.errors import ConfigError, checked_replace
-from crazympc.firmware.firmware import (
-    CONTROL_DT,
+from crazympc.firmware.firmware import Firmware
+from crazympc.firmware.rates import CONTROL_DT
+from crazympc.params import QuadParams, load_params
+from crazympc.setpoint import (
     FW_2025_02_FULL_SCALE_TOTAL,
     FW_2025_09_THRUST_MAX,
-    Firmware,
+    THRUST_COMMAND_MAX,
+    THRUST_COMMAND_MIN,
     ThrustMap,
-    ThrustPreset,
+    ThrustMapPreset,
 )
-from crazympc.params import QuadParams, load_params
-from crazympc.sim.plant import Plant, PlantConfig, steps_per_period
+from crazympc.sim.plant import Plant, PlantConfig
+from crazympc.sim.timing import steps_per_period
 
 
 @dataclass(frozen=True)
@@ -68,7 +71,7 @@ class VehicleConfig:
 
     params: str = "seed_corrected"
     mass: float | None = None
-    thrust_preset: ThrustPreset = ThrustPreset.FW_2025_09
+    thrust_preset: ThrustMapPreset = ThrustMapPreset.FW_2025_09
     thrust_max: float = FW_2025_09_THRUST_MAX
     thrust_full_scale_total: float = FW_2025_02_FULL_SCALE_TOTAL
     hover_command: float = 44200.0  # crazyflie.md: about 44,200 at 33 g
@@ -90,10 +93,11 @@ class VehicleConfig:
         if not isinstance(self.params, (str, Path)) or not str(self.params).strip():
             raise ConfigError(f"vehicle.params = {self.params!r} must be a parameter set name or a TOML path")
         try:
-            object.__setattr__(self, "thrust_preset", ThrustPreset(self.thrust_preset))
+            object.__setattr__(self, "thrust_preset", ThrustMapPreset(self.thrust_preset))
         except ValueError:
             raise ConfigError(
-                f"vehicle.thrust_preset = {self.thrust_preset!r} is unknown; allowed: {[p.value for p in ThrustPreset]}"
+                f"vehicle.thrust_preset = {self.thrust_preset!r} is unknown; "
+                f"allowed: {[p.value for p in ThrustMapPreset]}"
             ) from None
         if self.mass is not None:
             _require(self.mass, "mass", "kg", positive=True)
@@ -121,6 +125,12 @@ class VehicleConfig:
         _require(self.initial_yaw, "initial_yaw", "rad", positive=False, allow_negative=True)
         if self.hover_command > 65535:
             raise ConfigError(f"vehicle.hover_command = {self.hover_command!r} must be at most 65535")
+        calibrated = self.thrust_preset is ThrustMapPreset.CALIBRATED
+        if calibrated and not THRUST_COMMAND_MIN <= self.hover_command <= THRUST_COMMAND_MAX:
+            raise ConfigError(
+                f"vehicle.hover_command = {self.hover_command!r} must be in [{THRUST_COMMAND_MIN}, "
+                f"{THRUST_COMMAND_MAX}] with thrust_preset 'calibrated': the firmware could not hold the vehicle"
+            )
         if self.battery_cutoff > self.battery_voltage:
             raise ConfigError(
                 f"vehicle.battery_cutoff = {self.battery_cutoff!r} V exceeds "
@@ -150,13 +160,15 @@ class VehicleConfig:
         return params
 
     def make_thrust_map(self, weight: float) -> ThrustMap:
-        """The :class:`ThrustMap` of this configuration for a vehicle of ``weight`` N."""
+        """The :class:`~crazympc.setpoint.ThrustMap` of this configuration for a vehicle of ``weight`` N
+        (``hover_command`` and ``weight`` only reach a ``calibrated`` map)."""
+        calibrated = self.thrust_preset is ThrustMapPreset.CALIBRATED
         return ThrustMap(
             preset=self.thrust_preset,
             thrust_max=self.thrust_max,
             full_scale_total=self.thrust_full_scale_total,
-            hover_command=self.hover_command,
-            weight=weight,
+            hover_command=self.hover_command if calibrated else None,
+            weight=weight if calibrated else None,
         )
 
     def with_values(self, **changes: object) -> VehicleConfig:
