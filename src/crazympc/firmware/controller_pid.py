@@ -135,7 +135,7 @@ class PositionController(Protocol):
 
 
 @dataclass
-class PidController:
+class PidCascade:
     """``controllerPid``'s state: the six attitude and rate PIDs and what the last update produced.
 
     Attributes:

@@ -42,7 +42,7 @@ from crazympc.firmware.commander import (
     position_setpoint,
     rpyt_setpoint,
 )
-from crazympc.firmware.controller_pid import PidController, PositionController
+from crazympc.firmware.controller_pid import PidCascade, PositionController
 from crazympc.firmware.params import FIRMWARE_PARAMS, PARAM_BY_NAME, coerce_param_value
 from crazympc.firmware.power_distribution import IDLE_THRUST, mix_legacy
 from crazympc.firmware.rates import ATTITUDE_RATE_HZ, CONTROL_DT, SUPERVISOR_EVERY
@@ -115,7 +115,7 @@ class Firmware:
         self._armed = False
         self._latest_thrust_time: float | None = None
         self._effective = FirmwareSetpoint()
-        self._ctl = PidController()
+        self._ctl = PidCascade()
         for name in self.params:
             self._apply_param(name)
         self.motor_commands = np.zeros(4, dtype=np.int64)

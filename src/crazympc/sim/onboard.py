@@ -7,6 +7,9 @@ negated, float32: :func:`crazympc.firmware.crtp.encode_rpyt`), and the virtual C
 firmware (:class:`crazympc.firmware.firmware.Firmware`: commander, supervisor, attitude and
 rate PIDs at 500 Hz, legacy mixer, thrust map) turns it into four rotor forces. This module is the
 adapter between that firmware and :class:`crazympc.sim.plant.PlantRun`; it emulates nothing itself.
+The caller that chooses the path builds it and hands it to :meth:`crazympc.sim.plant.Plant.start`
+(:func:`crazympc.sim.closed_loop.run_closed_loop` does), so the plant knows only the
+:class:`~crazympc.sim.plant.Onboard` protocol.
 
 * The firmware's own motor lag is off: the plant's ``motor_tau`` is the one motor model of both paths.
 * A rotor force from the firmware's thrust map is the force of the *nominal* rotor; it becomes the

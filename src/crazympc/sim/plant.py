@@ -8,8 +8,9 @@ Realism options (:class:`crazympc.sim.realism.PlantRealism`, all off by default)
 differ from the controller's model: a parameter mismatch (a scaled parameter set), first-order
 motor lag (four motor-speed states inside the plant; the 13-state interface is unchanged), linear
 body drag driven by the air-relative velocity (constant wind plus gusts), and the onboard PID path
-(:mod:`crazympc.sim.onboard`). :meth:`Plant.simulate` integrates the rigid body alone; a run with
-internal states (motor speeds, gusts, the firmware) is a :class:`PlantRun` from :meth:`Plant.start`.
+(:mod:`crazympc.sim.onboard`, handed in through the :class:`Onboard` protocol).
+:meth:`Plant.simulate` integrates the rigid body alone; a run with internal states (motor speeds,
+gusts, the firmware) is a :class:`PlantRun` from :meth:`Plant.start`.
 With every option off a :class:`PlantRun` makes exactly the calls :meth:`Plant.simulate` makes.
 """
 
