@@ -68,7 +68,7 @@ def test_command_clamps_like_the_firmware(tmap: ThrustMap) -> None:
     assert tmap.command(10.0) == THRUST_COMMAND_MAX
     assert tmap.force(999) == 0.0  # the firmware treats < 1000 as 0
     assert tmap.force(65535) == tmap.force(60000)  # and clamps at 60000
-    with pytest.raises(ConfigError, match="finite"):
+    with pytest.raises(ConfigError, match="thrust force must be finite, got nan"):
         tmap.command(math.nan)
     with pytest.raises(ConfigError, match=r"0\.\.65535"):
         tmap.force(70000)
@@ -194,19 +194,19 @@ def test_the_calibrated_map_from_a_mass_is_the_one_from_its_weight() -> None:
 
 
 def test_bad_thrust_maps_and_setpoints_are_config_errors() -> None:
-    with pytest.raises(ConfigError, match="unknown"):
+    with pytest.raises(ConfigError, match="preset = 'fw_1999' is unknown"):
         ThrustMap("fw_1999")  # type: ignore[arg-type]
-    with pytest.raises(ConfigError, match="calibrate"):
+    with pytest.raises(ConfigError, match=r"'calibrated' needs hover_command and weight \(run `crazympc calibrate`"):
         ThrustMap(ThrustMapPreset.CALIBRATED)
-    with pytest.raises(ConfigError, match="hover_command"):
+    with pytest.raises(ConfigError, match=r"thrust_map\.hover_command = 62000 must be in \[1000, 60000\]"):
         ThrustMap.calibrated(62000, 0.033)  # above the 60000 clamp: could never hover
-    with pytest.raises(ConfigError, match="thrust_max"):
+    with pytest.raises(ConfigError, match=r"thrust_map\.thrust_max = -0\.1 must be a positive finite number"):
         ThrustMap(thrust_max=-0.1)
-    with pytest.raises(ConfigError, match="thrust"):
+    with pytest.raises(ConfigError, match=r"setpoint thrust must be an integer 0\.\.65535, got 70000"):
         RpytSetpoint(0.0, 0.0, 0.0, 70000)
-    with pytest.raises(ConfigError, match="pitch_deg"):
+    with pytest.raises(ConfigError, match="setpoint pitch_deg must be finite, got nan"):
         RpytSetpoint(0.0, math.nan, 0.0, 1000)
-    with pytest.raises(ConfigError, match="max_tilt"):
+    with pytest.raises(ConfigError, match=r"setpoint\.max_tilt_deg = 95 must be below 90"):
         SetpointOptions(max_tilt_deg=95)
 
 

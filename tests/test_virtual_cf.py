@@ -311,7 +311,7 @@ def test_emergency_stop_parameter_locks() -> None:
     fw.set_param("stabilizer.stop", 1)
     _run_fw(fw, 0.1)
     assert fw.is_locked and not fw.motor_commands.any()
-    with pytest.raises(ConfigError, match="read-only"):
+    with pytest.raises(ConfigError, match=r"parameter 'firmware\.revision0' is read-only"):
         fw.set_param("firmware.revision0", 1)
     with pytest.raises(ConfigError, match="unknown parameter"):
         fw.set_param("no.such", 1)
