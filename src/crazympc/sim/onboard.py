@@ -7,6 +7,9 @@ negated, float32: :func:`crazympc.firmware.crtp.encode_rpyt`), and the virtual C
 firmware (:class:`crazympc.firmware.firmware.Firmware`: commander, supervisor, attitude and
 rate PIDs at 500 Hz, legacy mixer, thrust map) turns it into four rotor forces. This module is the
 adapter between that firmware and :class:`crazympc.sim.plant.PlantRun`; it emulates nothing itself.
+The caller that chooses the path builds it and hands it to :meth:`crazympc.sim.plant.Plant.start`
+(:func:`crazympc.sim.closed_loop.run_closed_loop` does), so the plant knows only the
+:class:`~crazympc.sim.plant.Onboard` protocol.
 
 * The firmware's own motor lag is off: the plant's ``motor_tau`` is the one motor model of both paths.
 * A rotor force from the firmware's thrust map is the force of the *nominal* rotor; it becomes the
@@ -28,9 +31,10 @@ import numpy as np
 from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler
 from crazympc.errors import ConfigError
 from crazympc.firmware import crtp
-from crazympc.firmware.firmware import CONTROL_DT, Firmware, ThrustMap
-from crazympc.setpoint import Setpoint
-from crazympc.sim.plant import steps_per_period
+from crazympc.firmware.firmware import Firmware
+from crazympc.firmware.rates import CONTROL_DT
+from crazympc.setpoint import RpytSetpoint, ThrustMap
+from crazympc.sim.timing import steps_per_period
 
 #: Longest boot before the supervisor must allow the motors, s (it needs three 25 Hz updates).
 BOOT_TIMEOUT_S = 1.0
@@ -77,7 +81,7 @@ class OnboardFirmware:
         self.dynamics = dynamics
         self.firmware = Firmware(thrust_map or ThrustMap(), motor_time_constant=0.0)
 
-    def boot(self, x: np.ndarray, command: Setpoint) -> np.ndarray:
+    def boot(self, x: np.ndarray, command: RpytSetpoint) -> np.ndarray:
         """Unlock the thrust, arm, take ``command``, tick once; returns the plant input (4,).
 
         Raises:
@@ -85,7 +89,7 @@ class OnboardFirmware:
                 auto-arming; guards a changed firmware).
         """
         fw = self.firmware
-        self.deliver(Setpoint.zero())
+        self.deliver(RpytSetpoint.zero())
         att, gyro = sensors(x)
         for _ in range(round(BOOT_TIMEOUT_S / CONTROL_DT)):
             if fw.motors_allowed:
@@ -96,7 +100,7 @@ class OnboardFirmware:
         self.deliver(command)
         return self.tick(x)
 
-    def deliver(self, command: Setpoint) -> None:
+    def deliver(self, command: RpytSetpoint) -> None:
         """An rpyt setpoint arrives, packed as cflib's ``send_setpoint`` packs it (pitch negated)."""
         payload = crtp.encode_rpyt(command.roll_deg, -command.pitch_deg, command.yawrate_deg_s, command.thrust)
         self.firmware.handle_packet(crtp.Port.COMMANDER, 0, payload)
