@@ -58,3 +58,16 @@ def tiny_study_plan(N_grid: tuple[int, ...] = (5, 10)):
         presets=("fair",),
         tasks=("hover",),
     )
+
+
+_KINDS = {"unit": "unit", "integration": "integration", "realtime": "realtime"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark every test by its folder: ``tests/unit`` (pure functions, no solver runs), ``tests/integration``
+    (solves, closed loops, the study), ``tests/realtime`` (flights of the virtual Crazyflie in real time,
+    run in their own CI step: ``-m realtime``)."""
+    for item in items:
+        for part in item.path.parts:
+            if part in _KINDS:
+                item.add_marker(getattr(pytest.mark, _KINDS[part]))

@@ -19,8 +19,8 @@ from crazympc.baselines import (
     QpOptions,
     build_linear_mpc,
     linearise_at_hover,
-    simulate_baseline,
 )
+from crazympc.baselines.run import simulate_baseline
 from crazympc.config import load_config
 from crazympc.controller import InputSource
 from crazympc.dynamics import STATE, Dynamics, InputModel, hover_state, quat_to_euler

@@ -132,10 +132,14 @@ def test_the_command_defaults_are_the_option_classes_defaults() -> None:
     from crazympc.crazyflie import commands
     from crazympc.crazyflie.options import CalibrationOptions
 
-    opts = commands._flight_options(None, commands.FLY_RATE_HZ, None, None, None, None)
-    assert opts == FlightOptions(rate_hz=50.0)  # everything else: FlightOptions' and SupervisorConfig's own
+    opts = commands._flight_options(None, None, None, None, None, None)
+    assert opts == FlightOptions() and opts.rate_hz == 50.0  # FlightOptions' and SupervisorConfig's own
     section = FlightOptions(rate_hz=30.0, supervisor=SupervisorConfig(hold_time=3.0, battery_min=3.3))
     opts = commands._flight_options(section, None, 2.0, 4.0, None, "fw_2025_02")
     assert (opts.rate_hz, opts.connect_timeout, opts.thrust_preset) == (30.0, 4.0, ThrustMapPreset.FW_2025_02)
     assert opts.supervisor == SupervisorConfig(hold_time=2.0, battery_min=3.3)  # given arguments override
     assert commands.FLY_PRESET == "default" and CalibrationOptions().height == 0.3
+    cfg = load_config("dms", "setpoint", "default", overrides=["flight.rate_hz=25", "flight.supervisor.hold_time=2"])
+    assert cfg.flight == FlightOptions(
+        rate_hz=25.0, supervisor=SupervisorConfig(hold_time=2.0)
+    )  # [flight] from TOML/--set

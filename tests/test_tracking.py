@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from crazympc import runner
-from crazympc.baselines import simulate_baseline
 from crazympc.baselines.report_method import BaselineSolution
+from crazympc.baselines.run import simulate_baseline
 from crazympc.config import load_config
 from crazympc.controller import ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics, hover_state, quat_to_euler, rotation_matrix
@@ -120,7 +120,7 @@ def test_the_path_tasks_are_feasible_with_their_stated_demands(seed_dynamics: Dy
     ocp = seed_ocp(seed_dynamics)
     g = seed_dynamics.params.gravity
     for task in ("circle", "figure8", "helix"):
-        cfg = load_config("dms", task, "fair")  # load_config runs the check
+        cfg = runner.check(load_config("dms", task, "fair"))  # the build step's feasibility check
         assert cfg.task.reference() is not None and not cfg.task.stop_at_tolerance
     f8 = Figure8()  # the task's defaults: +-0.6 m by +-0.3 m, 8 s
     demand = feasibility(f8, ocp, duration=f8.period)
@@ -172,9 +172,9 @@ def test_bad_path_settings_give_config_errors_naming_the_key() -> None:
     }
     for key, (task, overrides) in cases.items():
         with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-            load_config("dms", task, "fair", overrides=overrides)
+            runner.check(load_config("dms", task, "fair", overrides=overrides))
     with pytest.raises(ConfigError, match=r"rate_max = 0\.5 rad/s"):
-        load_config("dms", "figure8", "fair", overrides=["task.path_period=3"])
+        runner.check(load_config("dms", "figure8", "fair", overrides=["task.path_period=3"]))
 
 
 # ---- the closed loop with a time-varying reference -----------------------------------------------

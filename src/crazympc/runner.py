@@ -97,14 +97,15 @@ def _show(value: object) -> str:
     return str([float(v) for v in value]) if isinstance(value, tuple) else f"{value:g}"
 
 
-def check(cfg: RunConfig) -> None:
+def check(cfg: RunConfig) -> RunConfig:
     """What the build step checks before anything costly is built: the OCP of ``cfg`` and its task's
-    reference against it (:func:`build_ocp`). Call it before writing anything for a run.
+    reference against it (:func:`build_ocp`). Call it before writing anything for a run; returns ``cfg``.
 
     Raises:
         ConfigError: as :func:`build_ocp`.
     """
     build_ocp(cfg, build_dynamics(cfg))
+    return cfg
 
 
 def build_transcription(cfg: RunConfig) -> Transcription:

@@ -34,23 +34,23 @@ import numpy as np
 from crazympc.dynamics import STATE, Dynamics, InputModel, euler_to_quat, quat_to_euler
 from crazympc.errors import ConfigError
 
-#: The firmware treats a thrust below this as 0 (crazyflie.md; ``crtp_commander_rpyt.c`` MIN_THRUST).
+#: The firmware treats a thrust below this as 0 (docs/crazyflie.md; ``crtp_commander_rpyt.c`` MIN_THRUST).
 THRUST_COMMAND_MIN = 1000
-#: The firmware clamps the thrust at this (crazyflie.md; ``crtp_commander_rpyt.c`` MAX_THRUST).
+#: The firmware clamps the thrust at this (docs/crazyflie.md; ``crtp_commander_rpyt.c`` MAX_THRUST).
 THRUST_COMMAND_MAX = 60000
 #: Full scale of the 16-bit motor command.
 COMMAND_FULL_SCALE = 65535
-#: Firmware >= 2025.09 per-motor force at full command, N (crazyflie.md; 0.1125 N in 2025.09 itself,
+#: Firmware >= 2025.09 per-motor force at full command, N (docs/crazyflie.md; 0.1125 N in 2025.09 itself,
 #: 0.18 N with the thrust-upgrade kit).
 FW_2025_09_THRUST_MAX = 0.12
-#: Firmware <= 2025.02 total force per full-scale command (65536), N (crazyflie.md, linearised fit).
+#: Firmware <= 2025.02 total force per full-scale command (65536), N (docs/crazyflie.md, linearised fit).
 FW_2025_02_FULL_SCALE_TOTAL = 0.589
 _FW_2025_02_FULL_SCALE = 65536.0
 STANDARD_GRAVITY = 9.81
 
 
 class ThrustMapPreset(StrEnum):
-    """Named maps from a thrust command to rotor force (crazyflie.md, "Thrust command <-> newtons")."""
+    """Named maps from a thrust command to rotor force (docs/crazyflie.md, "Thrust command <-> newtons")."""
 
     #: Firmware >= 2025.09 (battery-compensated, default on): per motor F = THRUST_MAX * cmd / 65535.
     FW_2025_09 = "fw_2025_09"
@@ -155,7 +155,7 @@ class ThrustMap:
     def force(self, command: int | float) -> float:
         """The inverse map: the total force in N the firmware produces for a base command.
 
-        The firmware treats commands below 1000 as 0 and clamps at 60000 (crazyflie.md).
+        The firmware treats commands below 1000 as 0 and clamps at 60000 (docs/crazyflie.md).
 
         Raises:
             ConfigError: a command outside 0..65535 or not finite.

@@ -15,7 +15,7 @@ generic commander's position packet) and the PID controller (``stabilizer.contro
 
 Every gain and limit is the firmware default (``platform_defaults_cf2.h``, ``pid.h``,
 ``position_controller_pid.c``, ``sensors_bmi088_bmp3xx.c`` of bitcraze/crazyflie-firmware;
-crazyflie.md lists only the attitude and rate gains): see :class:`PidOptions`.
+docs/crazyflie.md lists only the attitude and rate gains): see :class:`PidOptions`.
 
 Closed loop: the firmware holds its motor commands between two 500 Hz updates, so the baseline's
 control period is that 2 ms (:data:`~crazympc.firmware.rates.CONTROL_DT`):

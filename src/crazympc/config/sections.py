@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from crazympc.controller import ControllerOptions
+from crazympc.crazyflie.options import FlightOptions
 from crazympc.dynamics import InputModel
 from crazympc.estimation import PredictionOptions
 from crazympc.ocp import CostScaling
@@ -27,8 +28,6 @@ from crazympc.solvers import Backend, FatropOptions, IpoptOptions, SqpOptions
 from crazympc.transcription import DirectCollocation, MultipleShooting
 
 from .schema import Part, section, subsections_of
-
-# from crazympc.crazyflie.options import FlightOptions  # TODO(flight merge): with the [flight] line below
 
 
 class Method(StrEnum):
@@ -219,7 +218,7 @@ class RunConfig:
     plant: PlantSection
     task: TaskSection
     prediction: PredictionOptions
-    # flight: FlightOptions  # TODO(flight merge): [flight] and [flight.supervisor]; and enable the import above
+    flight: FlightOptions
 
     def to_dict(self) -> dict:
         """The configuration as JSON-ready tables (the sections' keys, as a TOML file would give them)."""

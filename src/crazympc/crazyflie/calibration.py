@@ -6,7 +6,7 @@ command (times cos(tilt)) while the vehicle is steady, lands, and writes a :clas
 (TOML) to ``<folder>/<name>.toml`` with ``folder`` by default ``~/.config/crazympc/vehicles``
 (``$XDG_CONFIG_HOME/crazympc/vehicles`` when set) and ``name`` derived from the URI unless given.
 :func:`crazympc.crazyflie.flight.fly` given the profile selects the ``calibrated`` thrust map
-``thrust = hover_command * T_total / (m g)`` (docs/flying.md: "what users expect"), m being the mass of
+``thrust = hover_command * T_total / (m g)`` (docs/crazyflie.md: "what users expect"), m being the mass of
 the controller's model: the model's hover force maps to the vehicle's own hover command whatever the
 vehicle really weighs.
 
@@ -48,7 +48,7 @@ from crazympc.params import load_params
 from crazympc.setpoint import (
     THRUST_COMMAND_MAX,
     THRUST_COMMAND_MIN,
-    Setpoint,
+    RpytSetpoint,
     SetpointOptions,
     ThrustMap,
     attitude_setpoint,
@@ -380,7 +380,7 @@ class _CalibrationFlight:
         self.p0 = self._first_state().x[STATE.p]
         self.point = np.array([self.p0[0], self.p0[1], max(self.p0[2], 0.0) + opts.height])
         self._write_header()
-        link.send_setpoint(Setpoint.zero())
+        link.send_setpoint(RpytSetpoint.zero())
         self.t_start = self.t_prev = t_next = clock.now()
         sup.start(self.t_start, f"calibration take-off to {np.round(self.point, 3).tolist()} m")
         period = 1.0 / opts.rate_hz
@@ -447,12 +447,12 @@ class _CalibrationFlight:
             }
             self.writer.write(record, sync=bool(new))
 
-    def _setpoint(self, t: float, x: np.ndarray | None, dt: float, dev: float) -> Setpoint:
+    def _setpoint(self, t: float, x: np.ndarray | None, dt: float, dev: float) -> RpytSetpoint:
         """The phase's setpoint (``x``: the valid measured state); a steady hover's command is kept."""
         sup, opts, point, guess, sp_opts = self.sup, self.opts, self.point, self.guess, self.sp_opts
         ph = sup.phase
         if ph is Phase.STOPPED:
-            return Setpoint.zero()
+            return RpytSetpoint.zero()
         if ph is Phase.LAND and (sup.land_mode is LandMode.BLIND or x is None):
             return attitude_setpoint(0.0, 0.0, 0.0, 0.9 * self.mass * self.gravity, guess, sp_opts)
         if ph is Phase.LAND:

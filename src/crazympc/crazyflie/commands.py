@@ -10,7 +10,7 @@ lines::
 
 The defaults live here and in the option dataclasses, nowhere else: a front end passes ``None`` for
 an option the user did not give. ``None`` means the command's default (:data:`FLY_PRESET`,
-:data:`FLY_RATE_HZ`, ...) or, for an option of :class:`~crazympc.crazyflie.options.FlightOptions`,
+:data:`FLY_METHOD`, ...) or, for an option of :class:`~crazympc.crazyflie.options.FlightOptions`,
 :class:`~crazympc.crazyflie.options.CalibrationOptions` or
 :class:`~crazympc.virtual_cf.vehicle.VehicleConfig`, that class's default. ``options`` takes the
 flight's or calibration's options whole (a configuration's section); the arguments given override
@@ -19,7 +19,7 @@ their fields.
 Signatures (SI units; ``None``: the default)::
 
     fly_command(uri, method="dms", task="setpoint", preset="default", config=None, overrides=(),
-                rate_hz=None (50 Hz), log_dir="flights", vehicle_profile=None, profile_dir=None,
+                rate_hz=None ([flight] rate_hz), log_dir="flights", vehicle_profile=None, profile_dir=None,
                 thrust_preset=None, hold_time=None, timeout=None, takeoff_height=None,
                 cache_dir=None, report=False, options=None) -> int
         0: reached within the task tolerance, held, landed; 1: landed (or stopped) safely without
@@ -67,8 +67,6 @@ def _error(exc: BaseException) -> int:
 
 #: ``fly_command``'s own defaults (the others are those of the option dataclasses).
 FLY_METHOD, FLY_TASK, FLY_PRESET, FLY_LOG_DIR = "dms", "setpoint", "default", "flights"
-#: The control rate of ``fly_command``, Hz: the real-time iteration's (``FlightOptions.rate_hz`` is IPOPT's).
-FLY_RATE_HZ = 50.0
 
 
 def fly_command(
@@ -95,9 +93,8 @@ def fly_command(
     The vehicle profile is ``vehicle_profile`` (a name in ``profile_dir`` or a path), else the profile
     derived from the URI if one exists; with a profile the ``calibrated`` thrust map is used unless
     ``thrust_preset`` names a firmware preset. ``options`` (e.g. a configuration's ``[flight]``
-    section) are flown with the arguments given overriding their fields; ``rate_hz`` defaults to
-    ``options.rate_hz`` when ``options`` are given, else to :data:`FLY_RATE_HZ`. ``None`` for any
-    option: its default.
+    section) are flown with the arguments given overriding their fields; without ``options`` the
+    configuration's ``[flight]`` section is flown. ``None`` for any option: its default.
     """
     method, task, preset = method or FLY_METHOD, task or FLY_TASK, preset or FLY_PRESET
     try:
@@ -109,9 +106,7 @@ def fly_command(
         flight_defaults = ["solver.backend=rti"] + (["transcription.condensed=true"] if method == "dc" else [])
         cfg = load_config(method, task, preset, config, [*flight_defaults, *(overrides or ())])
         profile = find_profile(uri, vehicle_profile, profile_dir)
-        if rate_hz is None and options is None:
-            rate_hz = FLY_RATE_HZ
-        opts = _flight_options(options, rate_hz, hold_time, timeout, takeoff_height, thrust_preset)
+        opts = _flight_options(options or cfg.flight, rate_hz, hold_time, timeout, takeoff_height, thrust_preset)
         log_path = default_log_path(cfg, FLY_LOG_DIR if log_dir is None else log_dir)
         print(
             f"flying {cfg.method.value}/{cfg.task_name} ({cfg.preset}) on {uri} at {opts.rate_hz:g} Hz, "

@@ -1,7 +1,7 @@
 """The link to a (real or virtual) Crazyflie through cflib 0.1.34, and the clock the flight loop runs on.
 
 :class:`CflibLink` connects with a timeout (cflib's ``SyncCrazyflie.open_link`` blocks forever when
-nothing answers, and over UDP cflib never resends: docs/flying.md), logs the state at 100 Hz in the
+nothing answers, and over UDP cflib never resends: docs/crazyflie.md), logs the state at 100 Hz in the
 compact ``stateEstimateZ`` block (one 22-byte block: x, y, z in mm; world vx, vy, vz in mm/s; the
 compressed quaternion, decoded with ``cflib.utils.encoding.decompress_quaternion``; rateRoll,
 ratePitch, rateYaw in mrad/s with the legacy ratePitch = -gyro.y) and ``pm.vbat`` in a second block,
@@ -28,11 +28,11 @@ import numpy as np
 
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError, LinkError
-from crazympc.setpoint import Setpoint
+from crazympc.setpoint import RpytSetpoint
 
 logger = logging.getLogger(__name__)
 
-#: The compact state block (docs/flying.md, "Reading the state"): 10 variables, 22 bytes.
+#: The compact state block (docs/crazyflie.md, "Reading the state"): 10 variables, 22 bytes.
 STATE_LOG_VARIABLES: tuple[str, ...] = (
     "stateEstimateZ.x",
     "stateEstimateZ.y",
@@ -195,7 +195,7 @@ class Link(Protocol):
     @property
     def lost(self) -> str | None: ...
 
-    def send_setpoint(self, setpoint: Setpoint) -> None: ...
+    def send_setpoint(self, setpoint: RpytSetpoint) -> None: ...
 
     def close(self, timeout: float) -> None: ...
 
@@ -234,7 +234,7 @@ def send_zero_setpoints(link: Link, duration: float, period: float = 0.1) -> Non
     t_end = clock.now() + duration
     while link.lost is None:
         try:
-            link.send_setpoint(Setpoint.zero())
+            link.send_setpoint(RpytSetpoint.zero())
             if clock.now() >= t_end:
                 return
             clock.sleep_until(min(clock.now() + period, t_end))
@@ -394,7 +394,7 @@ class CflibLink:
         with self._lock:
             return self._lost
 
-    def send_setpoint(self, setpoint: Setpoint) -> None:
+    def send_setpoint(self, setpoint: RpytSetpoint) -> None:
         """``cf.commander.send_setpoint(roll, pitch, yawrate, thrust)``; nothing once the link is lost."""
         cf = self._cf
         if cf is None or self.lost is not None:

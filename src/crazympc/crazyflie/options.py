@@ -190,12 +190,12 @@ class FlightOptions:
             s. The firmware counts the vehicle as flying until 2 s after the last motor thrust
             (``supervisor.c`` IS_FLYING_HYSTERESIS_THRESHOLD); a setpoint older than 0.5 s while it
             is "flying" levels it out, older than 2 s locks the supervisor until reboot
-            (docs/flying.md). Closing the link sooner than 2 s after motors off leaves a locked vehicle.
+            (docs/crazyflie.md). Closing the link sooner than 2 s after motors off leaves a locked vehicle.
         max_duration: Hard limit of the whole flight, s (then motors off).
         gil_switch_interval: ``sys.setswitchinterval`` during the flight, s (restored after; ``None``
             leaves it). CasADi releases the GIL while it solves but takes it back many times per
             solve; with cflib's threads running, each take-back can wait for Python's 5 ms switch
-            interval (docs/flying.md has the measurements).
+            interval.
         reference_speed: After the take-off the reference moves from the take-off point to the target
             along a straight line at this speed, m/s, node by node over the horizon (``None``: a step).
             A step makes the first solves after it long (warm-started for the old reference), and
@@ -214,7 +214,7 @@ class FlightOptions:
         supervisor: The safety thresholds (:class:`SupervisorConfig`).
     """
 
-    rate_hz: float = 20.0
+    rate_hz: float = 50.0
     takeoff_height: float | None = None
     land_speed: float = 0.3
     delay_compensation: bool = True

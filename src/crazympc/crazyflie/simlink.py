@@ -31,7 +31,7 @@ from crazympc.crazyflie.link import BatterySample, StateSample, state_from_log
 from crazympc.errors import ConfigError, LinkError
 from crazympc.firmware import crtp
 from crazympc.firmware.firmware import CONTROL_DT
-from crazympc.setpoint import Setpoint
+from crazympc.setpoint import RpytSetpoint
 from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, VehicleConfig
 
 #: A compressed quaternion whose three small components are all at full magnitude: the sum of their
@@ -102,7 +102,7 @@ class SimClock:
 @dataclass
 class _Pending:
     t: float
-    setpoint: Setpoint
+    setpoint: RpytSetpoint
 
 
 class SimulatedLink:
@@ -142,7 +142,7 @@ class SimulatedLink:
         self.battery_period = float(battery_period)
         self.latency = float(latency)
         self.clock = SimClock(self)
-        self.sent: list[tuple[float, Setpoint]] = []
+        self.sent: list[tuple[float, RpytSetpoint]] = []
         self.closed = False
         self._t0 = 0.0
         self._connected = False
@@ -269,7 +269,7 @@ class SimulatedLink:
             return "simulated link loss"
         return None
 
-    def send_setpoint(self, setpoint: Setpoint) -> None:
+    def send_setpoint(self, setpoint: RpytSetpoint) -> None:
         """Queue a setpoint (applied after ``latency``); recorded in :attr:`sent`; dropped once lost."""
         self.sent.append((self.time, setpoint))
         if self.lost is not None:
@@ -281,7 +281,7 @@ class SimulatedLink:
     def close(self, timeout: float = 5.0) -> None:
         """Mark closed (as cflib's close_link, a last zero setpoint is sent while the link is up)."""
         if not self.closed and self.lost is None:
-            self.send_setpoint(Setpoint.zero())
+            self.send_setpoint(RpytSetpoint.zero())
         self.closed = True
 
 

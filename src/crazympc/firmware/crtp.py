@@ -19,7 +19,7 @@ from enum import IntEnum
 
 import numpy as np
 
-#: Largest CRTP payload, bytes (crazyflie.md; firmware ``crtp.h`` CRTP_MAX_DATA_SIZE = 30).
+#: Largest CRTP payload, bytes (docs/crazyflie.md; firmware ``crtp.h`` CRTP_MAX_DATA_SIZE = 30).
 MAX_PAYLOAD = 30
 #: The reserved header bits that cflib always sets (``crtpstack.py``: ``header | 0x3 << 2``).
 RESERVED_BITS = 0x0C

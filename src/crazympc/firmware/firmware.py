@@ -12,7 +12,7 @@ order of the firmware's 1 kHz stabilizer loop, stepped here in 2 ms attitude per
    gyro low-pass filter and a pluggable position controller for position setpoints;
 4. the legacy mixer and cap (:mod:`~crazympc.firmware.power_distribution`);
 5. the thrust map from motor command to rotor force in N (:class:`crazympc.setpoint.ThrustMap`, the
-   presets of crazyflie.md), then a first-order motor lag.
+   presets of docs/crazyflie.md), then a first-order motor lag.
 
 :meth:`Firmware.step` takes the right-handed attitude and the body rates (as
 :mod:`crazympc.dynamics` defines them) and converts them to the legacy convention (pitch negated).

@@ -44,7 +44,7 @@ class ParamSpec:
         return f"{self.group}.{self.name}"
 
 
-#: Default CF2 PID gains (crazyflie.md; firmware ``platform_defaults_cf2.h``).
+#: Default CF2 PID gains (docs/crazyflie.md; firmware ``platform_defaults_cf2.h``).
 #: Axis -> (kp, ki, kd, kff, integral limit); angles in deg, rates in deg/s.
 DEFAULT_GAINS: dict[str, tuple[float, float, float, float, float]] = {
     "rate_roll": (250.0, 500.0, 2.5, 0.0, 33.3),

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-#: Attitude and rate PID rate, Hz (crazyflie.md; ``stabilizer_types.h`` ATTITUDE_RATE = RATE_500_HZ).
+#: Attitude and rate PID rate, Hz (docs/crazyflie.md; ``stabilizer_types.h`` ATTITUDE_RATE = RATE_500_HZ).
 ATTITUDE_RATE_HZ = 500
 #: Control period, s (``controller_pid.c`` ATTITUDE_UPDATE_DT = 1 / ATTITUDE_RATE).
 CONTROL_DT = 1.0 / ATTITUDE_RATE_HZ

@@ -5,7 +5,7 @@
 service ("Bitcraze Crazyflie"), platform protocol version (10, the 16-bit-id V2 TOC formats),
 log reset, log TOC, memory count (0), param TOC, every param value; then log blocks, param writes,
 setpoints and link pings. cflib never resends over UDP, so every request it waits for is answered
-(crazyflie.md, "cflib over UDP").
+(docs/crazyflie.md, "cflib over UDP").
 
 One background thread owns the socket and the simulation: it answers datagrams as they arrive
 (replying from the bound socket to the sender), steps :class:`SimulatedCrazyflie` in 2 ms control

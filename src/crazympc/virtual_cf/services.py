@@ -4,7 +4,7 @@
 CRCs) and turns one decoded request into the firmware's replies; it knows no socket and no thread
 (:class:`crazympc.virtual_cf.server.VirtualCrazyflie` owns those and the lock). Replies follow the
 firmware's ``crtpservice.c``, ``platformservice.c``, ``crtp_mem.c``, ``log.c`` and ``param_logic.c``
-as cflib 0.1.34 expects them (crazyflie.md, "cflib over UDP").
+as cflib 0.1.34 expects them (docs/crazyflie.md, "cflib over UDP").
 """
 
 from __future__ import annotations
@@ -20,14 +20,14 @@ from crazympc.firmware.params import FIRMWARE_PARAMS, ParamSpec
 from crazympc.virtual_cf.log_toc import LOG_VARIABLES, LogFrame, LogVariable, stored_value, toc_crc
 from crazympc.virtual_cf.vehicle import SimulatedCrazyflie
 
-#: CRTP protocol version reported; >= 4 selects the V2 TOC formats in cflib (crazyflie.md: 10).
+#: CRTP protocol version reported; >= 4 selects the V2 TOC formats in cflib (docs/crazyflie.md: 10).
 PROTOCOL_VERSION = 10
-#: Link-service source reply (crazyflie.md; firmware ``crtpservice.c``: 30 bytes, zero padded).
+#: Link-service source reply (docs/crazyflie.md; firmware ``crtpservice.c``: 30 bytes, zero padded).
 LINK_SOURCE_REPLY = b"Bitcraze Crazyflie".ljust(crtp.MAX_PAYLOAD, b"\0")
 #: Reported firmware version and device name (platform port, version channel commands 1 and 2).
 FIRMWARE_VERSION = b"2026.08+virtual"
 DEVICE_TYPE_NAME = b"Crazyflie 2.1 (virtual)"
-#: Log limits (crazyflie.md; firmware ``log.c`` LOG_MAX_BLOCKS, LOG_MAX_OPS, LOG_MAX_LEN).
+#: Log limits (docs/crazyflie.md; firmware ``log.c`` LOG_MAX_BLOCKS, LOG_MAX_OPS, LOG_MAX_LEN).
 LOG_MAX_BLOCKS = 16
 LOG_MAX_OPS = 128
 LOG_MAX_LEN = 26

@@ -74,7 +74,7 @@ class VehicleConfig:
     thrust_preset: ThrustMapPreset = ThrustMapPreset.FW_2025_09
     thrust_max: float = FW_2025_09_THRUST_MAX
     thrust_full_scale_total: float = FW_2025_02_FULL_SCALE_TOTAL
-    hover_command: float = 44200.0  # crazyflie.md: about 44,200 at 33 g
+    hover_command: float = 44200.0  # docs/crazyflie.md: about 44,200 at 33 g
     motor_time_constant: float = 0.07  # model.md: 0.07-0.15 s (rotorpy 0.072 s)
     initial_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     initial_yaw: float = 0.0

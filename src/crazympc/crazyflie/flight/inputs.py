@@ -14,10 +14,10 @@ from crazympc.crazyflie.link import Clock
 from crazympc.crazyflie.options import FlightOptions
 from crazympc.crazyflie.supervisor import InputMode
 from crazympc.dynamics import STATE, Dynamics
-from crazympc.setpoint import Setpoint, ThrustMap, attitude_setpoint, inputs_for_thrust, plan_to_setpoint
+from crazympc.setpoint import RpytSetpoint, ThrustMap, attitude_setpoint, inputs_for_thrust, plan_to_setpoint
 
 #: (setpoint sent, the model's input it stands for, planned total force N, extra log fields)
-Command = tuple[Setpoint, np.ndarray, float, dict[str, Any]]
+Command = tuple[RpytSetpoint, np.ndarray, float, dict[str, Any]]
 
 
 class SetpointSource:
@@ -57,7 +57,7 @@ class SetpointSource:
         if mode in (InputMode.HOVER, InputMode.SAFE_LAND) and x is not None:
             return self._hover(mode, t, x, correction)
         if mode is InputMode.MOTORS_OFF:
-            return Setpoint.zero(), np.zeros(4), 0.0, {}
+            return RpytSetpoint.zero(), np.zeros(4), 0.0, {}
         # blind: level, thrust ramped from 95 % to 85 % of the model's weight over the blind descent
         land_start = self.course.land_start
         t_land = land_start[0] if land_start is not None else t

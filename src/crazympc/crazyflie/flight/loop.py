@@ -28,7 +28,7 @@ from crazympc.crazyflie.supervisor import Geofence, InputMode, LandMode, Observa
 from crazympc.dynamics import STATE, Dynamics, hover_state
 from crazympc.errors import ConfigError, CrazyMpcError, LinkError
 from crazympc.records import provenance
-from crazympc.setpoint import Setpoint, ThrustMap
+from crazympc.setpoint import RpytSetpoint, ThrustMap
 from crazympc.sim.closed_loop import control_period
 
 logger = logging.getLogger(__name__)
@@ -109,7 +109,7 @@ class FlightLoop:
             },
             sync=True,
         )
-        self.link.send_setpoint(Setpoint.zero())  # unlocks the thrust (docs/flying.md)
+        self.link.send_setpoint(RpytSetpoint.zero())  # unlocks the thrust (docs/crazyflie.md)
         t = clock.now()
         sup.start(t, f"take-off to {np.round(self.course.takeoff_point, 3).tolist()} m")
         self.t_takeoff = t
@@ -306,10 +306,10 @@ class FlightLoop:
     # ---- sending, logging and the result -------------------------------------------------------------
 
     def _send_zero(self, record: dict[str, Any]) -> None:
-        self.link.send_setpoint(Setpoint.zero())
+        self.link.send_setpoint(RpytSetpoint.zero())
         record.update(
             {
-                "setpoint": Setpoint.zero().to_dict(),
+                "setpoint": RpytSetpoint.zero().to_dict(),
                 "force_planned": 0.0,
                 "force_commanded": 0.0,
                 "thrust_correction": self.adaptation.correction,

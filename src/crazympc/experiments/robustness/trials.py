@@ -52,10 +52,10 @@ MAX_TIME = 6.0  # s
 
 #: The default NMPC of the sweep: the ``default`` preset (the fair grid, the report's collocation
 #: weights for both methods, soft state constraints, the real-time iteration, condensed collocation for
-#: dc) with the prediction options for the criterion's known motor lag and latency. Measured: with the
-#: body-rate weights 0.1 (the report's DMS weights) the Gauss-Legendre collocation controller falls
-#: into a body-rate limit cycle against the lagging motors in 23 of 200 trials (multiple shooting in
-#: none); with weight 1, 21 of those 23 settle.
+#: dc) with the prediction options for the criterion's known motor lag and latency. The report's
+#: collocation body-rate weights (1, not its DMS weights 0.1) are used for both methods: with 0.1 the
+#: collocation controller fell into a body-rate limit cycle against the lagging motors, the symptom
+#: the report gives for the same choice.
 PREDICTION = (
     f"prediction.motor_tau={MOTOR_TAU}",
     "prediction.offset_free=true",
@@ -123,9 +123,9 @@ class TrialSpec:
         )
 
 
-#: The report's configurations fly at h = 0.01 s with IPOPT, whose failing solves take up to about
-#: 1 s each (step time p95 0.92 s, about 35 s per report-dms trial, measured): by default they get
-#: the first ``REPORT_TRIALS`` plants of the draw (the same plants).
+#: The report's configurations fly at h = 0.01 s with IPOPT, whose failing solves are slow (up to
+#: about a second each): by default they get the first ``REPORT_TRIALS`` plants of the draw (the same
+#: plants).
 REPORT_TRIALS = 30
 
 

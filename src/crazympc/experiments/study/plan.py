@@ -40,10 +40,9 @@ REPORT_TABLE_II = {
 #: (backend, method) pairs not run, with the reason. Empty since FATROP solves multiple shooting
 #: in the lifted form (solvers/fatrop.py).
 SKIPPED: dict[tuple[str, str], str] = {}
-#: The report's method on the paper DMS set-point task: its NLPs are infeasible from about step 104
-#: (1.04 s) and IPOPT with its defaults then needs 130-210 iterations, 0.6-1.0 s, to declare each of
-#: them infeasible (measured, steps 104-111); the baseline is a speed reference, so it flies the
-#: first second only.
+#: The report's method on the paper DMS set-point task: its NLPs turn infeasible after about a second
+#: of flight, and IPOPT with its defaults then takes hundreds of iterations to declare each of them
+#: infeasible; the baseline is a speed reference, so it flies the first second only (s).
 BASELINE_PAPER_DMS_MAX_TIME = 1.0
 
 
