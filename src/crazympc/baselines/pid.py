@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from crazympc.baselines.report_method import BaselineSolution
 from crazympc.controller import ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler, rotation_matrix
 from crazympc.errors import ConfigError, SolverError, checked_replace
@@ -56,6 +55,7 @@ from crazympc.firmware.firmware import (
     Setpoint,
     ThrustMap,
 )
+from crazympc.solvers.base import plan_solution as BaselineSolution
 
 #: Position-loop period, s (``position_controller_pid.c`` DT = 1 / POSITION_RATE, 100 Hz).
 POSITION_DT = 1.0 / POSITION_RATE_HZ

@@ -4,8 +4,8 @@ The report wrote its problem with CasADi's ``Opti`` on MX symbols, every bound a
 (``subject_to``), and IPOPT with its default options; each step sets the previous solution as the
 initial guess and calls ``opti.solve()``. This module does the same, on the corrected model (the
 project's dynamics function called on MX), so that ``crazympc bench`` measures the project's
-solvers against the report's method in one process. (Writing the dynamics inline as MX
-expressions instead, measured here, is 30x slower still: about 1.7 s per multiple-shooting step.)
+solvers against the report's method in one process. With ``inline`` the dynamics are written out as
+MX expressions instead of one function call per evaluation (the benchmark's ``baseline-inline``).
 
 It is a reference implementation, not a solver to fly with: it supports hard bounds only.
 """
@@ -13,7 +13,6 @@ It is a reference implementation, not a solver to fly with: it supports hard bou
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -21,23 +20,8 @@ import numpy as np
 from crazympc.controller import ControlStep, InputSource
 from crazympc.errors import ConfigError
 from crazympc.integrators import CollocationScheme
+from crazympc.solvers.base import plan_solution
 from crazympc.transcription.base import Nlp
-
-
-@dataclass(frozen=True)
-class BaselineSolution:
-    """The fields of :class:`~crazympc.solvers.base.NlpSolution` that the closed loop reads."""
-
-    x: np.ndarray
-    u: np.ndarray
-    success: bool
-    status: str
-    iterations: int
-    t_solver: float
-    t_wall: float
-    max_violation: float
-    qp_iterations: int = 0
-    defect: float = float("nan")
 
 
 class ReportBaseline:
@@ -46,6 +30,8 @@ class ReportBaseline:
     Args:
         nlp: The project's NLP of the same problem (used for its OCP, grid and method only).
         degree, scheme: Collocation settings when ``nlp`` is a collocation NLP.
+        inline: Write the dynamics out as MX expressions at every use (CasADi inlines the
+            dynamics function) instead of calling the function.
     """
 
     name = "report-baseline"
@@ -53,7 +39,7 @@ class ReportBaseline:
     #: One constant reference state (13,) per solve, as the seed report: no node-by-node reference.
     takes_reference_horizon = False
 
-    def __init__(self, nlp: Nlp, degree: int = 2, scheme: str = "legendre"):
+    def __init__(self, nlp: Nlp, degree: int = 2, scheme: str = "legendre", inline: bool = False):
         ocp = nlp.ocp
         if ocp.soft is not None:
             raise ConfigError("the report baseline has hard state bounds only (set ocp.soft = false)")
@@ -68,7 +54,7 @@ class ReportBaseline:
         ur = opti.parameter(nu)
 
         def f(x: ca.MX, u: ca.MX) -> ca.MX:
-            return dyn.f(x, u)
+            return dyn.f.call([x, u], True, False)[0] if inline else dyn.f(x, u)
 
         def stage(x: ca.MX, u: ca.MX) -> ca.MX:
             dx, du = x - xr, u - ur
@@ -144,9 +130,11 @@ class ReportBaseline:
         Us = np.atleast_2d(getter(self._U))
         Xcs = [np.atleast_2d(getter(xc)) for xc in self._Xc]
         t_wall = time.perf_counter() - t0
-        solution = BaselineSolution(
+        solution = plan_solution(
             x=Xs.T.copy(),
             u=Us.T.copy(),
+            nlp=self.nlp,
+            xc=np.stack(Xcs) if Xcs and "xc" in self.nlp.w_layout.names() else None,
             success=ok,
             status=str(stats.get("return_status", "")),
             iterations=int(stats.get("iter_count", -1)),

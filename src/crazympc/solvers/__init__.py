@@ -16,10 +16,13 @@ import warnings
 from enum import StrEnum
 
 from crazympc.errors import ConfigError, SolverError
-from crazympc.solvers.base import NlpSolution, NlpSolver
+from crazympc.solvers.base import NlpSolution, NlpSolver, plan_solution
+from crazympc.solvers.codegen import CompileOptions
 from crazympc.solvers.fatrop import FatropOptions, FatropSolver
+from crazympc.solvers.hpipm_lib import HpipmBuild
 from crazympc.solvers.ipopt import IpoptOptions, IpoptSolver
-from crazympc.solvers.sqp import RtiSolver, SqpOptions, SqpSolver
+from crazympc.solvers.sqp import RtiSolver, SqpSolver
+from crazympc.solvers.sqp_options import ColdStart, Hessian, HpipmMode, SqpOptions
 from crazympc.transcription.base import Nlp
 
 
@@ -67,8 +70,13 @@ def make_solver(
 
 __all__ = [
     "Backend",
+    "ColdStart",
+    "CompileOptions",
     "FatropOptions",
     "FatropSolver",
+    "Hessian",
+    "HpipmBuild",
+    "HpipmMode",
     "IpoptOptions",
     "IpoptSolver",
     "NlpSolution",
@@ -77,4 +85,5 @@ __all__ = [
     "SqpOptions",
     "SqpSolver",
     "make_solver",
+    "plan_solution",
 ]

@@ -10,15 +10,23 @@ from typing import Protocol
 import casadi as ca
 import numpy as np
 
-from crazympc.transcription.base import Nlp
+from crazympc.transcription.base import Nlp, VectorLayout
+
+
+@dataclass(frozen=True)
+class PlanOnly:
+    """What stands for the NLP of a solution that is a plan only (a controller that solves no
+    transcribed NLP of its own): the layout of its ``x`` and ``u`` blocks."""
+
+    w_layout: VectorLayout
 
 
 @dataclass(frozen=True)
 class NlpSolution:
-    """One solve of a transcribed NLP.
+    """One solve of a transcribed NLP (or, see :func:`plan_solution`, a plan without one).
 
     Attributes:
-        nlp: The problem solved.
+        nlp: The problem solved (:class:`PlanOnly` for a plan without an NLP).
         w, lam_w, lam_g: Primal solution and the multipliers of the variable bounds and of g.
         cost: Optimal cost.
         success: True when the backend reports convergence; a solution with ``success`` False is
@@ -33,7 +41,7 @@ class NlpSolution:
             backends; NaN for the others).
     """
 
-    nlp: Nlp
+    nlp: Nlp | PlanOnly
     w: np.ndarray
     lam_w: np.ndarray
     lam_g: np.ndarray
@@ -72,6 +80,66 @@ class NlpSolution:
     def slack(self) -> np.ndarray | None:
         """Slacks of the soft state bounds (stages, n_bounded), or ``None`` for hard bounds."""
         return self.get("s") if "s" in self.nlp.w_layout.names() else None
+
+
+def plan_solution(
+    x: np.ndarray,
+    u: np.ndarray,
+    success: bool,
+    status: str,
+    iterations: int,
+    t_solver: float,
+    t_wall: float,
+    max_violation: float = float("nan"),
+    qp_iterations: int = 0,
+    defect: float = float("nan"),
+    *,
+    nlp: Nlp | None = None,
+    xc: np.ndarray | None = None,
+    cost: float = float("nan"),
+) -> NlpSolution:
+    """The :class:`NlpSolution` of a controller that computes a plan its own way (the report's Opti
+    method, a PID tick): no multipliers (zeros).
+
+    Args:
+        x: Planned states, (n_nodes, nx).
+        u: Planned inputs, (n_intervals, nu).
+        nlp: The project's NLP of the same problem: the plan is laid out in its decision vector
+            (``x``, ``u`` and, for collocation, ``xc`` (N, nx, d)); without one, in a layout of the
+            plan's own ``x`` and ``u`` blocks.
+    """
+    x, u = np.atleast_2d(np.asarray(x, dtype=float)), np.atleast_2d(np.asarray(u, dtype=float))
+    if nlp is None:
+        lay = VectorLayout()
+        for k in range(max(len(x), len(u))):
+            if k < len(x):
+                lay.add("x", k, x.shape[1])
+            if k < len(u):
+                lay.add("u", k, u.shape[1])
+        owner: Nlp | PlanOnly = PlanOnly(lay)
+        n_g = 0
+    else:
+        lay, owner, n_g = nlp.w_layout, nlp, nlp.g_layout.size
+    w = np.zeros(lay.size)
+    lay.set(w, "x", x)
+    lay.set(w, "u", u)
+    if xc is not None:
+        lay.set(w, "xc", xc)
+    return NlpSolution(
+        nlp=owner,
+        w=w,
+        lam_w=np.zeros(lay.size),
+        lam_g=np.zeros(n_g),
+        cost=cost,
+        success=success,
+        status=status,
+        iterations=iterations,
+        t_solver=t_solver,
+        t_wall=t_wall,
+        max_violation=max_violation,
+        qp_iterations=qp_iterations,
+        defect=defect,
+    )
 
 
 class NlpSolver(Protocol):

@@ -32,12 +32,8 @@ from pathlib import Path
 import casadi as ca
 
 from crazympc.errors import ConfigError
+from crazympc.solvers.cache import default_cache_dir
 from crazympc.solvers.hpipm_lib import HpipmLibrary
-
-
-def default_cache_dir() -> Path:
-    env = os.environ.get("CRAZYMPC_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "crazympc"
 
 
 @dataclass(frozen=True)

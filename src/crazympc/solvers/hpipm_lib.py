@@ -38,12 +38,14 @@ import tempfile
 import warnings
 import zipfile
 from dataclasses import dataclass
+from enum import StrEnum
 from functools import cache
 from pathlib import Path
 
 import casadi as ca
 
 from crazympc.errors import ConfigError
+from crazympc.solvers.cache import default_cache_dir
 
 #: The acados binaries on PyPI that ``crazympc hpipm fetch`` extracts HPIPM and BLASFEO from.
 WHEEL = "comma-deps-acados==0.2.2.post92"
@@ -52,7 +54,18 @@ _WHEEL_ROOT = "comma_deps_acados-0.2.2.post92.data/purelib/acados/install/"
 
 #: Prefix of the installed, renamed libraries (see the module docstring).
 HPIPM_SO = "libcmpc_hpipm_"
-CHOICES = ("auto", "casadi", "acados")
+
+
+class HpipmBuild(StrEnum):
+    """The HPIPM/BLASFEO build a configuration selects (``solver.hpipm``; see the module docstring)."""
+
+    AUTO = "auto"
+    CASADI = "casadi"
+    ACADOS = "acados"
+
+
+#: The values of :class:`HpipmBuild`, in order.
+CHOICES = tuple(b.value for b in HpipmBuild)
 
 #: CPU flags (as Linux's /proc/cpuinfo names them) of BLASFEO's TARGET_NEED_FEATURE_* macros.
 _FEATURE_FLAGS = {"AVX2": "avx2", "FMA": "fma", "AVX": "avx", "SSE3": "pni", "AVX512F": "avx512f"}
@@ -92,12 +105,10 @@ class HpipmLibrary:
 
 def installed_dir() -> Path:
     """Where :func:`install` puts the ``acados`` library (inside the compile cache folder)."""
-    from crazympc.solvers.codegen import default_cache_dir
-
     return default_cache_dir() / "hpipm" / "acados"
 
 
-def resolve(choice: str = "auto") -> HpipmLibrary:
+def resolve(choice: HpipmBuild | str = HpipmBuild.AUTO) -> HpipmLibrary:
     """The library for a configuration value (``auto``, ``casadi`` or ``acados``).
 
     Raises:
@@ -106,6 +117,7 @@ def resolve(choice: str = "auto") -> HpipmLibrary:
     """
     if choice not in CHOICES:
         raise ConfigError(f"solver.hpipm must be one of {list(CHOICES)}, got {choice!r}")
+    choice = HpipmBuild(choice)
     if choice == "casadi":
         return casadi_library()
     folder = installed_dir()

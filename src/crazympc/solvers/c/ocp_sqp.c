@@ -1,116 +1,5 @@
-/* crazympc: structured SQP / real-time-iteration QP glue around HPIPM.
- *
- * This file is appended to CasADi-generated code that defines, for one problem,
- *   stage_qp(x[CMPC_NX], u[CMPC_NU], x_next[CMPC_NX], p[CMPC_NP], pi[CMPC_NX] [, nu[CMPC_NC]])
- *       -> A[CMPC_NX*CMPC_NX], B[CMPC_NX*CMPC_NU], b[CMPC_NX], H[CMPC_NZ*CMPC_NZ], g[CMPC_NZ],
- *          C[CMPC_NC*CMPC_NX], D[CMPC_NC*CMPC_NU], c[CMPC_NC] [, Hc[CMPC_NZ*CMPC_NZ]]        (dense, column-major)
- *       (Hc with CMPC_EXACT_HESSIAN; the path multipliers nu with CMPC_PATH_MULTIPLIERS)
- *   term_qp(x[CMPC_NX], pN[CMPC_NPN])                   -> HN[CMPC_NX*CMPC_NX], gN[CMPC_NX]
- *   first_check(x[CMPC_NX], u[CMPC_NU])                 -> x_next[CMPC_NX], c[CMPC_NC]    (the nonlinear successor)
- *   project_step(B[CMPC_NX*CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU]) -> du[CMPC_NU]
- *       (the least du, frozen inputs held, with B[rows] du = r[rows]: a regularised normal-equation solve)
- * and is preceded by #defines of the dimensions and bound data (see crazympc/solvers/sqp.py).
- * Builds with CMPC_IRK (condensed collocation) define instead of stage_qp and first_check the
- * pieces of an implicit interval, z = the CMPC_NZC collocation unknowns:
- *   irk_guess(x, u) -> z0;  irk_newton(x, z, u) -> G[CMPC_NZC], Gz[CMPC_NZC*CMPC_NZC];  irk_sens(x, z, u) -> Gw[CMPC_NZC*CMPC_NZ]
- *   stage_post(x, u, x_next, p, z, S[CMPC_NZC*CMPC_NZ]) -> A, B, b, Js[CMPC_NR*CMPC_NZ], rs[CMPC_NR], C, D, c
- *       (S = dz/d(x, u); rs = sqrt(2 W) r the weighted cost residual, Js its Jacobian: H = Js' Js, g = Js' rs)
- *   irk_out(x, z) -> x_next, c
- * and the glue solves G(x, z, u) = 0 by Newton's method and S = -Gz^-1 Gw with BLASFEO's LU.
- * It linearises the OCP around (X, U) (preparation), then solves the QP in deviations with
- * HPIPM's Riccati-based interior point method once the initial state is known (feedback);
- * cmpc_step does the feedback, the full step and the RTI bound correction in one call.
- */
-#include <stdlib.h>
-#include <string.h>
-#include <hpipm_d_ocp_qp_dim.h>
-#include <hpipm_d_ocp_qp.h>
-#include <hpipm_d_ocp_qp_sol.h>
-#include <hpipm_d_ocp_qp_ipm.h>
-
-#define CMPC_NZ (CMPC_NX + CMPC_NU)
-#define CMPC_MAX_THREADS 8
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-#ifndef CMPC_IRK
-#define CMPC_IRK 0
-#endif
-#if CMPC_IRK
-#include <blasfeo_d_aux.h>
-#include <blasfeo_d_blasfeo_api.h>
-/* One thread's work of the implicit interval: Gz packed and factorised (P Gz = L U), right-hand sides. */
-typedef struct {
-  struct blasfeo_dmat J, LU, rhs, sol, Jt, H, zero; /* zero: never written (the product's C term) */
-  void *mem;
-  double Js[CMPC_NR * CMPC_NZ], rs[CMPC_NR];
-  int ipiv[CMPC_NZC];
-  double z[CMPC_NZC], G[CMPC_NZC], Gz[CMPC_NZC * CMPC_NZC], Gw[CMPC_NZC * CMPC_NZ], S[CMPC_NZC * CMPC_NZ];
-} cmpc_irk_t;
-#endif
-
-/* One stage's linearisation, as stage_qp writes it. */
-typedef struct {
-  double A[CMPC_NX * CMPC_NX], B[CMPC_NX * CMPC_NU], b[CMPC_NX], H[CMPC_NZ * CMPC_NZ], g[CMPC_NZ];
-  double C[CMPC_NC * CMPC_NX + 1], D[CMPC_NC * CMPC_NU + 1], c[CMPC_NC + 1];
-#if CMPC_EXACT_HESSIAN
-  double Hc[CMPC_NZ * CMPC_NZ]; /* the dynamics' curvature: the exact Hessian is H + theta Hc */
-#endif
-} cmpc_stage_t;
-
-typedef struct {
-  struct d_ocp_qp_dim dim;
-  struct d_ocp_qp qp;
-  struct d_ocp_qp_sol sol;
-  /* The interior-point settings and workspace: [0] the configured preset, [1] the endgame one
-     (cmpc_use_endgame), each with the same tolerances. */
-  struct d_ocp_qp_ipm_arg args[2];
-  struct d_ocp_qp_ipm_ws wss[2];
-  struct d_ocp_qp_ipm_arg *arg; /* the ones in use */
-  struct d_ocp_qp_ipm_ws *ws;
-  int endgame;
-  void *mem_dim, *mem_qp, *mem_sol, *mem_arg[2], *mem_ws[2];
-  const casadi_real **sarg;
-  casadi_real **sres;
-  casadi_int *iw;
-  casadi_real *w;
-  /* Per-thread work of the stage evaluations (thread 0 uses the ones above), and their outputs. */
-  int threads;
-  const casadi_real **targ[CMPC_MAX_THREADS];
-  casadi_real **tres[CMPC_MAX_THREADS];
-  casadi_int *tiw[CMPC_MAX_THREADS];
-  casadi_real *tw[CMPC_MAX_THREADS];
-  cmpc_stage_t stage[CMPC_N];
-  double xbar0[CMPC_NX];
-  double gapmax;
-  double xf[CMPC_NX], cf[CMPC_NC + 1], B0[CMPC_NX * CMPC_NU];
-  double theta; /* exact-Hessian builds: the weight of the curvature in the QP's Hessian (1: exact, 0: Gauss-Newton) */
-  double g[CMPC_NZ]; /* the terminal gradient */
-  double Q[CMPC_NX * CMPC_NX], S[CMPC_NU * CMPC_NX], R[CMPC_NU * CMPC_NU];
-  double lo[CMPC_NX + CMPC_NC + 1], hi[CMPC_NX + CMPC_NC + 1];
-  int idx[CMPC_NX + CMPC_NC + CMPC_NU + 1];
-  double Z[CMPC_NBX + CMPC_NC + 1], zlin[CMPC_NBX + CMPC_NC + 1], zero[CMPC_NBX + CMPC_NC + CMPC_NX + 1];
-  double dX[(CMPC_N + 1) * CMPC_NX], dU[CMPC_N * CMPC_NU], PI[CMPC_N * CMPC_NX], NUC[CMPC_N * CMPC_NC + 1]; /* cmpc_step's QP solution */
-#if CMPC_IRK
-  cmpc_irk_t irk[CMPC_MAX_THREADS];
-#endif
-} cmpc_t;
-
-static int cmpc_nbx(int k) { return k == 0 ? CMPC_NX : CMPC_NBX; }
-static int cmpc_ng(int k) { return k == CMPC_N ? 0 : CMPC_NC; }
-static int cmpc_ns(int k) {
-  if (!CMPC_SOFT) return 0;
-  return k == 0 ? CMPC_NC : (k == CMPC_N ? CMPC_NBX : CMPC_NBX + CMPC_NC);
-}
-
-typedef int (*cmpc_work_fn)(casadi_int *, casadi_int *, casadi_int *, casadi_int *);
-
-static void cmpc_grow_work(casadi_int *sz, cmpc_work_fn work) {
-  casadi_int n[4];
-  work(n, n + 1, n + 2, n + 3);
-  for (int i = 0; i < 4; ++i)
-    if (n[i] > sz[i]) sz[i] = n[i];
-}
+/* crazympc: the structured QP glue around HPIPM (see ocp_sqp.h): create and free, the preparation
+ * (linearise, load the QP), the feedback (fix x0, solve) and the full step with the RTI correction. */
 
 void cmpc_free(void *handle);
 
@@ -180,11 +69,7 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
   /* Work sizes: the largest over every generated function the glue calls. */
   casadi_int sz[4] = {0, 0, 0, 0};
 #if CMPC_IRK
-  cmpc_grow_work(sz, irk_guess_work);
-  cmpc_grow_work(sz, irk_newton_work);
-  cmpc_grow_work(sz, irk_sens_work);
-  cmpc_grow_work(sz, stage_post_work);
-  cmpc_grow_work(sz, irk_out_work);
+  cmpc_irk_grow_work(sz);
 #else
   cmpc_grow_work(sz, stage_qp_work);
   cmpc_grow_work(sz, first_check_work);
@@ -206,23 +91,9 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
     m->tw[t] = (casadi_real *)malloc(sizeof(casadi_real) * (sz_w + 1));
   }
 #if CMPC_IRK
-  for (int t = 0; t < m->threads; ++t) {
-    cmpc_irk_t *w = &m->irk[t];
-    int sq = blasfeo_memsize_dmat(CMPC_NZC, CMPC_NZC), rect = blasfeo_memsize_dmat(CMPC_NZC, CMPC_NZ);
-    int jt = blasfeo_memsize_dmat(CMPC_NZ, CMPC_NR), hh = blasfeo_memsize_dmat(CMPC_NZ, CMPC_NZ);
-    w->mem = calloc(1, 2 * sq + 2 * rect + jt + 2 * hh + 64);
-    if (!w->mem) {
-      cmpc_free(m);
-      return NULL;
-    }
-    char *a = (char *)(((size_t)w->mem + 63) / 64 * 64); /* BLASFEO wants 64-byte aligned memory */
-    blasfeo_create_dmat(CMPC_NZC, CMPC_NZC, &w->J, a);
-    blasfeo_create_dmat(CMPC_NZC, CMPC_NZC, &w->LU, a + sq);
-    blasfeo_create_dmat(CMPC_NZC, CMPC_NZ, &w->rhs, a + 2 * sq);
-    blasfeo_create_dmat(CMPC_NZC, CMPC_NZ, &w->sol, a + 2 * sq + rect);
-    blasfeo_create_dmat(CMPC_NZ, CMPC_NR, &w->Jt, a + 2 * sq + 2 * rect);
-    blasfeo_create_dmat(CMPC_NZ, CMPC_NZ, &w->H, a + 2 * sq + 2 * rect + jt);
-    blasfeo_create_dmat(CMPC_NZ, CMPC_NZ, &w->zero, a + 2 * sq + 2 * rect + jt + hh);
+  if (cmpc_irk_alloc(m)) {
+    cmpc_free(m);
+    return NULL;
   }
 #endif
 
@@ -268,7 +139,7 @@ void cmpc_free(void *handle) {
   free(m->sarg); free(m->sres); free(m->iw); free(m->w);
   for (int t = 1; t < m->threads; ++t) { free(m->targ[t]); free(m->tres[t]); free(m->tiw[t]); free(m->tw[t]); }
 #if CMPC_IRK
-  for (int t = 0; t < m->threads; ++t) free(m->irk[t].mem);
+  cmpc_irk_free(m);
 #endif
   free(m);
 }
@@ -292,78 +163,18 @@ static void cmpc_load_hessian(cmpc_t *m, int k) {
   d_ocp_qp_set_R(k, m->R, &m->qp);
 }
 
-#if CMPC_IRK
-/* Solve the first n columns of Gz Y = R in place (R: CMPC_NZC x n, column-major) with the LU in w. */
-static void cmpc_irk_lu_solve(cmpc_irk_t *w, int n, double *R) {
-  blasfeo_pack_dmat(CMPC_NZC, n, R, CMPC_NZC, &w->rhs, 0, 0);
-  blasfeo_drowpe(CMPC_NZC, w->ipiv, &w->rhs);
-  blasfeo_dtrsm_llnu(CMPC_NZC, n, 1.0, &w->LU, 0, 0, &w->rhs, 0, 0, &w->sol, 0, 0);
-  blasfeo_dtrsm_lunn(CMPC_NZC, n, 1.0, &w->LU, 0, 0, &w->sol, 0, 0, &w->rhs, 0, 0);
-  blasfeo_unpack_dmat(CMPC_NZC, n, &w->rhs, 0, 0, R, CMPC_NZC);
-}
-
-/* The collocation equations G(x, z, u) = 0 of one interval solved for z (in w->z) by Newton's method
- * from the Euler guess, to max |G| <= CMPC_IRK_TOL in at most CMPC_IRK_MAX_ITER steps; with
- * factor_solution, the LU of Gz at the solution is left in w (the sensitivities' factorisation).
- * Returns 0, or 1 when an evaluation fails or Newton's method does not converge. */
-static int cmpc_irk_solve(cmpc_t *m, int t, const double *x, const double *u, int factor_solution) {
-  cmpc_irk_t *w = &m->irk[t];
-  const casadi_real **arg = m->targ[t];
-  casadi_real **res = m->tres[t];
-  arg[0] = x; arg[1] = u; res[0] = w->z;
-  if (irk_guess(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
-  for (int it = 0;; ++it) {
-    arg[0] = x; arg[1] = w->z; arg[2] = u; res[0] = w->G; res[1] = w->Gz;
-    if (irk_newton(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
-    double nrm = 0.0;
-    for (int i = 0; i < CMPC_NZC; ++i) {
-      double a = w->G[i] < 0 ? -w->G[i] : w->G[i];
-      if (!(a <= nrm)) nrm = a; /* also catches NaN */
-    }
-    if (!(nrm < 1e300)) return 1;
-    int converged = nrm <= CMPC_IRK_TOL;
-    if (converged && !factor_solution) return 0;
-    if (!converged && it >= CMPC_IRK_MAX_ITER) return 1;
-    blasfeo_pack_dmat(CMPC_NZC, CMPC_NZC, w->Gz, CMPC_NZC, &w->J, 0, 0);
-    blasfeo_dgetrf_rp(CMPC_NZC, CMPC_NZC, &w->J, 0, 0, &w->LU, 0, 0, w->ipiv);
-    if (converged) return 0;
-    cmpc_irk_lu_solve(w, 1, w->G); /* the Newton step */
-    for (int i = 0; i < CMPC_NZC; ++i) w->z[i] -= w->G[i];
-  }
-}
-#endif
-
 /* Stage k's linearisation into m->stage[k] (thread t's work). Returns 0, or 1 on a failure. */
 static int cmpc_stage_eval(cmpc_t *m, int t, int k, const double *X, const double *U, const double *P, const double *LAM,
                            const double *LAMC) {
+#if CMPC_IRK
+  (void)LAM;
+  (void)LAMC;
+  return cmpc_irk_stage_eval(m, t, k, X, U, P);
+#else
   const casadi_real **arg = m->targ[t];
   casadi_real **res = m->tres[t];
   cmpc_stage_t *st = &m->stage[k];
   const double *x = X + k * CMPC_NX, *u = U + k * CMPC_NU;
-#if CMPC_IRK
-  (void)LAM;
-  (void)LAMC;
-  cmpc_irk_t *w = &m->irk[t];
-  if (cmpc_irk_solve(m, t, x, u, 1)) return 1;
-  arg[0] = x; arg[1] = w->z; arg[2] = u; res[0] = w->Gw;
-  if (irk_sens(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
-  cmpc_irk_lu_solve(w, CMPC_NZ, w->Gw); /* Gz^-1 Gw: the sensitivities are its negative */
-  for (int i = 0; i < CMPC_NZC * CMPC_NZ; ++i) w->S[i] = -w->Gw[i];
-  arg[0] = x; arg[1] = u; arg[2] = X + (k + 1) * CMPC_NX; arg[3] = P + k * CMPC_NP; arg[4] = w->z; arg[5] = w->S;
-  res[0] = st->A; res[1] = st->B; res[2] = st->b; res[3] = w->Js; res[4] = w->rs;
-  res[5] = st->C; res[6] = st->D; res[7] = st->c;
-  if (stage_post(arg, res, m->tiw[t], m->tw[t], 0)) return 1;
-  /* The Gauss-Newton Hessian Js' Js (BLASFEO) and the gradient Js' rs. */
-  blasfeo_pack_tran_dmat(CMPC_NR, CMPC_NZ, w->Js, CMPC_NR, &w->Jt, 0, 0);
-  blasfeo_dgemm_nt(CMPC_NZ, CMPC_NZ, CMPC_NR, 1.0, &w->Jt, 0, 0, &w->Jt, 0, 0, 0.0, &w->zero, 0, 0, &w->H, 0, 0);
-  blasfeo_unpack_dmat(CMPC_NZ, CMPC_NZ, &w->H, 0, 0, st->H, CMPC_NZ);
-  for (int j = 0; j < CMPC_NZ; ++j) {
-    double a = 0.0;
-    for (int i = 0; i < CMPC_NR; ++i) a += w->Js[i + CMPC_NR * j] * w->rs[i];
-    st->g[j] = a;
-  }
-  return 0;
-#else
   arg[0] = x; arg[1] = u; arg[2] = X + (k + 1) * CMPC_NX; arg[3] = P + k * CMPC_NP; arg[4] = LAM + k * CMPC_NX;
 #if CMPC_PATH_MULTIPLIERS
   arg[5] = LAMC + k * CMPC_NC;
@@ -382,10 +193,7 @@ static int cmpc_stage_eval(cmpc_t *m, int t, int k, const double *X, const doubl
 /* The nonlinear successor F(x, u) and the path constraints c(x, u) into m->xf, m->cf (thread 0's work). */
 static int cmpc_successor(cmpc_t *m, const double *x, const double *u) {
 #if CMPC_IRK
-  if (cmpc_irk_solve(m, 0, x, u, 0)) return 1;
-  m->sarg[0] = x; m->sarg[1] = m->irk[0].z;
-  m->sres[0] = m->xf; m->sres[1] = m->cf;
-  return irk_out(m->sarg, m->sres, m->iw, m->w, 0) != 0;
+  return cmpc_irk_successor(m, x, u);
 #else
   m->sarg[0] = x; m->sarg[1] = u;
   m->sres[0] = m->xf; m->sres[1] = m->cf;
@@ -526,13 +334,16 @@ void cmpc_set_theta(void *handle, double theta) {
  * multipliers PI (CMPC_N x CMPC_NX), the path-constraint multipliers NUC (CMPC_N x CMPC_NC: lam_ug - lam_lg
  * of the general constraints of stages 0..N-1, also when they are soft: HPIPM keeps the slacks'
  * multipliers apart) and stats = [status, iterations, max_res_stat, max_res_eq, max_res_ineq,
- * max_res_comp, largest gap at the linearisation point]. Returns HPIPM's status (0: solved). */
+ * max_res_comp, largest gap at the linearisation point], and stats[12] the seconds HPIPM's solve took
+ * (the glue's clock). Returns HPIPM's status (0: solved). */
 int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double *PI, double *NUC, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
   for (int i = 0; i < CMPC_NX; ++i) m->lo[i] = x0[i] - m->xbar0[i];
   d_ocp_qp_set_lbx(0, m->lo, &m->qp);
   d_ocp_qp_set_ubx(0, m->lo, &m->qp);
+  double t0 = cmpc_now();
   d_ocp_qp_ipm_solve(&m->qp, &m->sol, m->arg, m->ws);
+  stats[12] = cmpc_now() - t0;
   int status, iter;
   d_ocp_qp_ipm_get_status(m->ws, &status);
   d_ocp_qp_ipm_get_iter(m->ws, &iter);
@@ -602,7 +413,8 @@ double cmpc_violation(void *handle, const double *X, const double *U) {
  * stats as cmpc_feedback's (7 entries), then [7] 1 when U[0] was corrected, [8] 1 when the
  * Hessian fell back, [9] the iterate's bound violation (cmpc_iterate_violation), [10] the largest
  * |dX|, |dU| of the step (0 when unsolved), [11] 1 when the QP was solved again with the second
- * preset (args[1], HPIPM's robust one unless configured) after the first failed. Returns the status. */
+ * preset (args[1], HPIPM's robust one unless configured) after the first failed, [12] the seconds
+ * HPIPM's solves of every attempt took. Returns the status. */
 int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM, double *LAMC, double tol, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
   int status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
@@ -610,12 +422,13 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
   stats[8] = 0.0;
   stats[11] = 0.0;
   int endgame = m->endgame;
-  double iters = stats[1]; /* the interior-point iterations of every attempt */
+  double iters = stats[1], t_qp = stats[12]; /* the interior-point iterations and time of every attempt */
   if (status != 0 && !endgame) { /* the same QP again with the second (robust) preset */
     stats[11] = 1.0;
     cmpc_use_endgame(handle, 1);
     status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
     iters += stats[1];
+    t_qp += stats[12];
   }
 #if CMPC_EXACT_HESSIAN
   if (status != 0) {
@@ -625,12 +438,14 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
       cmpc_set_theta(handle, thetas[t]);
       status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);
       iters += stats[1];
+      t_qp += stats[12];
     }
     cmpc_set_theta(handle, 1.0);
   }
 #endif
   cmpc_use_endgame(handle, endgame);
   stats[1] = iters;
+  stats[12] = t_qp;
   stats[10] = 0.0;
   if (status == 0) {
     double step = 0.0;
@@ -657,4 +472,3 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
   stats[9] = cmpc_iterate_violation(X, U);
   return status;
 }
-
