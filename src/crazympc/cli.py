@@ -157,23 +157,53 @@ def bench_cmd(
     quick: Annotated[bool, typer.Option("--quick", help="Shorter closed-loop runs (for CI).")] = False,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Open-loop solves per backend.")] = 5,
     loops: Annotated[int, typer.Option("--loops", min=1, help="Closed-loop runs per backend (times pooled).")] = 3,
-    out: OutOpt = Path("results/bench"),
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    cases: Annotated[
+        list[str] | None,
+        typer.Option("--case", help="Case to run (repeatable): dms-paper, dms-fair, dc-gl2; default all."),
+    ] = None,
+    backends: Annotated[
+        list[str] | None,
+        typer.Option("--backend", help="Backend or variant to run (repeatable); default: the standard set."),
+    ] = None,
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="JSON file of the whole measurement (with date, CPU, versions).")
+    ] = Path("results/bench/bench.json"),
+    markdown: Annotated[
+        Path | None,
+        typer.Option("--markdown", help="Render the tables of a bench JSON file, without measuring."),
+    ] = None,
 ) -> None:
     """Every backend against the report's method (Opti, MX, IPOPT defaults), in one process."""
-    from crazympc.experiments.bench import BACKENDS, CASES, run_bench
-    from crazympc.experiments.bench_report import bench_markdown, write_bench
+    from crazympc.experiments.bench import run_bench, select
+    from crazympc.experiments.bench_report import bench_data, bench_markdown, load_bench, write_bench
 
     try:
-        out_dir = prepare_out_dir(out)
+        if markdown is not None:
+            console.print(bench_markdown(load_bench(markdown)), markup=False, highlight=False, soft_wrap=True)
+            return
+        chosen_cases, chosen_backends = select(cases or [], backends or [])
+        prepare_out_dir(out.parent)
+        with _progress() as progress:
+            bar = progress.add_task("bench", total=len(chosen_cases) * len(chosen_backends))
+            rows = run_bench(
+                quick=quick,
+                repeats=repeats,
+                loops=loops,
+                cases=chosen_cases,
+                backends=chosen_backends,
+                on_row=lambda r: progress.advance(bar),
+                config_file=config,
+                overrides=set_ or [],
+            )
     except CrazyMpcError as exc:
         _fail(str(exc))
-    total = len(CASES) * len(BACKENDS)
-    with _progress() as progress:
-        bar = progress.add_task("bench", total=total)
-        rows = run_bench(quick=quick, repeats=repeats, loops=loops, on_row=lambda r: progress.advance(bar))
-    paths = write_bench(rows, out_dir, quick=quick, repeats=repeats, loops=loops)
-    console.print(bench_markdown(rows), markup=False, highlight=False)
-    console.print(f"results: {paths['json']}  {paths['md']}")
+    run = {"quick": quick, "repeats": repeats, "loops": loops, "config_file": config, "overrides": set_ or []}
+    data = bench_data(rows, **run, cases=[c.name for c in chosen_cases], backends=list(chosen_backends))
+    path = write_bench(data, out)
+    console.print(bench_markdown(data), markup=False, highlight=False, soft_wrap=True)
+    console.print(f"results: {path}", highlight=False)
 
 
 @app.command("study")

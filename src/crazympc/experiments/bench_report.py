@@ -1,12 +1,40 @@
-"""Tables and files of ``crazympc bench``."""
+"""The files and tables of ``crazympc bench``.
+
+A run is written as one JSON file (:func:`bench_data`, :func:`write_bench`):
+
+``schema``
+    ``"crazympc-bench/1"``.
+``date``
+    UTC time the run finished, ISO 8601.
+``provenance``
+    :func:`crazympc.records.provenance`: CPU name, core count, Python, platform, library versions.
+``quick``, ``repeats``, ``loops``, ``config_file``, ``overrides``, ``cases``, ``backends``
+    How it was run (the command line's options).
+``rows``
+    One per case and backend: ``case`` (label), ``case_name``, ``backend``, and the measurements of
+    :mod:`crazympc.experiments.bench` (times in ms: ``step_total_ms``, ``latency_ms``,
+    ``prepare_ms``, ``solver_ms``, ``open_loop_ms`` as median / p95 / max, ...). For the compiled
+    backends ``split`` holds per step (after the first of each run) ``step_ms``,
+    ``linearisation_ms``, ``qp_ms``, ``glue_other_ms``, ``python_ms`` (the four add up to
+    ``step_ms``), ``qp_iterations`` and ``solves``; ``split_ms`` their medians and
+    ``us_per_qp_iteration``. A row that failed has ``error``.
+
+:func:`bench_markdown` renders the tables from such a file, with its date, CPU and versions in the
+heading, so that a committed file is enough to regenerate them.
+"""
 
 from __future__ import annotations
 
 import json
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
+from crazympc.errors import ConfigError
 from crazympc.experiments.bench import BenchRow
 from crazympc.records import jsonable, provenance, write_atomic
+
+SCHEMA = "crazympc-bench/1"
 
 
 def _ms(stats: object, key: str = "median") -> str:
@@ -20,64 +48,151 @@ def _num(v: object, fmt: str = "{:.0f}") -> str:
     return "-" if v is None else fmt.format(v)
 
 
-def bench_markdown(rows: list[BenchRow]) -> str:
-    """The benchmark as a Markdown table (per-step times in ms)."""
-    head = (
-        "| case | backend | HPIPM | step ms median | p95 | max | latency ms median | prepare ms median | iterations | "
-        "failures | steps to 0.05 m | max violation | plant bound excursion | open-loop ms median | "
-        "build s cold / cached | speed-up step | speed-up open loop |"
+def bench_data(rows: list[BenchRow], **run: Any) -> dict[str, Any]:
+    """The JSON document of a run: schema, date, provenance, ``run`` (how it was run), rows."""
+    return jsonable(
+        {
+            "schema": SCHEMA,
+            "date": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "provenance": provenance(),
+            **run,
+            "rows": [{"case": r.case, "backend": r.backend, **r.results} for r in rows],
+        }
     )
-    lines = [head, "|" + "---|" * 17]
-    for r in rows:
-        x = r.results
+
+
+def write_bench(data: dict[str, Any], path: Path) -> Path:
+    """Write the JSON document atomically; returns the path."""
+    write_atomic(Path(path), json.dumps(data, indent=2) + "\n")
+    return Path(path)
+
+
+def load_bench(path: Path) -> dict[str, Any]:
+    """Read a file written by ``crazympc bench --out``.
+
+    Raises:
+        ConfigError: the file cannot be read, is not JSON, or is not a benchmark file.
+    """
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise ConfigError(f"{str(path)!r} is not JSON: {exc}") from None
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA or not isinstance(data.get("rows"), list):
+        raise ConfigError(f"{str(path)!r} is not a crazympc bench file (schema {SCHEMA!r})")
+    return data
+
+
+def heading(data: dict[str, Any]) -> str:
+    """One line: the command's options, date, CPU, core count and versions of a run."""
+    prov = data.get("provenance", {})
+    versions = prov.get("versions", {})
+    flags = " --quick" if data.get("quick") else ""
+    flags += "".join(f" --set {o}" for o in data.get("overrides", []))
+    return (
+        f"crazympc bench{flags}, {data.get('date')}, on {prov.get('cpu')} ({prov.get('cores')} cores); "
+        f"crazympc {versions.get('crazympc')}, CasADi {versions.get('casadi')}, Python {prov.get('python')}"
+    )
+
+
+def bench_markdown(data: dict[str, Any]) -> str:
+    """The heading and both tables (per-step results; the split of the compiled backends' steps)."""
+    return "\n\n".join([heading(data), results_table(data["rows"]), split_table(data["rows"])]) + "\n"
+
+
+_RESULTS = (
+    "case",
+    "backend",
+    "HPIPM",
+    "step ms median",
+    "p95",
+    "max",
+    "latency ms median",
+    "prepare ms median",
+    "iterations",
+    "failures",
+    "steps to 0.05 m",
+    "max violation",
+    "plant bound excursion",
+    "open-loop ms median",
+    "build s cold / cached",
+    "speed-up step",
+    "speed-up open loop",
+)
+
+
+def _table(head: tuple[str, ...], lines: list[list[str]]) -> str:
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    return "\n".join(rows + ["| " + " | ".join(cells) + " |" for cells in lines])
+
+
+def results_table(rows: list[dict[str, Any]]) -> str:
+    """The benchmark as a Markdown table (per-step times in ms)."""
+    lines = []
+    for x in rows:
         if "error" in x:
-            lines.append(f"| {r.case} | {r.backend} | error: {x['error']} |" + " |" * 15)
+            lines.append([x["case"], x["backend"], f"error: {x['error']}", *[""] * (len(_RESULTS) - 3)])
             continue
         closed = isinstance(x.get("latency_ms"), dict)
         viol = x.get("max_violation_applied")
         lines.append(
-            "| "
-            + " | ".join(
-                [
-                    r.case,
-                    r.backend,
-                    x.get("hpipm_build") or "-",
-                    _ms(x.get("step_total_ms")),
-                    _ms(x.get("step_total_ms"), "p95"),
-                    _ms(x.get("step_total_ms"), "max"),
-                    _ms(x.get("latency_ms")),
-                    _ms(x.get("prepare_ms")),
-                    _num(x.get("iterations_median"), "{:.0f}"),
-                    _num(x.get("failures")) if closed else "-",
-                    _num(x.get("steps_to_converge")) if closed else x.get("closed_loop", "-"),
-                    "-" if viol is None else f"{viol:.1e}",
-                    _num(x.get("plant_bound_excursion"), "{:.1e}") if closed else "-",
-                    _ms(x.get("open_loop_ms")),
-                    f"{x['build_cold_s']:.2f} / {x['build_cached_s']:.2f}",
-                    _num(x.get("speedup_step_total"), "{:.1f}x"),
-                    _num(x.get("speedup_open_loop"), "{:.1f}x"),
-                ]
-            )
-            + " |"
+            [
+                x["case"],
+                x["backend"],
+                x.get("hpipm_build") or "-",
+                _ms(x.get("step_total_ms")),
+                _ms(x.get("step_total_ms"), "p95"),
+                _ms(x.get("step_total_ms"), "max"),
+                _ms(x.get("latency_ms")),
+                _ms(x.get("prepare_ms")),
+                _num(x.get("iterations_median"), "{:.0f}"),
+                _num(x.get("failures")) if closed else "-",
+                _num(x.get("steps_to_converge")) if closed else x.get("closed_loop", "-"),
+                "-" if viol is None else f"{viol:.1e}",
+                _num(x.get("plant_bound_excursion"), "{:.1e}") if closed else "-",
+                _ms(x.get("open_loop_ms")),
+                f"{x['build_cold_s']:.2f} / {x['build_cached_s']:.2f}",
+                _num(x.get("speedup_step_total"), "{:.1f}x"),
+                _num(x.get("speedup_open_loop"), "{:.1f}x"),
+            ]
         )
-    return "\n".join(lines)
+    return _table(_RESULTS, lines)
 
 
-def write_bench(rows: list[BenchRow], out_dir: Path, quick: bool, repeats: int, loops: int = 1) -> dict[str, Path]:
-    """Write ``bench.json`` (every measurement, with provenance) and ``bench.md`` atomically."""
-    data = {
-        "quick": quick,
-        "repeats": repeats,
-        "loops": loops,
-        "provenance": provenance(),
-        "rows": [{"case": r.case, "backend": r.backend, **r.results} for r in rows],
-    }
-    paths = {"json": out_dir / "bench.json", "md": out_dir / "bench.md"}
-    write_atomic(paths["json"], json.dumps(jsonable(data), indent=2) + "\n")
-    prov = data["provenance"]
-    header = (
-        f"crazympc bench{' --quick' if quick else ''} on {prov['cpu']} ({prov['cores']} cores), "
-        f"CasADi {prov['versions']['casadi']}, Python {prov['python']}\n\n"
-    )
-    write_atomic(paths["md"], header + bench_markdown(rows) + "\n")
-    return paths
+_SPLIT = (
+    "case",
+    "backend",
+    "HPIPM",
+    "step ms",
+    "linearisation ms",
+    "QP ms",
+    "QP iterations",
+    "µs per QP iteration",
+    "other glue ms",
+    "Python ms",
+)
+
+
+def split_table(rows: list[dict[str, Any]]) -> str:
+    """Medians of the split of the compiled backends' steps (ms; see :class:`~crazympc.experiments.bench.StepSplit`)."""
+    lines = []
+    for x in rows:
+        med = x.get("split_ms")
+        if not med:
+            continue
+        lines.append(
+            [
+                x["case"],
+                x["backend"],
+                x.get("hpipm_build") or "-",
+                _ms(med, "step_ms"),
+                _ms(med, "linearisation_ms"),
+                _ms(med, "qp_ms"),
+                _num(med.get("qp_iterations"), "{:.0f}"),
+                _num(med.get("us_per_qp_iteration"), "{:.1f}"),
+                _ms(med, "glue_other_ms"),
+                _ms(med, "python_ms"),
+            ]
+        )
+    return _table(_SPLIT, lines)
