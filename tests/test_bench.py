@@ -1,34 +1,144 @@
-"""``crazympc bench`` end to end on a small case: every number comes from this run."""
+"""``crazympc bench``: filters, layered configuration, the JSON file and the tables rendered from it.
+
+Every number checked comes from the run itself; no test compares a duration with a threshold.
+"""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
+from typer.testing import CliRunner
 
-from crazympc.config import Method
-from crazympc.experiments.bench import BenchCase, run_bench
-from crazympc.experiments.bench_report import bench_markdown, write_bench
+from crazympc.cli import app
+from crazympc.errors import ConfigError
+from crazympc.experiments.bench import ALL_BACKENDS, BACKENDS, CASES, bench_config, select
+from crazympc.experiments.bench_report import SCHEMA, bench_markdown, load_bench
+
+RUNNER = CliRunner()
+
+
+def test_filters_select_exactly_the_requested_cases_and_backends():
+    cases, backends = select(["dc-gl2", "dms-fair", "dc-gl2"], ["rti", "baseline"])
+    assert [c.name for c in cases] == ["dc-gl2", "dms-fair"]
+    assert backends == ("rti", "baseline")
+    assert select() == (CASES, BACKENDS)  # nothing named: every case, the standard backends
+    assert "baseline-inline" in ALL_BACKENDS and "baseline-inline" not in BACKENDS
+    with pytest.raises(ConfigError, match=r"unknown bench case 'dms'; allowed: dms-paper, dms-fair, dc-gl2$"):
+        select(["dms"])
+    with pytest.raises(
+        ConfigError, match=r"unknown bench backend 'acados'; allowed: baseline, ipopt, .*baseline-inline$"
+    ):
+        select([], ["acados"])
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--case", "nope"], "unknown bench case 'nope'; allowed: dms-paper, dms-fair, dc-gl2"),
+        (["--backend", "rti", "--backend", "fast"], "unknown bench backend 'fast'; allowed: baseline, ipopt"),
+        (["--set", "solver.qp_tol"], "solver.qp_tol"),
+    ],
+)
+def test_a_bad_filter_or_override_is_a_one_line_error_before_any_measurement(tmp_path, args, message):
+    out = tmp_path / "b.json"
+    result = RUNNER.invoke(app, ["bench", "--case", "dms-fair", *args, "--out", str(out)])
+    assert result.exit_code == 2
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
+    assert not out.exists()
+
+
+def test_the_configuration_layers_reach_every_row(tmp_path):
+    toml = tmp_path / "bench.toml"
+    toml.write_text("[solver]\nqp_tol = 1e-6\nsqp_tol = 1e-6\n")
+    case = CASES[1]
+    cfg = bench_config(case, "rti@casadi", tmp_path / "cache", toml, ["solver.sqp_tol=1e-5", "solver.cache_dir='x'"])
+    assert cfg.solver.backend == "rti" and cfg.solver.hpipm == "casadi"  # the variant's own overrides
+    assert cfg.solver.qp_tol == 1e-6  # the file
+    assert cfg.solver.sqp_tol == 1e-5  # --set after the file
+    assert cfg.solver.cache_dir == str(tmp_path / "cache")  # the row's private cache: cold builds stay cold
+    cond = bench_config(CASES[2], "sqp-casadi-lin", tmp_path / "cache")
+    assert cond.transcription.condensed and cond.solver.backend == "sqp"
+
+
+def test_markdown_of_a_file_that_is_not_a_bench_file_is_a_one_line_error(tmp_path):
+    bad = tmp_path / "x.json"
+    bad.write_text(json.dumps({"rows": []}))
+    result = RUNNER.invoke(app, ["bench", "--markdown", str(bad)])
+    assert result.exit_code == 2 and "is not a crazympc bench file" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def measured(tmp_path_factory):
+    """One quick run through the command line: the report's method and RTI on the fair grid, twice."""
+    tmp = tmp_path_factory.mktemp("bench")
+    out = tmp / "bench.json"
+    args = ["bench", "--quick", "--repeats", "2", "--loops", "2", "--case", "dms-fair", "--backend", "baseline"]
+    args += ["--backend", "rti", "--set", "solver.hpipm='casadi'", "--out", str(out)]
+    result = RUNNER.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return out, result.output
 
 
 @pytest.mark.slow
-def test_bench_measures_baseline_and_backends_in_one_run(tmp_path):
-    case = BenchCase("dms N=20 h=0.05 (fair)", Method.DMS, "fair", 0.3, 0.3)
-    rows = run_bench(quick=True, repeats=2, loops=2, cases=(case,), backends=("baseline", "rti"))
-    base, rti = (r.results for r in rows)
-    assert base["steps"] == rti["steps"] == 6
-    assert base["steps_per_loop"] == rti["steps_per_loop"] == [6, 6]  # the repeated runs are the same run
+def test_bench_measures_baseline_and_backends_in_one_run(measured):
+    data = load_bench(measured[0])
+    assert data["schema"] == SCHEMA and data["date"].endswith("Z")
+    assert data["provenance"]["cpu"] and data["provenance"]["cores"] >= 1
+    assert data["provenance"]["versions"]["casadi"]
+    assert data["cases"] == ["dms-fair"] and data["backends"] == ["baseline", "rti"]
+    assert [(r["case_name"], r["backend"]) for r in data["rows"]] == [("dms-fair", "baseline"), ("dms-fair", "rti")]
+    base, rti = data["rows"]
+    assert base["steps"] == rti["steps"]
+    assert base["steps_per_loop"] == rti["steps_per_loop"] == [rti["steps"]] * 2  # the repeated runs are the same run
     assert base["failures"] == rti["failures"] == 0
-    ratio = base["step_total_ms"]["median"] / rti["step_total_ms"]["median"]
-    assert rti["speedup_step_total"] == pytest.approx(ratio)
-    assert base["speedup_step_total"] == pytest.approx(1.0)
     assert rti["prepare_ms"]["median"] > 0 and base["prepare_ms"]["median"] == 0
     assert rti["compiler_calls_cold"] >= 1 and rti["compiler_calls_cached"] == 0  # the second build is the cache's
     assert base["compiler_calls_cold"] == base["compiler_calls_cached"] == 0
-    assert rti["hpipm"] and base["hpipm"] is None
-    paths = write_bench(rows, tmp_path, quick=True, repeats=2)
-    data = json.loads(paths["json"].read_text())
-    assert [r["backend"] for r in data["rows"]] == ["baseline", "rti"]
-    assert data["provenance"]["cpu"]
-    table = bench_markdown(rows)
-    assert table.count("\n") == 3 and "| rti |" in table
+    assert rti["hpipm_build"] == "casadi GENERIC" and base["hpipm"] is None  # --set reached the build
+    assert base["split"] is None and base["split_ms"] is None
+
+
+@pytest.mark.slow
+def test_the_split_of_every_rti_step_adds_up_to_the_step(measured):
+    rti = load_bench(measured[0])["rows"][1]
+    split = {k: np.asarray(v, dtype=float) for k, v in rti["split"].items()}
+    assert len(split["step_ms"]) == sum(rti["steps_per_loop"]) - rti["loops"]  # every step after the first
+    parts = split["linearisation_ms"] + split["qp_ms"] + split["glue_other_ms"] + split["python_ms"]
+    np.testing.assert_allclose(parts, split["step_ms"], rtol=1e-9, atol=1e-9)
+    # Each part is a measurement inside the step's window: none is negative, and the glue's calls
+    # (one preparation, one feedback) lie within the step.
+    for name in ("linearisation_ms", "qp_ms", "glue_other_ms", "python_ms"):
+        assert (split[name] > 0).all(), name
+    assert (split["qp_iterations"] >= 1).all() and (split["solves"] == 1).all()
+    med = rti["split_ms"]
+    assert med["qp_iterations"] == np.median(split["qp_iterations"])
+    assert med["step_ms"] == pytest.approx(np.median(split["step_ms"]))
+    # the split's steps are the steps of the closed-loop statistics (latency + preparation):
+    assert med["step_ms"] == pytest.approx(rti["step_total_ms"]["median"])
+
+
+@pytest.mark.slow
+def test_the_markdown_rendered_from_the_json_holds_its_rows_and_provenance(measured):
+    out, printed = measured
+    data = json.loads(out.read_text())
+    result = RUNNER.invoke(app, ["bench", "--markdown", str(out)])
+    assert result.exit_code == 0, result.output
+    text = result.output
+    assert text.strip() == bench_markdown(data).strip()
+    heading = text.splitlines()[0]
+    prov = data["provenance"]
+    for fact in (data["date"], prov["cpu"], f"{prov['cores']} cores", prov["versions"]["casadi"], prov["python"]):
+        assert fact in heading
+    assert "--set solver.hpipm='casadi'" in heading
+    lines = text.splitlines()
+    assert sum(line.startswith("| dms N=20 h=0.05 (fair) | baseline |") for line in lines) == 1
+    assert (
+        sum(line.startswith("| dms N=20 h=0.05 (fair) | rti | casadi GENERIC |") for line in lines) == 2
+    )  # both tables
+    med = data["rows"][1]["split_ms"]
+    assert f"| {med['qp_iterations']:.0f} | {med['us_per_qp_iteration']:.1f} |" in text
+    assert bench_markdown(data).strip() in printed  # what the measuring run printed

@@ -36,6 +36,31 @@ def test_second_build_is_served_from_the_cache_without_compiling(tmp_path):
     assert not other.from_cache and other.path != first.path
 
 
+def test_the_cache_key_covers_every_glue_source(tmp_path, seed_dynamics):
+    # The glue is three C files appended to the generated code: the key hashes the whole source, so
+    # a change in any one of them is a new entry.
+    from importlib import resources
+
+    from crazympc.solvers.hpipm_qp import GLUE_SOURCES, HpipmOcpQp
+    from crazympc.solvers.sqp_options import SqpOptions
+    from crazympc.transcription import MultipleShooting
+    from tests.conftest import seed_ocp
+
+    assert GLUE_SOURCES == ("ocp_sqp.h", "ocp_irk.c", "ocp_sqp.c")
+    qp = HpipmOcpQp(
+        MultipleShooting(N=5, h=0.05).transcribe(seed_ocp(seed_dynamics)),
+        SqpOptions(compile=CompileOptions(cache_dir=tmp_path)),
+    )
+    glue = qp._glue()
+    folder = resources.files("crazympc") / "solvers" / "c"
+    assert sorted(p.name for p in folder.iterdir() if p.suffix in (".c", ".h")) == sorted(GLUE_SOURCES)
+    for name in GLUE_SOURCES:
+        assert (folder / name).read_text() in glue
+    opts = CompileOptions(cache_dir=tmp_path)
+    a, b = build("t7", _functions(), opts, extra_c="/* one */"), build("t7", _functions(), opts, extra_c="/* two */")
+    assert a.key != b.key and not b.from_cache
+
+
 def test_a_corrupted_entry_is_rebuilt_not_loaded(tmp_path):
     opts = CompileOptions(cache_dir=tmp_path)
     lib = build("t3", _functions(), opts)
@@ -83,9 +108,8 @@ def test_two_concurrent_builds_of_the_same_problem_both_succeed(tmp_path):
 def test_without_a_compiler_the_compiled_backends_fall_back_to_ipopt(tmp_path, seed_dynamics):
     from crazympc.controller import NmpcController
     from crazympc.dynamics import hover_state
-    from crazympc.solvers import make_solver
+    from crazympc.solvers import SqpOptions, make_solver
     from crazympc.solvers.ipopt import IpoptSolver
-    from crazympc.solvers.sqp import SqpOptions
     from crazympc.transcription import MultipleShooting
     from tests.conftest import seed_ocp
 

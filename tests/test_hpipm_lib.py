@@ -4,17 +4,21 @@ from __future__ import annotations
 
 import json
 import shutil
+import socket
 from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from crazympc.cli import app
 from crazympc.dynamics import hover_state
 from crazympc.errors import ConfigError
 from crazympc.solvers import hpipm_lib
 from crazympc.solvers.codegen import CompileOptions
+from crazympc.solvers.hpipm_qp import HpipmOcpQp
 from crazympc.solvers.ipopt import IpoptSolver
-from crazympc.solvers.sqp import HpipmOcpQp, SqpOptions
+from crazympc.solvers.sqp_options import SqpOptions
 from crazympc.transcription import MultipleShooting
 from tests.conftest import seed_ocp
 
@@ -108,17 +112,52 @@ def test_install_names_what_is_missing(tmp_path, monkeypatch):
     assert not hpipm_lib.installed_dir().exists()
 
 
-def test_fetch_installs_the_pinned_acados_build(tmp_path, monkeypatch):
-    """Downloads the pinned wheel from PyPI (about 13 MB); skipped only when PyPI cannot be reached."""
-    monkeypatch.setenv("CRAZYMPC_CACHE", str(tmp_path))
+def _registry_reachable(host: str = "pypi.org", port: int = 443) -> bool:
     try:
-        folder = hpipm_lib.fetch(progress=lambda m: None)
-    except ConfigError as exc:
-        if "could not download" in str(exc):
-            pytest.skip(f"PyPI not reachable: {exc}")
-        raise
+        socket.create_connection((host, port), timeout=10).close()
+        return True
+    except OSError:
+        return False
+
+
+@pytest.fixture(scope="module")
+def fetched(tmp_path_factory):
+    """``crazympc hpipm fetch`` into a private cache folder: the pinned acados build from PyPI."""
+    cache = tmp_path_factory.mktemp("fetched")
+    result = CliRunner().invoke(app, ["hpipm", "fetch"], env={"CRAZYMPC_CACHE": str(cache)})
+    if result.exit_code != 0 and "could not download" in result.output and not _registry_reachable():
+        pytest.skip(f"the package registry (pypi.org) cannot be reached: {result.output.strip()}")
+    assert result.exit_code == 0, result.output
+    return cache
+
+
+def test_fetch_installs_the_pinned_acados_build(fetched):
+    """The pinned wheel from PyPI (about 13 MB; see ``fetched``)."""
+    folder = fetched / "hpipm" / "acados"
     meta = json.loads((folder / "meta.json").read_text())
     assert meta["target"] == "TARGET_X64_INTEL_HASWELL" and meta["cpu_features"] == ["AVX2", "FMA"]
     assert hpipm_lib.WHEEL_SHA256 in meta["source"]
     lib = hpipm_lib._installed_library(folder)
     assert lib.split_soft_dims  # a newer HPIPM than CasADi's: soft constraints counted per kind
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("soft", [False, True])
+def test_the_vectorised_acados_build_solves_the_qp_as_casadis_build(
+    seed_dynamics, fetched, tmp_path, monkeypatch, soft
+):
+    """The acados build behind the benchmark's ``rti`` rows, installed by ``crazympc hpipm fetch``,
+    against CasADi's on the same QP (both loaded in this process)."""
+    monkeypatch.setenv("CRAZYMPC_CACHE", str(fetched))
+    nlp = MultipleShooting(N=20, h=0.05).transcribe(seed_ocp(seed_dynamics, soft=soft))
+    p = nlp.parameters(X0, X_REF)
+    ref = IpoptSolver(nlp).solve(p, nlp.initial_guess(X0))
+    a, sa = _qp_solution(nlp, p, ref, "casadi", tmp_path / "c1")
+    b, sb = _qp_solution(nlp, p, ref, "acados", tmp_path / "c2")
+    assert sa == 0 and sb == 0
+    assert a.hpipm.target == "TARGET_GENERIC" and b.hpipm.target == "TARGET_X64_INTEL_HASWELL"
+    assert b.hpipm.fingerprint != a.hpipm.fingerprint  # two different builds, not a renamed copy
+    # HPIPM solves both to its tolerance 1e-10; the portable and the AVX2 kernels round differently:
+    np.testing.assert_allclose(b.dX, a.dX, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(b.dU, a.dU, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.PI, a.PI, rtol=0, atol=1e-10 * np.abs(a.PI).max())

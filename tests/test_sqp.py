@@ -12,9 +12,19 @@ from crazympc.controller import ControllerOptions, InputSource, NmpcController
 from crazympc.dynamics import hover_state
 from crazympc.errors import ConfigError
 from crazympc.runner import simulate
-from crazympc.solvers.codegen import CompileOptions
-from crazympc.solvers.ipopt import IpoptOptions, IpoptSolver
-from crazympc.solvers.sqp import LINEARISATION_FAILED, HpipmOcpQp, RtiSolver, SqpOptions, SqpSolver
+from crazympc.solvers import (
+    ColdStart,
+    CompileOptions,
+    Hessian,
+    HpipmBuild,
+    HpipmMode,
+    IpoptOptions,
+    IpoptSolver,
+    RtiSolver,
+    SqpOptions,
+    SqpSolver,
+)
+from crazympc.solvers.hpipm_qp import LINEARISATION_FAILED, HpipmOcpQp
 from crazympc.transcription import DirectCollocation, MultipleShooting
 from tests.conftest import seed_ocp
 
@@ -39,6 +49,23 @@ def test_sqp_agrees_with_ipopt_on_primal_and_dual(seed_dynamics, cache, soft):
     lam_ref, lam = nlp.g_layout.get(ref.lam_g, "gap"), nlp.g_layout.get(sol.lam_g, "gap")
     np.testing.assert_allclose(lam, lam_ref, atol=1e-5 * np.abs(lam_ref).max())
     assert sol.max_violation < 1e-8
+
+
+def test_every_choice_is_an_enum_given_by_its_value():
+    opts = SqpOptions(hessian="exact", qp_mode="auto", cold_start="sqp", hpipm="casadi")
+    assert opts.hessian is Hessian.EXACT and opts.cold_start is ColdStart.SQP and opts.hpipm is HpipmBuild.CASADI
+    assert (opts.qp_mode, opts.qp_endgame) == (HpipmMode.SPEED_ABS, HpipmMode.ROBUST)  # auto, resolved
+    assert SqpOptions(qp_endgame="robust").qp_endgame is HpipmMode.ROBUST
+    for field, value, allowed in (
+        ("hessian", "bfgs", "['gauss-newton', 'exact']"),
+        ("qp_mode", "fastest", "['auto', 'speed_abs', 'speed', 'balance', 'robust']"),
+        ("qp_endgame", "fastest", "['auto', 'speed_abs', 'speed', 'balance', 'robust']"),
+        ("cold_start", "osqp", "['ipopt', 'sqp']"),
+        ("hpipm", "openblas", "['auto', 'casadi', 'acados']"),
+    ):
+        with pytest.raises(ConfigError) as err:
+            SqpOptions(**{field: value})
+        assert str(err.value) == f"solver.{field} must be one of {allowed}, got {value!r}"
 
 
 def test_sqp_needs_a_shooting_form(seed_dynamics, cache):
@@ -236,8 +263,6 @@ def test_rti_correction_keeps_the_plant_inside_the_hard_bounds(tmp_path):
 
 
 def test_threaded_preparation_gives_the_same_qp(seed_dynamics, cache):
-    from crazympc.solvers.sqp import HpipmOcpQp
-
     nlp = DirectCollocation(N=10, h=0.05, condensed=True).transcribe(seed_ocp(seed_dynamics))
     p = nlp.parameters(X0, X_REF)
     ref = IpoptSolver(nlp).solve(p, nlp.initial_guess(X0))
@@ -298,7 +323,6 @@ def test_exact_hessian_sqp_converges_at_every_step_on_the_report_s_grid(tmp_path
     from crazympc.experiments.bench import backend_overrides, build_for_backend
     from crazympc.runner import build_plant, task_states
     from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
-    from crazympc.solvers.sqp import HpipmMode
 
     over = [*backend_overrides(Method.DMS, "sqp-exact"), f"solver.cache_dir='{tmp_path}'"]
     cfg = load_config("dms", "setpoint", "paper", overrides=over)
