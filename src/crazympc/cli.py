@@ -165,10 +165,15 @@ def bench_cmd(
     ] = None,
     backends: Annotated[
         list[str] | None,
-        typer.Option("--backend", help="Backend or variant to run (repeatable); default: the standard set."),
+        typer.Option(
+            "--backend",
+            help="Backend or variant to run (repeatable): baseline, ipopt, fatrop, sqp, sqp-exact, rti, rti@casadi, "
+            "rti-2threads (the default set), sqp-casadi-lin, baseline-inline.",
+        ),
     ] = None,
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="JSON file of the whole measurement (with date, CPU, versions).")
+        Path,
+        typer.Option("--out", "-o", help="JSON file of the whole measurement (a folder: its bench.json)."),
     ] = Path("results/bench/bench.json"),
     markdown: Annotated[
         Path | None,
@@ -184,6 +189,7 @@ def bench_cmd(
             console.print(bench_markdown(load_bench(markdown)), markup=False, highlight=False, soft_wrap=True)
             return
         chosen_cases, chosen_backends = select(cases or [], backends or [])
+        out = out if out.suffix == ".json" else out / "bench.json"
         prepare_out_dir(out.parent)
         with _progress() as progress:
             bar = progress.add_task("bench", total=len(chosen_cases) * len(chosen_backends))

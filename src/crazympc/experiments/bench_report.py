@@ -97,8 +97,10 @@ def heading(data: dict[str, Any]) -> str:
 
 
 def bench_markdown(data: dict[str, Any]) -> str:
-    """The heading and both tables (per-step results; the split of the compiled backends' steps)."""
-    return "\n\n".join([heading(data), results_table(data["rows"]), split_table(data["rows"])]) + "\n"
+    """The heading and both tables (per-step results; the split of the compiled backends' steps,
+    when the run has any)."""
+    parts = [heading(data), results_table(data["rows"]), split_table(data["rows"])]
+    return "\n\n".join(p for p in parts if p) + "\n"
 
 
 _RESULTS = (
@@ -175,7 +177,8 @@ _SPLIT = (
 
 
 def split_table(rows: list[dict[str, Any]]) -> str:
-    """Medians of the split of the compiled backends' steps (ms; see :class:`~crazympc.experiments.bench.StepSplit`)."""
+    """Medians of the split of the compiled backends' steps (ms; see
+    :class:`~crazympc.experiments.bench.StepSplit`); empty when no row has a split."""
     lines = []
     for x in rows:
         med = x.get("split_ms")
@@ -195,4 +198,4 @@ def split_table(rows: list[dict[str, Any]]) -> str:
                 _ms(med, "python_ms"),
             ]
         )
-    return _table(_SPLIT, lines)
+    return _table(_SPLIT, lines) if lines else ""

@@ -1,8 +1,9 @@
 """Which HPIPM and BLASFEO the structured QP glue is compiled against.
 
 The CasADi wheel ships HPIPM with a BLASFEO built for ``TARGET_GENERIC`` (portable C kernels, no
-AVX): about 70 µs per interior-point iteration of the N = 20 quadrotor QP on the project's machine.
-BLASFEO's hand-vectorised targets are several times faster. Two libraries are therefore supported:
+AVX); BLASFEO's hand-vectorised targets are faster (``crazympc bench --backend rti --backend
+rti@casadi`` measures the time per interior-point iteration of both). Two libraries are therefore
+supported:
 
 * ``casadi``: the HPIPM/BLASFEO of the installed CasADi wheel (always there, the default fallback).
 * ``acados``: an HPIPM/BLASFEO build installed into the compile cache by :func:`install`, either

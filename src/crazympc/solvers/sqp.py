@@ -284,10 +284,10 @@ class RtiSolver(SqpSolver):
         self._prepared = False
         # The feedback in one call: solve, full step, and the correction of the first input: the QP
         # bounds the linearised successor only, so with a hard bound active the plant would overshoot
-        # it by the linearisation error (~1e-4 rad/s on the rate bound); U[0] is moved the least
-        # (Gauss-Newton steps with the first stage's input Jacobian, corrected components held on
-        # their bound, saturated motors held) that brings F(x0, U[0]) back inside, X[1] set to it;
-        # the rest of the plan stays as the QP gave it. Condensed collocation's path constraints
+        # it by the linearisation error; U[0] is moved the least (Gauss-Newton steps with the first
+        # stage's input Jacobian, corrected components held on their bound, saturated motors held)
+        # that brings F(x0, U[0]) back inside, X[1] set to it; the rest of the plan stays as the QP
+        # gave it. Condensed collocation's path constraints
         # (the collocation-point states) are checked but not corrected.
         status = self._step(self._correction)
         return self._solution(status, 1, int(qp.stats[1]), time.perf_counter() - t0, with_gaps=False)
