@@ -3,9 +3,8 @@
 
 void cmpc_free(void *handle);
 
-void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int threads, int endgame_mode) {
-  cmpc_t *m = (cmpc_t *)calloc(1, sizeof(cmpc_t));
-  if (!m) return NULL;
+/* HPIPM's dimensions, QP and solution of the problem. */
+static void cmpc_create_qp(cmpc_t *m) {
   int nx[CMPC_N + 1], nu[CMPC_N + 1], nbx[CMPC_N + 1], nbu[CMPC_N + 1], ng[CMPC_N + 1], ns[CMPC_N + 1];
   for (int k = 0; k <= CMPC_N; ++k) {
     nx[k] = CMPC_NX; nu[k] = k < CMPC_N ? CMPC_NU : 0; nbx[k] = cmpc_nbx(k); nbu[k] = nu[k];
@@ -33,6 +32,10 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
   d_ocp_qp_create(&m->dim, &m->qp, m->mem_qp);
   m->mem_sol = malloc(d_ocp_qp_sol_memsize(&m->dim));
   d_ocp_qp_sol_create(&m->dim, &m->sol, m->mem_sol);
+}
+
+/* The two interior-point settings and workspaces: [0] the configured preset, [1] the second one. */
+static void cmpc_create_ipm(cmpc_t *m, double qp_tol, int qp_iter_max, int mode, int warm_start, int endgame_mode) {
   int modes[2] = {mode, endgame_mode};
   /* The second preset (the SQP endgame, and the retry of a QP the first does not solve) gets a larger
      iteration budget: max(2 qp_iter_max, 50). */
@@ -65,7 +68,10 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
   }
   m->arg = &m->args[0];
   m->ws = &m->wss[0];
+}
 
+/* The work of the generated functions: thread 0's and, with more threads, each other thread's. */
+static void cmpc_create_work(cmpc_t *m, int threads) {
   /* Work sizes: the largest over every generated function the glue calls. */
   casadi_int sz[4] = {0, 0, 0, 0};
 #if CMPC_IRK
@@ -82,7 +88,6 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
   m->iw = (casadi_int *)malloc(sizeof(casadi_int) * (sz_iw + 1));
   m->w = (casadi_real *)malloc(sizeof(casadi_real) * (sz_w + 1));
   m->threads = threads < 1 ? 1 : (threads > CMPC_MAX_THREADS ? CMPC_MAX_THREADS : threads);
-  m->theta = 1.0;
   m->targ[0] = m->sarg; m->tres[0] = m->sres; m->tiw[0] = m->iw; m->tw[0] = m->w;
   for (int t = 1; t < m->threads; ++t) {
     m->targ[t] = (const casadi_real **)malloc(sizeof(casadi_real *) * (sz_arg + 1));
@@ -90,14 +95,10 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
     m->tiw[t] = (casadi_int *)malloc(sizeof(casadi_int) * (sz_iw + 1));
     m->tw[t] = (casadi_real *)malloc(sizeof(casadi_real) * (sz_w + 1));
   }
-#if CMPC_IRK
-  if (cmpc_irk_alloc(m)) {
-    cmpc_free(m);
-    return NULL;
-  }
-#endif
+}
 
-  /* Constant data: bound indices, slack penalties. */
+/* Constant data: bound indices, slack penalties. */
+static void cmpc_set_constants(cmpc_t *m) {
   for (int k = 0; k <= CMPC_N; ++k) {
     if (k < CMPC_N) {
       for (int i = 0; i < CMPC_NU; ++i) m->idx[i] = i;
@@ -128,6 +129,22 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
       d_ocp_qp_set_lus(k, m->zero, &m->qp);
     }
   }
+}
+
+void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int threads, int endgame_mode) {
+  cmpc_t *m = (cmpc_t *)calloc(1, sizeof(cmpc_t));
+  if (!m) return NULL;
+  cmpc_create_qp(m);
+  cmpc_create_ipm(m, qp_tol, qp_iter_max, mode, warm_start, endgame_mode);
+  cmpc_create_work(m, threads);
+  m->theta = 1.0;
+#if CMPC_IRK
+  if (cmpc_irk_alloc(m)) {
+    cmpc_free(m);
+    return NULL;
+  }
+#endif
+  cmpc_set_constants(m);
   return m;
 }
 
