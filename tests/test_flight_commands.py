@@ -111,7 +111,7 @@ def test_calibration_measures_the_hover_command_and_fly_uses_it(tmp_path: Path) 
     flight = fly(
         None,
         cfg,
-        FlightOptions(supervisor=SupervisorConfig(hold_time=1.0)),
+        FlightOptions(rate_hz=20.0, supervisor=SupervisorConfig(hold_time=1.0)),  # IPOPT: a low rate
         link=link,
         profile=res.profile,
         log_path=tmp_path / "hover.jsonl",

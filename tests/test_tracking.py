@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from crazympc import runner
-from crazympc.baselines.report_method import BaselineSolution
 from crazympc.baselines.run import simulate_baseline
 from crazympc.config import load_config
 from crazympc.controller import ControlStep, InputSource
@@ -19,6 +18,7 @@ from crazympc.errors import ConfigError
 from crazympc.references import Circle, Figure8, Helix, SetPoint, feasibility
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant
+from crazympc.solvers.base import plan_solution
 from tests.conftest import seed_box, seed_ocp
 
 YAW = math.radians(30.0)  # a heading that makes the body and world frames differ
@@ -194,7 +194,7 @@ class Recorder:
     def step(self, x: np.ndarray, x_ref: np.ndarray) -> ControlStep:
         self.seen.append(np.array(x_ref))
         u = self.dynamics.hover_input()
-        sol = BaselineSolution(x[None, :], u[None, :], True, "hover", 0, 0.0, 0.0, float("nan"))
+        sol = plan_solution(x[None, :], u[None, :], True, "hover", 0, 0.0, 0.0, float("nan"))
         return ControlStep(u, InputSource.SOLUTION, sol, 1, 0.0, 0.0)  # type: ignore[arg-type]
 
 

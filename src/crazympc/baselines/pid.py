@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from crazympc.baselines.report_method import BaselineSolution
 from crazympc.controller import ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler, rotation_matrix
 from crazympc.errors import ConfigError, SolverError, checked_replace
@@ -50,6 +49,7 @@ from crazympc.firmware.firmware import Firmware
 from crazympc.firmware.power_distribution import MOTOR_COMMAND_MAX
 from crazympc.firmware.rates import ATTITUDE_RATE_HZ, CONTROL_DT, GYRO_LPF_CUTOFF_HZ, POSITION_RATE_HZ
 from crazympc.setpoint import ThrustMap
+from crazympc.solvers.base import plan_solution
 
 #: Position-loop period, s (``position_controller_pid.c`` DT = 1 / POSITION_RATE, 100 Hz).
 POSITION_DT = 1.0 / POSITION_RATE_HZ
@@ -318,7 +318,7 @@ class PidBaseline:
         forces = fw.step(attitude, gyro, x[STATE.p], velocity)  # type: ignore[arg-type]
         u = self.input_of(forces)
         t = time.perf_counter() - t0
-        sol = BaselineSolution(
+        sol = plan_solution(
             x=x[None, :].copy(),
             u=u[None, :].copy(),
             success=True,
