@@ -540,6 +540,26 @@ def _hpipm_show() -> None:
             console.print(f"solver.hpipm = {choice}: not available ({exc})", highlight=False, soft_wrap=True)
 
 
+@app.command("docs")
+def docs_cmd(
+    check: Annotated[
+        bool, typer.Option("--check", help="Change nothing; exit 1 if a table differs from its data file.")
+    ] = False,
+    root: Annotated[Path, typer.Option("--root", help="The repository (the folder that holds docs/).")] = Path("."),
+) -> None:
+    """Render the tables of README.md and docs/*.md from the data files their blocks name."""
+    from crazympc.experiments.docs_tables import render_docs
+
+    try:
+        changed = render_docs(root, check=check)
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+    for page in changed:
+        console.print(f"{'out of date' if check else 'rendered'}: {page}", highlight=False)
+    if check and changed:
+        raise typer.Exit(1)
+
+
 @app.command("params")
 def params_cmd(name: Annotated[str | None, typer.Argument(help="Set name or TOML path; omit to list.")] = None) -> None:
     """List the parameter sets, or show one with units and sources."""

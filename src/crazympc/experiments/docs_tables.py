@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from crazympc.errors import ConfigError
+from crazympc.experiments.bench_report import bench_markdown, load_bench
 from crazympc.records import write_atomic
 
 BEGIN = re.compile(r"^<!-- begin (?P<kind>[a-z]+) (?P<args>[^>]*?) -->$")
@@ -80,16 +81,16 @@ def _read(root: Path, rel: str) -> Path:
     return path
 
 
-def provenance_line(path: Path) -> str:
-    """'Measured <date> on <CPU> (<n> cores), Python x, CasADi y, ...' from a JSON file with provenance."""
-    data = json.loads(path.read_text(encoding="utf-8"))
+def provenance_line(root: Path, rel: str) -> str:
+    """'Measured <date> on <CPU> (<n> cores), Python x, casadi y, ...' from a JSON file with provenance."""
+    data = json.loads(_read(root, rel).read_text(encoding="utf-8"))
     prov = data.get("provenance", {})
     versions = prov.get("versions", {})
     libs = ", ".join(f"{k} {v}" for k, v in versions.items() if v and k != "crazympc")
     date = data.get("date") or data.get("started") or prov.get("date") or "an unrecorded date"
     return (
         f"Measured {date} on {prov.get('cpu', 'an unnamed CPU')} ({prov.get('cores', '?')} cores), "
-        f"Python {prov.get('python', '?')}, {libs} (`{path.as_posix()}`)."
+        f"Python {prov.get('python', '?')}, {libs} (`{rel}`)."
     )
 
 
@@ -103,15 +104,13 @@ def render_csv(root: Path, block: Block) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in body]
     if "provenance" in block.options:
-        lines = [provenance_line(_read(root, block.options["provenance"]).relative_to(root)), "", *lines]
+        lines = [provenance_line(root, block.options["provenance"]), "", *lines]
     return "\n".join(lines)
 
 
 def render_bench(root: Path, block: Block) -> str:
-    from crazympc.experiments.bench_report import markdown_from_json
-
     (rel,) = block.args
-    return markdown_from_json(_read(root, rel)).rstrip("\n")
+    return bench_markdown(load_bench(_read(root, rel))).rstrip("\n")
 
 
 def render_section(root: Path, block: Block) -> str:
