@@ -5,9 +5,13 @@
 
 with the seed's stage cost ``l = |x - x_ref|^2_Q + |u - u_ref|^2_R``. How l is accumulated over an
 interval of length h is :class:`CostScaling`: the seed's per-interval sum (the mean of l over the
-interval, i.e. ``(1/h) * integral``), or the integral itself. The initial state, the references (one
-per node) and the input reference are parameters of the transcribed NLP, so the NLP is built once
-and solved for any x0 / x_ref.
+interval, i.e. ``(1/h) * integral``), or the integral itself. Where l is evaluated over an interval
+is :class:`CostQuadrature`: at the node (multiple shooting; collocation always uses its collocation
+points), or along the integrator's own stages (the report's authors' code: the RK4 quadrature of l
+over the substeps for multiple shooting, the Gauss quadrature at the collocation points for
+collocation). The initial state, the references (one per node) and the input reference are
+parameters of the transcribed NLP, so the NLP is built once and solved for any x0 / x_ref; the input
+reference defaults to the hover input, or to the fixed ``u_ref`` of the OCP.
 
 State bounds are hard (variable bounds) or soft: one slack s >= 0 per bounded state per interval,
 ``x_min - s <= x <= x_max + s`` at every point of the interval where the transcription enforces
@@ -35,6 +39,13 @@ class CostScaling(StrEnum):
     PER_SECOND = "per_second"  # the integral of l over time
 
 
+class CostQuadrature(StrEnum):
+    """Where the stage cost is evaluated inside an interval (its mean over the interval)."""
+
+    NODE = "node"  # multiple shooting: l at the interval's start node; collocation: at its points
+    INTEGRAL = "integral"  # the integrator's quadrature of l: RK4 stages (dms), collocation points (dc)
+
+
 @dataclass(frozen=True)
 class SoftConstraints:
     """Penalty weights of the state-bound slacks (per slack, in cost units)."""
@@ -56,6 +67,8 @@ class Ocp:
         u_min, u_max: Input bounds (4,), in the dynamics' input unit.
         soft: Slack penalties when the state bounds are soft; ``None`` for hard bounds.
         cost_scaling: How the stage cost is accumulated over an interval.
+        cost_quadrature: Where the stage cost is evaluated inside an interval.
+        u_ref: A fixed input reference (4,) of the R term, in the input unit; ``None``: the hover input.
     """
 
     dynamics: Dynamics
@@ -68,6 +81,8 @@ class Ocp:
     u_max: np.ndarray
     soft: SoftConstraints | None = None
     cost_scaling: CostScaling = CostScaling.PER_INTERVAL
+    cost_quadrature: CostQuadrature = CostQuadrature.NODE
+    u_ref: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         nx, nu = self.dynamics.nx, self.dynamics.nu
@@ -115,6 +130,20 @@ class Ocp:
         if self.soft is not None and not (self.soft.l1 > 0 and self.soft.l2 >= 0):
             raise ConfigError(f"ocp soft penalties need l1 > 0 and l2 >= 0, got {self.soft}")
         object.__setattr__(self, "cost_scaling", CostScaling(self.cost_scaling))
+        object.__setattr__(self, "cost_quadrature", CostQuadrature(self.cost_quadrature))
+        if self.u_ref is not None:
+            self._check_u_ref()
+
+    def _check_u_ref(self) -> None:
+        u_ref = np.asarray(self.u_ref, dtype=float)
+        if u_ref.shape != (self.nu,) or not np.isfinite(u_ref).all():
+            raise ConfigError(f"ocp.u_ref must be {self.nu} finite numbers, got {np.ravel(u_ref).tolist()}")
+        if (u_ref < self.u_min).any() or (u_ref > self.u_max).any():
+            raise ConfigError(
+                f"ocp.u_ref {u_ref.tolist()} is outside the input bounds "
+                f"[{self.u_min.tolist()}, {self.u_max.tolist()}] {self.dynamics.input_unit}"
+            )
+        object.__setattr__(self, "u_ref", u_ref)
 
     @property
     def nx(self) -> int:
@@ -128,6 +157,10 @@ class Ocp:
     def bounded_states(self) -> np.ndarray:
         """Indices of the states with at least one finite bound."""
         return np.flatnonzero(np.isfinite(self.x_min) | np.isfinite(self.x_max))
+
+    def input_reference(self) -> np.ndarray:
+        """The input reference (4,) of the R term when none is given per solve: ``u_ref`` or the hover input."""
+        return self.dynamics.hover_input() if self.u_ref is None else self.u_ref.copy()
 
     def stage_cost(self) -> ca.Function:
         """``l(x, u, x_ref, u_ref) = |x - x_ref|^2_Q + |u - u_ref|^2_R`` as a CasADi function."""

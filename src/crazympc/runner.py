@@ -21,7 +21,8 @@ from crazympc.ocp import Ocp, SoftConstraints
 from crazympc.params import load_params
 from crazympc.references import PathKind, Reference, feasibility
 from crazympc.sim.closed_loop import ClosedLoopResult, LoopOptions, run_closed_loop
-from crazympc.sim.plant import Plant
+from crazympc.sim.plant import Plant, PlantKind
+from crazympc.sim.prediction import PredictionPlant
 from crazympc.solvers import make_solver
 from crazympc.transcription import Nlp, Transcription
 
@@ -62,6 +63,8 @@ def build_ocp(cfg: RunConfig, dynamics: Dynamics) -> Ocp:
         u_max=u_max,
         soft=SoftConstraints(o.soft_l1, o.soft_l2) if o.soft else None,
         cost_scaling=o.cost_scaling,
+        cost_quadrature=o.cost_quadrature,
+        u_ref=None if o.u_ref is None else np.asarray(o.u_ref, dtype=float),
     )
     check_reference(cfg, ocp)
     return ocp
@@ -139,6 +142,15 @@ def build_plant(cfg: RunConfig) -> Plant:
     return Plant(dyn, cfg.plant.integration(), cfg.plant.realism())
 
 
+def build_loop_plant(cfg: RunConfig, ocp: Ocp) -> Plant | PredictionPlant:
+    """What produces the next state of the closed loop (``plant.kind``): the plant
+    (:func:`build_plant`), or none: the controller's own prediction, with the configured
+    transcription's discretisation of ``ocp`` after a failed solve (:mod:`crazympc.sim.prediction`)."""
+    if cfg.plant.kind is PlantKind.PREDICTION:
+        return PredictionPlant(build_transcription(cfg).step_map(ocp), cfg.transcription.h)
+    return build_plant(cfg)
+
+
 def task_states(cfg: RunConfig) -> tuple[np.ndarray, np.ndarray]:
     """Initial and reference states (13,) of the configured task.
 
@@ -169,7 +181,18 @@ def task_reference(cfg: RunConfig) -> np.ndarray | Reference:
 def loop_options(cfg: RunConfig) -> LoopOptions:
     """The closed loop's stopping rule, from ``[task]``."""
     t = cfg.task
-    return LoopOptions(tol=t.tol, max_time=t.max_time, hold_time=t.hold_time, stop_at_tolerance=t.stop_at_tolerance)
+    return LoopOptions(
+        tol=t.tol,
+        max_time=t.max_time,
+        hold_time=t.hold_time,
+        stop_at_tolerance=t.stop_at_tolerance,
+        stop_rule=t.stop_rule,
+        stop_count=t.stop_count,
+    )
+
+
+#: The tolerances of the summary's ``solves_to_<tol>m`` (m): Table II's and the authors' code's.
+SOLVES_TO_TOLERANCES = (0.05, 0.01)
 
 
 @dataclass
@@ -220,7 +243,21 @@ class RunResult:
             "wall_ms_median": _stat(np.median, wall),
             "iterations_median": _stat(np.median, np.asarray(lp.iterations, dtype=float)),
             "max_violation_applied": float(np.max(viol)),
+            **self.authors_metrics(),
             "config_hash": self.config.digest(),
+        }
+
+    def authors_metrics(self) -> dict:
+        """The report's own measures (docs/model.md, "How the report's authors actually ran it"):
+        ``solves_to_0.05m`` and ``solves_to_0.01m`` (controller steps until the position deviation
+        first fell below 0.05 / 0.01 m, None if never), ``converged_in_steps`` (the step at which
+        ``task.stop_rule = count`` fired, else None) and ``authors_average_ms`` (the sum of the whole
+        steps' times over the number of steps plus one, ms)."""
+        lp = self.loop
+        return {
+            **{f"solves_to_{tol:g}m": lp.solves_to(tol) for tol in SOLVES_TO_TOLERANCES},
+            "converged_in_steps": lp.converged_in,
+            "authors_average_ms": lp.authors_average_ms(),
         }
 
     def tracking(self) -> dict:
@@ -246,7 +283,7 @@ def simulate(cfg: RunConfig, on_step: Callable[[ClosedLoopResult], None] | None 
     ocp = build_ocp(cfg, dynamics)
     nlp = build_transcription(cfg).transcribe(ocp)
     controller = build_controller(cfg, nlp)
-    plant = build_plant(cfg)
+    plant = build_loop_plant(cfg, ocp)
     build_time = time.perf_counter() - t0
     loop = run_task(cfg, controller, plant, (ocp.x_min, ocp.x_max), on_step)
     return RunResult(cfg, nlp.description, nlp.w.numel(), nlp.g.numel(), build_time, loop, ocp.x_min, ocp.x_max)
@@ -255,7 +292,7 @@ def simulate(cfg: RunConfig, on_step: Callable[[ClosedLoopResult], None] | None 
 def run_task(
     cfg: RunConfig,
     controller: Controller,
-    plant: Plant,
+    plant: Plant | PredictionPlant,
     box: tuple[np.ndarray, np.ndarray],
     on_step: Callable[[ClosedLoopResult], None] | None = None,
 ) -> ClosedLoopResult:

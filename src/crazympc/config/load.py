@@ -14,11 +14,14 @@ from pathlib import Path
 from typing import Any
 
 from crazympc.errors import ConfigError
+from crazympc.ocp import CostQuadrature
 from crazympc.params import load_params
 from crazympc.references import PathKind
 from crazympc.sim.onboard import check_plant_step
-from crazympc.sim.plant import steps_per_period
+from crazympc.sim.closed_loop import StopRule
+from crazympc.sim.plant import PlantKind, steps_per_period
 from crazympc.sim.realism import CommandPath
+from crazympc.solvers import Backend
 
 from .schema import build, check_parts, check_table, enum_value, keys_of, merge, subsections_of
 from .sections import SECTIONS, Method, Preset, RunConfig
@@ -199,6 +202,7 @@ def _check(cfg: RunConfig) -> None:
         check_plant_step(cfg.plant.dt)
     _check_box(cfg)
     _check_path(cfg)
+    _check_authors_options(cfg)
 
 
 def _check_lengths(cfg: RunConfig) -> None:
@@ -213,6 +217,7 @@ def _check_lengths(cfg: RunConfig) -> None:
         ("task.start_rpy_deg", t.start_rpy_deg, 3),
         ("task.path_center", t.path_center, 3),
         ("task.path_amplitudes", t.path_amplitudes, 2),
+        ("ocp.u_ref", o.u_ref or (0.0,) * 4, 4),
     ):
         if len(val) != n:
             raise ConfigError(f"{name} must have {n} entries, got {len(val)}: {list(val)}")
@@ -249,3 +254,29 @@ def _check_path(cfg: RunConfig) -> None:
         )
     if t.path is not PathKind.SETPOINT and t.stop_at_tolerance:
         raise ConfigError(f"task.stop_at_tolerance must be false for a path task (task.path = {t.path.value!r})")
+
+
+def _check_authors_options(cfg: RunConfig) -> None:
+    """The options of the report's authors' problem (``cost_quadrature``, ``plant.kind``,
+    ``stop_rule``) against the rest of the configuration."""
+    o, t, p = cfg.ocp, cfg.task, cfg.plant
+    if (
+        o.cost_quadrature is CostQuadrature.INTEGRAL
+        and cfg.method is Method.DMS
+        and cfg.solver.backend in (Backend.SQP, Backend.RTI)
+    ):
+        raise ConfigError(
+            f"ocp.cost_quadrature = 'integral' (dms) is not supported by solver.backend = "
+            f"{cfg.solver.backend.value!r}: use ipopt or fatrop, or ocp.cost_quadrature = 'node'"
+        )
+    if t.stop_count < 0:
+        raise ConfigError(f"task.stop_count must be an integer >= 0, got {t.stop_count!r}")
+    if t.stop_rule is StopRule.COUNT and t.hold_time > 0:
+        raise ConfigError(f"task.hold_time = {t.hold_time:g} s needs task.stop_rule = 'tolerance' (count: 0)")
+    if p.kind is not PlantKind.PREDICTION:
+        return
+    clash = [f"plant.{name}" for name in p.realism().active()] + (["plant.set"] if p.set is not None else [])
+    if cfg.prediction.active:
+        clash.append("[prediction] (motor_tau, offset_free, delay)")
+    if clash:
+        raise ConfigError(f"plant.kind = 'prediction' (no plant) takes no plant realism or model options, got {clash}")

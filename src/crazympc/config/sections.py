@@ -19,10 +19,11 @@ from crazympc.controller import ControllerOptions
 from crazympc.crazyflie.options import FlightOptions
 from crazympc.dynamics import InputModel
 from crazympc.estimation import PredictionOptions
-from crazympc.ocp import CostScaling
+from crazympc.ocp import CostQuadrature, CostScaling
 from crazympc.records import jsonable
 from crazympc.references import Circle, Figure8, Helix, PathKind, Reference
-from crazympc.sim.plant import PlantConfig
+from crazympc.sim.closed_loop import StopRule
+from crazympc.sim.plant import PlantConfig, PlantKind
 from crazympc.sim.realism import PlantRealism
 from crazympc.solvers import Backend, FatropOptions, IpoptOptions, SqpOptions
 from crazympc.transcription import DirectCollocation, MultipleShooting
@@ -43,6 +44,7 @@ class Preset(StrEnum):
     PAPER = "paper"
     FAIR = "fair"
     DEFAULT = "default"
+    AUTHORS = "authors"
 
 
 # The seed's weights (Eqs. 18-20, docs/model.md): DMS rates 0.1, DC rates 1.
@@ -65,6 +67,11 @@ class OcpSection:
     ``Q`` (13) and ``R`` (4) are diagonal weights; the terminal weight is ``terminal_factor * Q``.
     Position box in m, body velocity bound in m/s, body-rate bound in rad/s. ``u_max`` in the input
     unit (krpm for motor speeds), ``None`` for the parameter set's physical maximum.
+    ``cost_scaling``: the stage cost per interval (``per_interval``, the mean of l) or per second
+    (``per_second``, the integral); ``cost_quadrature``: where l is evaluated inside an interval
+    (``node``: at the node for dms, the collocation points for dc; ``integral``: the RK4 quadrature
+    along the substeps for dms, the collocation points for dc; :class:`~crazympc.ocp.CostQuadrature`).
+    ``u_ref`` (4, input unit): a fixed input reference of the R term; ``None``: the hover input.
     """
 
     Q: tuple[float, ...] = Q_SEED_DMS
@@ -79,6 +86,8 @@ class OcpSection:
     soft_l1: float = 1e3
     soft_l2: float = 1e1
     cost_scaling: CostScaling = CostScaling.PER_INTERVAL
+    cost_quadrature: CostQuadrature = CostQuadrature.NODE
+    u_ref: tuple[float, ...] | None = None
 
 
 @section(
@@ -147,8 +156,11 @@ class PlantSection:
     ``drag`` (3, N/(m/s)), ``latency`` (s, a multiple of ``dt``), ``noise_std`` (4: m, m/s, rad, rad/s),
     ``bias`` (12, same units), ``wind`` (3, m/s), ``gust_std`` (3, m/s), ``gust_tau`` (s),
     ``mass_scale``, ``inertia_scale``, ``thrust_scale``, ``arm_scale``, ``command_path``
-    (``motors`` or ``setpoints``) and ``seed``."""
+    (``motors`` or ``setpoints``) and ``seed``. ``kind``: ``integrator`` (this plant) or ``prediction``
+    (no plant: the next state is the controller's own predicted x1, as the report's authors ran it;
+    :mod:`crazympc.sim.prediction`; takes no realism option, no ``set`` and no ``[prediction]``)."""
 
+    kind: PlantKind = PlantKind.INTEGRATOR
     set: str | None = None
 
 
@@ -166,6 +178,10 @@ class TaskSection:
     attitude is ``start_rpy_deg`` with the path's yaw added), must run to ``max_time``
     (``stop_at_tolerance = false``), and its tracking RMSE and largest error are taken over the
     states from ``settle_time`` s on (default: one ``path_period``).
+
+    ``stop_rule``: ``tolerance`` (the seed's Algorithm 1: stop on the first reach, or after
+    ``hold_time``) or ``count`` (the report's authors' loop: stop once the position deviation has been
+    below ``tol`` after more than ``stop_count`` steps, not necessarily consecutive).
     """
 
     start: tuple[float, ...] = (0.0, 0.0, 0.0)
@@ -175,6 +191,8 @@ class TaskSection:
     max_time: float = 5.0
     hold_time: float = 0.0
     stop_at_tolerance: bool = True
+    stop_rule: StopRule = StopRule.TOLERANCE
+    stop_count: int = 50
     abort_outside: float = 0.5
     path: PathKind = PathKind.SETPOINT
     path_center: tuple[float, ...] = (0.0, 0.0, 0.5)

@@ -4,7 +4,11 @@ Every control period: the controller solves for the measured state, the input it
 solution, or its fallback after a failed solve) is held on the plant for one period, and the
 position deviation from the reference is updated. The loop stops once the deviation is within the
 tolerance (after an optional hold time during which the vehicle must stay there), or after the
-maximum time, or when the state becomes non-finite.
+maximum time, or when the state becomes non-finite. With ``stop_rule = count`` (the report's
+authors' loop) it stops instead once the deviation has been below the tolerance after more than
+``stop_count`` steps, not necessarily consecutive. With a
+:class:`~crazympc.sim.prediction.PredictionPlant` there is no plant: the next state is the step's
+own prediction (and none of the realism below).
 
 The reference is one state (13,), the set-point tasks', or a time-varying
 :class:`~crazympc.references.Reference` (a path to track): at step k (time t_k = k h) a controller
@@ -29,6 +33,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -40,8 +45,16 @@ from crazympc.references import Reference
 from crazympc.setpoint import RpytSetpoint, SetpointOptions, ThrustMap, attitude_setpoint, plan_to_setpoint
 from crazympc.sim.onboard import OnboardFirmware
 from crazympc.sim.plant import Plant, PlantRun
+from crazympc.sim.prediction import PredictionPlant
 from crazympc.sim.realism import CommandPath, estimate_state
 from crazympc.sim.timing import steps_per_period
+
+
+class StopRule(StrEnum):
+    """When a closed loop that stops at the tolerance stops."""
+
+    TOLERANCE = "tolerance"  # the seed's Algorithm 1: the first reach (or an unbroken hold)
+    COUNT = "count"  # the report's authors' loop: below tol after more than stop_count steps in all
 
 
 @dataclass(frozen=True)
@@ -55,12 +68,20 @@ class LoopOptions:
             first reach, as the seed's Algorithm 1); a hold broken by an excursion starts again at
             the next reach, and the run stops "reached and held" only after an unbroken hold.
         stop_at_tolerance: Stop when reached (set-point tasks) or always run ``max_time`` (hover).
+        stop_rule: What "reached" means: ``tolerance`` (above) or ``count``, the report's authors'
+            loop: each step counts its start state when it is below ``tol`` (strictly), and the
+            step on which the count first exceeds ``stop_count`` is the last (the steps need not
+            be consecutive; ``hold_time`` must be 0). The step count is then
+            :attr:`ClosedLoopResult.converged_in`, their "converged in N steps".
+        stop_count: The count of the ``count`` rule.
     """
 
     tol: float = 0.05
     max_time: float = 5.0
     hold_time: float = 0.0
     stop_at_tolerance: bool = True
+    stop_rule: StopRule = StopRule.TOLERANCE
+    stop_count: int = 50
 
     def __post_init__(self) -> None:
         for name in ("tol", "max_time"):
@@ -68,6 +89,14 @@ class LoopOptions:
                 raise ConfigError(f"task.{name} must be positive, got {getattr(self, name)!r}")
         if not self.hold_time >= 0:
             raise ConfigError(f"task.hold_time must be >= 0, got {self.hold_time!r}")
+        try:
+            object.__setattr__(self, "stop_rule", StopRule(self.stop_rule))
+        except ValueError:
+            raise ConfigError(f"task.stop_rule must be one of {[r.value for r in StopRule]}, got {self.stop_rule!r}")
+        if isinstance(self.stop_count, bool) or not isinstance(self.stop_count, int) or self.stop_count < 0:
+            raise ConfigError(f"task.stop_count must be an integer >= 0, got {self.stop_count!r}")
+        if self.stop_rule is StopRule.COUNT and self.hold_time > 0:
+            raise ConfigError(f"task.hold_time = {self.hold_time:g} s needs task.stop_rule = 'tolerance' (count: 0)")
 
 
 @dataclass
@@ -95,6 +124,7 @@ class ClosedLoopResult:
         p_ref: Reference position at the time of every state, (K+1, 3) m.
         tol: Tolerance used, m.
         stopped: Why the loop ended.
+        converged_in: With ``stop_rule = count``: the step at which the rule fired, else ``None``.
         reference: The time-varying reference tracked, or ``None`` for a set-point (13,) reference.
     """
 
@@ -120,6 +150,7 @@ class ClosedLoopResult:
     deviation: list[float] = field(default_factory=list)
     p_ref: list[np.ndarray] = field(default_factory=list)
     stopped: str = ""
+    converged_in: int | None = None
     reference: Reference | None = None
 
     @property
@@ -133,6 +164,18 @@ class ClosedLoopResult:
             if d <= self.tol:
                 return k
         return None
+
+    def solves_to(self, tol: float) -> int | None:
+        """Controller steps (solves) until the deviation first fell below ``tol`` m (None if never)."""
+        for k, d in enumerate(self.deviation):
+            if d < tol:
+                return k
+        return None
+
+    def authors_average_ms(self) -> float | None:
+        """The report's "average solution time" as its authors computed it: the sum of the whole
+        steps' times (:meth:`step_ms`) divided by the number of steps plus one, ms (None: no step)."""
+        return float(np.sum(self.step_ms()) / (self.steps + 1)) if self.steps else None
 
     @property
     def failures(self) -> int:
@@ -185,7 +228,7 @@ class ClosedLoopResult:
 
 def run_closed_loop(
     controller: Controller,
-    plant: Plant,
+    plant: Plant | PredictionPlant,
     x0: np.ndarray,
     x_ref: np.ndarray | Reference,
     options: LoopOptions | None = None,
@@ -198,7 +241,8 @@ def run_closed_loop(
     Args:
         controller: The NMPC controller or a baseline; its ``h`` (or, without one, its NLP's ``h``)
             is the control period.
-        plant: The simulated vehicle with its realism options; h must be an integer multiple of its dt.
+        plant: The simulated vehicle with its realism options (h must be an integer multiple of its
+            dt), or a :class:`~crazympc.sim.prediction.PredictionPlant` (no plant).
         x0: Initial state (13,).
         x_ref: Reference state (13,), or a time-varying :class:`~crazympc.references.Reference`.
         options: Stopping rule.
@@ -211,7 +255,6 @@ def run_closed_loop(
     """
     opts = options or LoopOptions()
     h = control_period(controller)
-    n = steps_per_period(h, plant.config.dt)
     x = np.asarray(x0, dtype=float)
     if x.shape != (STATE.size,) or not np.isfinite(x).all():
         raise ConfigError(f"initial state must be 13 finite numbers, got {x.tolist()}")
@@ -220,39 +263,113 @@ def run_closed_loop(
     reference_at, command_reference = _reference_functions(x_ref, reference, controller, h)
     if x_ref.shape != (STATE.size,) or not np.isfinite(x_ref).all():
         raise ConfigError(f"reference state must be 13 finite numbers, got {x_ref.tolist()}")
-    max_steps = math.ceil(opts.max_time / h - 1e-9)
-    hold_steps = math.ceil(opts.hold_time / h - 1e-9)
+    drive = _Prediction(plant, x) if isinstance(plant, PredictionPlant) else _Drive(plant, controller, h, x)
     res = ClosedLoopResult(h=h, x_ref=x_ref, tol=opts.tol, reference=reference)
     _record_state(res, 0.0, x, x_ref)
-    reached_at: int | None = 0 if res.deviation[0] <= opts.tol else None
-    realism = plant.realism
-    rng = np.random.default_rng(realism.seed)
-    commands, run = _start_plant(plant, controller_dynamics(controller), h, x, rng)
-    queue: deque[tuple[int, Any]] = deque()  # (plant step at which it arrives, command)
-    for k in range(max_steps):
-        if opts.stop_at_tolerance and reached_at is not None and k - reached_at >= hold_steps:
-            res.stopped = "reached" if hold_steps == 0 else "reached and held"
+    stop = _Stop(opts, h, res.deviation[0])
+    for k in range(math.ceil(opts.max_time / h - 1e-9)):
+        res.stopped = stop.before(k, res.deviation[-1])
+        if res.stopped:
             break
-        x_est = estimate_state(x, realism, rng) if realism.has_estimate_error else x
+        x_est = drive.measure(x)
         step = controller.step(x_est, command_reference(k))
-        command: Any = step.u if commands is None else commands.setpoint(step)
-        queue.append((k * n + plant.latency_steps, command))
-        x = run.advance(n, _arrivals(queue, k * n, (k + 1) * n))
-        _record_step(res, step, x_est, None if commands is None else command)
+        x, setpoint = drive.advance(k, x_est, step)
+        _record_step(res, step, x_est, setpoint)
         _record_state(res, (k + 1) * h, x, reference_at((k + 1) * h))
         if on_step is not None:
             on_step(res)
         res.stopped = _abort_reason(x, abort_box, abort_margin)
         if res.stopped:
             break
-        if res.deviation[-1] > opts.tol and hold_steps > 0:
-            reached_at = None  # a hold must be unbroken: it starts again when next within tolerance
-        if reached_at is None and res.deviation[-1] <= opts.tol:
-            reached_at = k + 1
+        stop.after(k + 1, res.deviation[-1])
     if not res.stopped:
-        reached = reached_at is not None and opts.stop_at_tolerance and res.steps - reached_at >= hold_steps
-        res.stopped = ("reached" if hold_steps == 0 else "reached and held") if reached else "max time"
+        res.stopped = stop.final(res.steps)
+    res.converged_in = stop.fired_at if stop.count_rule and res.stopped == stop.reason() else None
     return res
+
+
+class _Stop:
+    """The stopping rule's state over one run (:class:`LoopOptions`)."""
+
+    def __init__(self, opts: LoopOptions, h: float, deviation0: float):
+        self.opts = opts
+        self.count_rule = opts.stop_rule is StopRule.COUNT
+        self.hold_steps = 0 if self.count_rule else math.ceil(opts.hold_time / h - 1e-9)
+        self.reached_at: int | None = 0 if deviation0 <= opts.tol and not self.count_rule else None
+        self.below = 0  # count rule: steps whose start state was below tol
+        self.fired_at: int | None = None
+
+    def reason(self) -> str:
+        if self.count_rule:
+            return f"below tol after more than {self.opts.stop_count} steps"
+        return "reached" if self.hold_steps == 0 else "reached and held"
+
+    def before(self, k: int, deviation: float) -> str:
+        """Why to stop before step k, whose start state is ``deviation`` m from the reference ("" to go on)."""
+        if not self.opts.stop_at_tolerance:
+            return ""
+        if self.count_rule:
+            if self.fired_at is not None:
+                return self.reason()
+            self.below += deviation < self.opts.tol
+            if self.below > self.opts.stop_count:
+                self.fired_at = k + 1  # this step is the last: the authors' loop solves, then stops
+            return ""
+        if self.reached_at is not None and k - self.reached_at >= self.hold_steps:
+            return self.reason()
+        return ""
+
+    def after(self, steps: int, deviation: float) -> None:
+        """Account the state after ``steps`` steps, at ``deviation`` m from the reference (tolerance rule)."""
+        if self.count_rule:
+            return
+        tol = self.opts.tol
+        if deviation > tol and self.hold_steps > 0:
+            self.reached_at = None  # a hold must be unbroken: it starts again when next within tolerance
+        if self.reached_at is None and deviation <= tol:
+            self.reached_at = steps
+
+    def final(self, steps: int) -> str:
+        """Why the run ended after its last step, when nothing stopped it earlier."""
+        if self.count_rule:
+            return self.reason() if self.fired_at is not None else "max time"
+        reached = self.reached_at is not None and self.opts.stop_at_tolerance
+        return self.reason() if reached and steps - self.reached_at >= self.hold_steps else "max time"
+
+
+class _Drive:
+    """The plant side of a run on a :class:`Plant`: state estimate, command path, latency queue."""
+
+    def __init__(self, plant: Plant, controller: Controller, h: float, x0: np.ndarray):
+        self.plant, self.n = plant, steps_per_period(h, plant.config.dt)
+        self.rng = np.random.default_rng(plant.realism.seed)
+        self.commands, self.run = _start_plant(plant, controller_dynamics(controller), h, x0, self.rng)
+        self.queue: deque[tuple[int, Any]] = deque()  # (plant step at which it arrives, command)
+
+    def measure(self, x: np.ndarray) -> np.ndarray:
+        realism = self.plant.realism
+        return estimate_state(x, realism, self.rng) if realism.has_estimate_error else x
+
+    def advance(self, k: int, x_est: np.ndarray, step: ControlStep) -> tuple[np.ndarray, RpytSetpoint | None]:
+        """Queue step k's command and run the plant one period: (true state, setpoint sent or None)."""
+        n, commands = self.n, self.commands
+        command: Any = step.u if commands is None else commands.setpoint(step)
+        self.queue.append((k * n + self.plant.latency_steps, command))
+        x = self.run.advance(n, _arrivals(self.queue, k * n, (k + 1) * n))
+        return x, None if commands is None else command
+
+
+class _Prediction:
+    """The "plant" side of a run without a plant: the step's own prediction (:mod:`crazympc.sim.prediction`)."""
+
+    def __init__(self, plant: PredictionPlant, x0: np.ndarray):
+        self.plant = plant
+
+    def measure(self, x: np.ndarray) -> np.ndarray:
+        return x
+
+    def advance(self, k: int, x_est: np.ndarray, step: ControlStep) -> tuple[np.ndarray, None]:
+        return self.plant.next_state(x_est, step), None
 
 
 def _start_plant(

@@ -31,7 +31,14 @@ from crazympc.integrators import rk4
 from crazympc.sim.realism import CommandPath, GustFilter, PlantRealism, latency_steps, scaled_params
 from crazympc.sim.timing import steps_per_period
 
-__all__ = ["Onboard", "Plant", "PlantConfig", "PlantIntegrator", "PlantRun", "steps_per_period"]
+__all__ = ["Onboard", "Plant", "PlantConfig", "PlantIntegrator", "PlantKind", "PlantRun", "steps_per_period"]
+
+
+class PlantKind(StrEnum):
+    """What produces the next state of a closed loop."""
+
+    INTEGRATOR = "integrator"  # this module's plant: the dynamics integrated more finely than the model
+    PREDICTION = "prediction"  # no plant: the controller's own prediction (crazympc.sim.prediction)
 
 
 class PlantIntegrator(StrEnum):

@@ -233,13 +233,14 @@ class Nlp:
         Args:
             x0: Initial state (13,).
             x_ref: State reference, one (13,) for every node or (N+1, 13) node by node.
-            u_ref: Input reference, (4,) or (N, 4); the hover input when ``None``.
+            u_ref: Input reference, (4,) or (N, 4); when ``None`` the OCP's
+                (:meth:`~crazympc.ocp.Ocp.input_reference`: its fixed ``u_ref``, else the hover input).
         """
         nx, nu = self.ocp.nx, self.ocp.nu
         x0 = _checked(x0, (nx,), "x0")
         xr = np.asarray(x_ref, dtype=float)
         xr = _checked(xr, (nx,) if xr.ndim == 1 else (self.N + 1, nx), "x_ref")
-        ur = self.ocp.dynamics.hover_input() if u_ref is None else np.asarray(u_ref, dtype=float)
+        ur = self.ocp.input_reference() if u_ref is None else np.asarray(u_ref, dtype=float)
         ur = _checked(ur, (nu,) if ur.ndim == 1 else (self.N, nu), "u_ref")
         lay = self.p_layout
         p = np.zeros(lay.size)
@@ -271,6 +272,10 @@ class Transcription(Protocol):
     h: float
 
     def transcribe(self, ocp: Ocp) -> Nlp: ...
+
+    def step_map(self, ocp: Ocp) -> ca.Function:
+        """The NLP's own discretisation of one interval, ``(x, u) -> x_next``."""
+        ...
 
 
 def check_grid(N: int, h: float) -> None:

@@ -5,7 +5,9 @@ Constraints, stage by stage: continuity ``x_{k+1} - sum_r D_r Z_r = 0``, then ``
 (stage 0), the collocation equations of interval k (13 d rows) and the soft bounds. Path constraints hold at
 the nodes (not x_0) and at every collocation point; the cost is the quadrature
 ``sum_j B_j l(xc_kj, u_k, x_ref(t_kj))`` of the stage cost over each interval, with the reference
-interpolated linearly between nodes.
+interpolated linearly between nodes (the collocation points only, not the nodes: the Gauss
+quadrature the report's authors' code uses, so ``cost_quadrature`` ``node`` and ``integral`` give
+the same collocation NLP; with ``cost_scaling = per_second`` it is ``sum_j h B_j l``).
 """
 
 from __future__ import annotations
@@ -48,6 +50,11 @@ class DirectCollocation:
     @property
     def collocation(self) -> CollocationScheme:
         return CollocationScheme.create(self.scheme, self.degree)
+
+    def step_map(self, ocp: Ocp) -> ca.Function:
+        """The NLP's own one-interval map ``(x, u) -> x_next``: the collocation equations solved by
+        Newton's method (:meth:`~crazympc.integrators.CollocationScheme.integrator`)."""
+        return self.collocation.integrator(ocp.dynamics.f, self.h)
 
     def transcribe(self, ocp: Ocp, symbolic: type = ca.SX) -> Nlp:
         """The NLP of ``ocp``; ``symbolic=casadi.MX`` keeps every stage function as a call (for code
