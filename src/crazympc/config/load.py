@@ -17,8 +17,8 @@ from crazympc.errors import ConfigError
 from crazympc.ocp import CostQuadrature
 from crazympc.params import load_params
 from crazympc.references import PathKind
-from crazympc.sim.onboard import check_plant_step
 from crazympc.sim.closed_loop import StopRule
+from crazympc.sim.onboard import check_plant_step
 from crazympc.sim.plant import PlantKind, steps_per_period
 from crazympc.sim.realism import CommandPath
 from crazympc.solvers import Backend

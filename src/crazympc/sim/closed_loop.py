@@ -92,7 +92,8 @@ class LoopOptions:
         try:
             object.__setattr__(self, "stop_rule", StopRule(self.stop_rule))
         except ValueError:
-            raise ConfigError(f"task.stop_rule must be one of {[r.value for r in StopRule]}, got {self.stop_rule!r}")
+            allowed = [r.value for r in StopRule]
+            raise ConfigError(f"task.stop_rule must be one of {allowed}, got {self.stop_rule!r}") from None
         if isinstance(self.stop_count, bool) or not isinstance(self.stop_count, int) or self.stop_count < 0:
             raise ConfigError(f"task.stop_count must be an integer >= 0, got {self.stop_count!r}")
         if self.stop_rule is StopRule.COUNT and self.hold_time > 0:
