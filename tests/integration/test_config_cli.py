@@ -88,7 +88,7 @@ def test_bad_method_task_preset():
         load_config("rk")
     with pytest.raises(ConfigError, match=r"unknown task 'loop'; allowed"):
         load_config("dms", "loop")
-    with pytest.raises(ConfigError, match=r"preset must be one of \['paper', 'fair', 'default'\]"):
+    with pytest.raises(ConfigError, match=r"preset must be one of \['paper', 'fair', 'default', 'authors'\]"):
         load_config("dms", "setpoint", "unfair")
 
 
