@@ -7,7 +7,8 @@ ones winning:
 2. a preset (``paper``: the seed report's own settings, per method; ``fair``: both methods at
    N = 20, h = 0.05 s with the same weights, bounds and tolerance, hard bounds, IPOPT: the fair side
    of the comparison; ``default``: the command line's default for simulating and flying, the fair
-   grid with soft constraints and the real-time iteration), a TOML file shipped in
+   grid with soft constraints and the real-time iteration; ``authors``: the configuration behind
+   the report's numbers, as its authors' code ran it, docs/model.md), a TOML file shipped in
    ``crazympc/data/configs``;
 3. the task's own settings (:data:`TASKS`);
 4. a user TOML file of the same form (``--config``);
