@@ -15,9 +15,9 @@ from crazympc.crazyflie.commands import calibrate_command, fly_command, report_f
 from crazympc.crazyflie.flight import FlightOptions, flight_config, fly, reachable_input
 from crazympc.crazyflie.flightlog import read_flight_log
 from crazympc.crazyflie.link import CflibLink
-from crazympc.crazyflie.options import SupervisorConfig
 from crazympc.crazyflie.simlink import LinkFaults, SimulatedLink
 from crazympc.errors import ConfigError, LinkError
+from crazympc.flight_options import SupervisorConfig
 from crazympc.runner import build_dynamics
 from crazympc.setpoint import ThrustMap, ThrustMapPreset
 from crazympc.virtual_cf.vehicle import VehicleConfig
@@ -130,7 +130,7 @@ def test_a_calibration_that_cannot_hover_is_an_error(tmp_path: Path) -> None:
 
 def test_the_command_defaults_are_the_option_classes_defaults() -> None:
     from crazympc.crazyflie import commands
-    from crazympc.crazyflie.options import CalibrationOptions
+    from crazympc.flight_options import CalibrationOptions
 
     opts = commands._flight_options(None, None, None, None, None, None)
     assert opts == FlightOptions() and opts.rate_hz == 50.0  # FlightOptions' and SupervisorConfig's own

@@ -22,11 +22,11 @@ from crazympc.controller import ControlStep, InputSource
 from crazympc.crazyflie.flight import FlightOptions, FlightResult, fly
 from crazympc.crazyflie.flightlog import FlightLog, read_flight_log
 from crazympc.crazyflie.hover import HoverController
-from crazympc.crazyflie.options import SupervisorConfig
 from crazympc.crazyflie.simlink import LinkFaults, SimulatedLink
 from crazympc.crazyflie.supervisor import Phase
 from crazympc.dynamics import STATE, euler_to_quat, quat_to_euler
 from crazympc.firmware.firmware import SupervisorState
+from crazympc.flight_options import SupervisorConfig
 from crazympc.runner import build_dynamics
 from crazympc.setpoint import inputs_for_thrust
 from crazympc.virtual_cf.vehicle import VehicleConfig

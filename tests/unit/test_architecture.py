@@ -24,7 +24,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("crazympc.firmware", "crazympc.ocp", "crazympc.references"),
     ("crazympc.transcription",),
     ("crazympc.solvers",),
-    ("crazympc.controller", "crazympc.estimation", "crazympc.crazyflie.options"),
+    ("crazympc.controller", "crazympc.estimation", "crazympc.flight_options"),
     ("crazympc.baselines",),
     ("crazympc.sim",),
     ("crazympc.virtual_cf",),

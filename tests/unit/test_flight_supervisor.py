@@ -14,7 +14,6 @@ from crazympc.crazyflie.calibration import VehicleProfile, find_profile, profile
 from crazympc.crazyflie.flightlog import FlightLogWriter, read_flight_log
 from crazympc.crazyflie.hover import HoverController
 from crazympc.crazyflie.link import decode_quaternion, rotation, state_from_log
-from crazympc.crazyflie.options import CalibrationOptions, FlightOptions, SupervisorConfig
 from crazympc.crazyflie.supervisor import (
     Geofence,
     InputMode,
@@ -25,6 +24,7 @@ from crazympc.crazyflie.supervisor import (
 )
 from crazympc.dynamics import euler_to_quat, hover_state, rotation_matrix
 from crazympc.errors import ConfigError
+from crazympc.flight_options import CalibrationOptions, FlightOptions, SupervisorConfig
 
 pytestmark = pytest.mark.timeout(30)  # every test here has an outer timeout
 

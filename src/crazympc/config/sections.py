@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from crazympc.controller import ControllerOptions
-from crazympc.crazyflie.options import FlightOptions
 from crazympc.dynamics import InputModel
 from crazympc.estimation import PredictionOptions
+from crazympc.flight_options import FlightOptions
 from crazympc.ocp import CostQuadrature, CostScaling
 from crazympc.records import jsonable
 from crazympc.references import Circle, Figure8, Helix, PathKind, Reference

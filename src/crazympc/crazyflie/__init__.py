@@ -2,7 +2,7 @@
 
 * :mod:`~crazympc.setpoint`: plan -> ``send_setpoint`` (the seed's Algorithm 2, corrected),
   thrust maps (pure).
-* :mod:`~crazympc.crazyflie.options`: the option dataclasses (flight, supervisor, calibration,
+* :mod:`~crazympc.flight_options`: the option dataclasses (flight, supervisor, calibration,
   hover gains, thrust correction); one supervisor configuration for flights and calibrations.
 * :mod:`~crazympc.crazyflie.supervisor`: phases, safety rules and input fallbacks (pure).
 * :mod:`~crazympc.crazyflie.hover`, :mod:`~crazympc.crazyflie.adaptation`: the simple hover

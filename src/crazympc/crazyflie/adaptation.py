@@ -20,7 +20,7 @@ from collections import deque
 
 import numpy as np
 
-from crazympc.crazyflie.options import AdaptationOptions
+from crazympc.flight_options import AdaptationOptions
 
 __all__ = ["AdaptationOptions", "ThrustAdaptation"]
 

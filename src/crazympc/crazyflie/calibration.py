@@ -40,10 +40,10 @@ from crazympc.crazyflie.link import (
     rotation,
     send_zero_setpoints,
 )
-from crazympc.crazyflie.options import CalibrationOptions, SupervisorConfig
 from crazympc.crazyflie.supervisor import Geofence, LandMode, Observation, Phase, Supervisor
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError, CrazyMpcError, LinkError
+from crazympc.flight_options import CalibrationOptions, SupervisorConfig
 from crazympc.params import load_params
 from crazympc.setpoint import (
     THRUST_COMMAND_MAX,
@@ -280,7 +280,7 @@ def calibrate(
         name: Profile name (default: derived from the URI).
         profile_dir: Profile folder (default :func:`default_profile_dir`).
         params_set: The model whose mass the guess map and the height controller use.
-        options: :class:`~crazympc.crazyflie.options.CalibrationOptions`.
+        options: :class:`~crazympc.flight_options.CalibrationOptions`.
         link: A link to use instead of :class:`~crazympc.crazyflie.link.CflibLink`.
         log_path: Write the calibration flight's log here (JSON lines, as a flight log).
         save: Write the profile.

@@ -10,8 +10,8 @@ lines::
 
 The defaults live here and in the option dataclasses, nowhere else: a front end passes ``None`` for
 an option the user did not give. ``None`` means the command's default (:data:`FLY_PRESET`,
-:data:`FLY_METHOD`, ...) or, for an option of :class:`~crazympc.crazyflie.options.FlightOptions`,
-:class:`~crazympc.crazyflie.options.CalibrationOptions` or
+:data:`FLY_METHOD`, ...) or, for an option of :class:`~crazympc.flight_options.FlightOptions`,
+:class:`~crazympc.flight_options.CalibrationOptions` or
 :class:`~crazympc.virtual_cf.vehicle.VehicleConfig`, that class's default. ``options`` takes the
 flight's or calibration's options whole (a configuration's section); the arguments given override
 their fields.
@@ -47,8 +47,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from crazympc.crazyflie.options import CalibrationOptions, FlightOptions
 from crazympc.errors import CrazyMpcError
+from crazympc.flight_options import CalibrationOptions, FlightOptions
 
 if TYPE_CHECKING:
     from crazympc.crazyflie.flight import FlightResult

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from crazympc.crazyflie.link import rotation
-from crazympc.crazyflie.options import HoverGains
 from crazympc.dynamics import STATE, quat_to_euler
 from crazympc.errors import ConfigError
+from crazympc.flight_options import HoverGains
 
 __all__ = ["HoverCommand", "HoverController", "HoverGains"]
 

@@ -33,8 +33,8 @@ from enum import StrEnum
 
 import numpy as np
 
-from crazympc.crazyflie.options import SupervisorConfig
 from crazympc.errors import ConfigError
+from crazympc.flight_options import SupervisorConfig
 
 __all__ = [
     "Event",

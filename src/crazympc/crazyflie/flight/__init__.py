@@ -36,7 +36,7 @@ from crazympc.crazyflie.flight.prediction import DelayPredictor, Plan, flown_inp
 from crazympc.crazyflie.flight.result import FlightResult
 from crazympc.crazyflie.flight.session import default_log_path, fly
 from crazympc.crazyflie.flight.thrust import flight_config, reachable_input, resolve_thrust_map
-from crazympc.crazyflie.options import FlightOptions, SupervisorConfig
+from crazympc.flight_options import FlightOptions, SupervisorConfig
 
 __all__ = [
     "DelayPredictor",

@@ -11,9 +11,9 @@ from crazympc.crazyflie.flight.course import Course
 from crazympc.crazyflie.flight.prediction import Plan, flown_input
 from crazympc.crazyflie.hover import HoverController
 from crazympc.crazyflie.link import Clock
-from crazympc.crazyflie.options import FlightOptions
 from crazympc.crazyflie.supervisor import InputMode
 from crazympc.dynamics import STATE, Dynamics
+from crazympc.flight_options import FlightOptions
 from crazympc.setpoint import RpytSetpoint, ThrustMap, attitude_setpoint, inputs_for_thrust, plan_to_setpoint
 
 #: (setpoint sent, the model's input it stands for, planned total force N, extra log fields)

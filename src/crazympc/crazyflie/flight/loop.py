@@ -23,10 +23,10 @@ from crazympc.crazyflie.flight.result import FlightResult, FlightStats
 from crazympc.crazyflie.flight.worker import SolveOutcome
 from crazympc.crazyflie.flightlog import FlightLogWriter
 from crazympc.crazyflie.link import Clock, Link, StateSample, rotation, send_zero_setpoints
-from crazympc.crazyflie.options import FlightOptions
 from crazympc.crazyflie.supervisor import Geofence, InputMode, LandMode, Observation, Phase, Supervisor, Transition
 from crazympc.dynamics import STATE, Dynamics, hover_state
 from crazympc.errors import ConfigError, CrazyMpcError, LinkError
+from crazympc.flight_options import FlightOptions
 from crazympc.records import provenance
 from crazympc.setpoint import RpytSetpoint, ThrustMap
 from crazympc.sim.closed_loop import control_period

@@ -14,9 +14,9 @@ from crazympc.crazyflie.flight.prediction import DelayPredictor, Plan, on_the_gr
 from crazympc.crazyflie.flight.result import FlightStats
 from crazympc.crazyflie.flight.worker import Job, SolveOutcome, SolveRunner, status, succeeded
 from crazympc.crazyflie.link import Link
-from crazympc.crazyflie.options import FlightOptions
 from crazympc.crazyflie.supervisor import Phase
 from crazympc.dynamics import STATE, Dynamics
+from crazympc.flight_options import FlightOptions
 
 
 class Planner:

@@ -14,8 +14,8 @@ from crazympc.crazyflie.flight.result import FlightResult
 from crazympc.crazyflie.flight.thrust import flight_config, resolve_thrust_map
 from crazympc.crazyflie.flightlog import FlightLogWriter
 from crazympc.crazyflie.link import CflibLink, Link, install_sigint_counter, restore_sigint
-from crazympc.crazyflie.options import FlightOptions
 from crazympc.errors import ConfigError, CrazyMpcError, LinkError
+from crazympc.flight_options import FlightOptions
 from crazympc.runner import build_controller, build_dynamics, build_ocp, build_transcription
 
 
@@ -42,7 +42,7 @@ def fly(
         uri: cflib URI (ignored when ``link`` is given).
         cfg: The run configuration (method, preset, task, OCP, solver): the controller is built from
             it unless ``controller`` is given; the task's target, tolerance and start height are used.
-        options: :class:`~crazympc.crazyflie.options.FlightOptions`.
+        options: :class:`~crazympc.flight_options.FlightOptions`.
         log_path: The flight log (default :func:`default_log_path`).
         profile: The vehicle's calibration (selects the ``calibrated`` thrust map).
         controller: A controller to use instead of building one (:class:`crazympc.controller.Controller`
