@@ -217,7 +217,8 @@ def test_a_failed_qp_is_never_applied(seed_dynamics: Dynamics) -> None:
     fast = hover_state(HOVER)
     fast[STATE.v] = (5.0, 0.0, 0.0)  # beyond |v| <= 3 m/s: no input brings it back in one step
     first = ctrl.step(fast, x_ref)
-    assert not first.solution.success and first.source is InputSource.HOVER
+    assert not first.solution.success and first.solution.status == "primal infeasible", first.solution.status
+    assert first.source is InputSource.HOVER
     np.testing.assert_allclose(first.u, seed_dynamics.hover_input())
     ok = ctrl.step(hover_state(HOVER + np.array([0.05, 0.0, 0.0])), x_ref)
     assert ok.success

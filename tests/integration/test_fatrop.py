@@ -41,4 +41,4 @@ def test_fatrop_unlifted_dms_is_the_reported_failure():
     """The plain multiple-shooting form is what FATROP does not converge on (kept as a fact)."""
     nlp, p, w0 = _nlp("fair")
     sol = FatropSolver(nlp, FatropOptions(tol=1e-4, max_iter=60, lift=False)).solve(p, w0)
-    assert not sol.success
+    assert not sol.success and sol.iterations > 60  # it runs into the iteration limit: no other failure

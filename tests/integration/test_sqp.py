@@ -117,7 +117,9 @@ def test_rti_on_an_infeasible_qp_reports_failure(seed_dynamics, cache):
     x0 = hover_state((0, 0, 0.5))
     x0[9] = -3.5
     sol = RtiSolver(nlp, SqpOptions(compile=cache, max_iter=5)).solve(nlp.parameters(x0, x0), nlp.initial_guess(x0))
-    assert not sol.success and sol.status != "Solve_Succeeded"
+    # IPOPT's cold start finds the NLP infeasible, then the QP itself cannot be solved (HPIPM stops at
+    # its minimum step or its iteration limit): a QP failure, not an SQP iteration limit
+    assert not sol.success and sol.status in {"QP_Min_Step", "QP_Max_Iterations"}, sol.status
 
 
 @pytest.mark.slow

@@ -114,7 +114,7 @@ def test_soft_bounds_keep_an_infeasible_problem_solvable(seed_dynamics):
     tr = MultipleShooting(N=10, h=0.01)
     hard = _solve(tr.transcribe(seed_ocp(seed_dynamics)), x0=x0)
     soft = _solve(tr.transcribe(seed_ocp(seed_dynamics, soft=True)), x0=x0)
-    assert not hard.success
+    assert not hard.success and hard.status == "Infeasible_Problem_Detected", hard.status
     assert soft.success and soft.slack.max() > 0.1
 
 
