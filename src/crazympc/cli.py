@@ -191,7 +191,9 @@ def compare_cmd(
 def bench_cmd(
     quick: Annotated[bool, typer.Option("--quick", help="Shorter closed-loop runs (for CI).")] = False,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Open-loop solves per backend.")] = 5,
-    loops: Annotated[int, typer.Option("--loops", min=1, help="Closed-loop runs per backend (times pooled).")] = 3,
+    loops: Annotated[
+        int, typer.Option("--loops", min=1, help="Closed-loop runs per backend, interleaved (times pooled).")
+    ] = 3,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     cases: Annotated[
@@ -202,8 +204,9 @@ def bench_cmd(
         list[str] | None,
         typer.Option(
             "--backend",
-            help="Backend or variant to run (repeatable): baseline, ipopt, fatrop, sqp, sqp-exact, rti, rti@casadi, "
-            "rti-2threads (the default set), sqp-casadi-lin, baseline-inline.",
+            help="Backend or variant to run (repeatable): baseline (the report's method as its authors ran it), "
+            "baseline-opti (its Opti/MX form), ipopt, fatrop, sqp, sqp-exact, rti, rti@casadi, rti-2threads (the "
+            "default set), sqp-casadi-lin, baseline-inline.",
         ),
     ] = None,
     out: Annotated[
@@ -215,7 +218,7 @@ def bench_cmd(
         typer.Option("--markdown", help="Render the tables of a bench JSON file, without measuring."),
     ] = None,
 ) -> None:
-    """Every backend against the report's method (Opti, MX, IPOPT defaults), in one process."""
+    """Every backend against the report's method as its authors ran it (SX nlpsol, IPOPT), interleaved."""
     from crazympc.experiments.bench import run_bench, select
     from crazympc.experiments.bench_report import bench_data, bench_markdown, load_bench, write_bench
 

@@ -1,31 +1,98 @@
-"""The seed report's own way of solving its NMPC problem, kept as the speed baseline.
+"""The report's method, in its two forms, and the one factory that builds either.
 
-The report wrote its problem with CasADi's ``Opti`` on MX symbols, every bound as a constraint
-(``subject_to``), and IPOPT with its default options; each step sets the previous solution as the
-initial guess and calls ``opti.solve()``. This module does the same, on the corrected model (the
-project's dynamics function called on MX), so that ``crazympc bench`` measures the project's
-solvers against the report's method in one process. With ``inline`` the dynamics are written out as
-MX expressions instead of one function call per evaluation (the benchmark's ``baseline-inline``).
+* ``nlpsol`` (:class:`ReportForm.NLPSOL`, the benchmark's and the study's ``baseline``): the method as
+  the authors' published code runs it, a raw ``nlpsol('ipopt')`` on the expanded SX NLP with every
+  bound in lbx/ubx and an unshifted primal warm start
+  (:class:`~crazympc.baselines.authors_method.AuthorsMethod`). Every "x the report's method" ratio
+  is against this one.
+* ``opti`` (:class:`ReportForm.OPTI`, ``baseline-opti``): the problem written with CasADi's ``Opti``
+  on MX symbols, every bound a constraint (``subject_to``), IPOPT with its default options, the
+  previous solution as the initial guess (:class:`OptiReportMethod`, the project's reading of the
+  report's text before the authors' code was read). A second, slower reference, labelled as such.
+  With ``inline`` the dynamics are written out as MX expressions instead of one function call per
+  evaluation (``baseline-inline``).
 
-It is a reference implementation, not a solver to fly with: it supports hard bounds only.
+Build either with :func:`build_report_method` from the project's NLP of the configured problem.
+The Opti form writes its own cost: the seed's node-value stage cost for multiple shooting and the
+collocation-point quadrature for collocation (the project's default forms); the nlpsol form takes
+the project NLP's cost, whatever form the configuration chose. Both are reference implementations,
+not solvers to fly with: hard bounds only.
 """
 
 from __future__ import annotations
 
 import time
+from enum import StrEnum
 
 import casadi as ca
 import numpy as np
 
+from crazympc.baselines.authors_method import AuthorsMethod
 from crazympc.controller import ControlStep, InputSource
 from crazympc.errors import ConfigError
-from crazympc.integrators import CollocationScheme
+from crazympc.integrators import CollocationFamily, CollocationScheme
 from crazympc.solvers.base import plan_solution
 from crazympc.transcription.base import Nlp
 
 
-class ReportBaseline:
-    """Opti + MX + IPOPT defaults, as the report; the same interface as ``NmpcController``.
+class ReportForm(StrEnum):
+    """Which form of the report's method :func:`build_report_method` builds."""
+
+    NLPSOL = "nlpsol"  # as the authors ran it: SX nlpsol, bounds in lbx/ubx, unshifted warm start
+    OPTI = "opti"  # Opti on MX, bounds as constraints: the second, slower reference
+
+
+def build_report_method(
+    nlp: Nlp, form: ReportForm | str = ReportForm.NLPSOL, *, inline: bool = False, project_x0: bool = True
+) -> AuthorsMethod | OptiReportMethod:
+    """The report's method on the problem of ``nlp`` (the project's uncondensed NLP of the configured
+    problem: same dynamics, cost, bounds and grid).
+
+    Args:
+        nlp: The project's NLP (SX, hard bounds, collocation states as variables for collocation).
+        form: ``nlpsol`` (the authors' form, the benchmark's ``baseline``) or ``opti``.
+        inline: Opti form only: the dynamics written out as MX expressions (``baseline-inline``).
+        project_x0: nlpsol form only: clip a measured state outside the box onto it
+            (:class:`~crazympc.baselines.authors_method.AuthorsMethod`).
+
+    Raises:
+        ConfigError: an unknown form, ``inline`` with the nlpsol form, or an NLP the form cannot take.
+    """
+    try:
+        chosen = ReportForm(form)
+    except ValueError:
+        raise ConfigError(f"report method form {form!r} is unknown; allowed: {[f.value for f in ReportForm]}") from None
+    if chosen is ReportForm.NLPSOL:
+        if inline:
+            raise ConfigError("inline dynamics are an Opti-form variant (form = 'opti')")
+        return AuthorsMethod(nlp, project_x0=project_x0)
+    scheme = collocation_of(nlp)
+    if scheme is None:
+        return OptiReportMethod(nlp, inline=inline)
+    return OptiReportMethod(nlp, scheme.degree, scheme.family.value, inline=inline)
+
+
+def collocation_of(nlp: Nlp) -> CollocationScheme | None:
+    """The collocation scheme of a collocation NLP, read from its collocation-point times; ``None``
+    for an NLP without collocation states.
+
+    Raises:
+        ConfigError: collocation points of no known family.
+    """
+    times = nlp.node_times.get("xc")
+    if times is None:
+        return None
+    tau = np.asarray(times, dtype=float)[0] / nlp.h
+    for family in CollocationFamily:
+        scheme = CollocationScheme.create(family, len(tau))
+        if np.allclose(scheme.tau, tau, rtol=0, atol=1e-12):
+            return scheme
+    raise ConfigError(f"collocation points {tau.tolist()} of {nlp.description} are of no known family")
+
+
+class OptiReportMethod:
+    """Opti + MX + IPOPT defaults, the project's first reading of the report; the same interface
+    as ``NmpcController``.
 
     Args:
         nlp: The project's NLP of the same problem (used for its OCP, grid and method only).
@@ -34,7 +101,7 @@ class ReportBaseline:
             dynamics function) instead of calling the function.
     """
 
-    name = "report-baseline"
+    name = "report-method-opti"
 
     #: One constant reference state (13,) per solve, as the seed report: no node-by-node reference.
     takes_reference_horizon = False
@@ -98,9 +165,17 @@ class ReportBaseline:
         self._guess: tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None = None
         self._plan: np.ndarray | None = None
         self._age = 0
+        self.authors_times: list[float] = []
+
+    @property
+    def h(self) -> float:
+        """Control period, s (the NLP's interval length)."""
+        return self.nlp.h
 
     def reset(self) -> None:
+        """Forget the warm start, the last plan and the recorded times."""
         self._guess, self._plan, self._age = None, None, 0
+        self.authors_times = []
 
     def step(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray | None = None) -> ControlStep:
         """Solve with the previous solution as the initial guess and return the input to apply."""
@@ -120,11 +195,13 @@ class ReportBaseline:
             opti.set_initial(self._U, self._guess[1])
             for xc, val in zip(self._Xc, self._guess[2], strict=True):
                 opti.set_initial(xc, val)
+        tt = time.time()
         try:
             sol = opti.solve()
             ok, getter = True, sol.value
         except RuntimeError:
             ok, getter = False, opti.debug.value
+        self.authors_times.append(time.time() - tt)
         stats = opti.stats()
         Xs = np.atleast_2d(getter(self._X))
         Us = np.atleast_2d(getter(self._U))
@@ -152,3 +229,7 @@ class ReportBaseline:
         else:
             u, src = self._u_hover.copy(), InputSource.HOVER
         return ControlStep(u, src, solution, 1, solution.t_solver, t_wall)
+
+
+#: The name the Opti form had before the authors' form was added.
+ReportBaseline = OptiReportMethod

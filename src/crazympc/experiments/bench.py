@@ -1,5 +1,9 @@
 """``crazympc bench``: every solver backend against the report's own method, in one process.
 
+The report's method is ``baseline``: as its authors ran it (SX ``nlpsol``, every bound in lbx/ubx,
+an unshifted warm start, ``crazympc.baselines.authors_method``); ``baseline-opti`` is its ``Opti``/MX
+form, a second, labelled reference (``crazympc.baselines.report_method``).
+
 For each case (a transcription and grid of the set-point task) and each backend, it measures:
 
 * build: the time to transcribe and build the solver, with generated code compiled into an empty
@@ -15,8 +19,10 @@ For each case (a transcription and grid of the set-point task) and each backend,
   into the glue, each timed around the ctypes call): :class:`StepSplit`.
 
 Every case and backend is built from the same layered configuration as ``crazympc simulate``
-(``config_file`` and ``overrides``, then the backend's own overrides). Speed-up ratios divide the
-report baseline's median by each backend's, both measured in this run.
+(``config_file`` and ``overrides``, then the backend's own overrides). The backends of a case run
+interleaved (every backend's repeat i, then every backend's repeat i + 1), and a speed-up is the
+ratio of the baseline's repeat i to the backend's repeat i, reported over the repeats as min /
+median / max (:func:`pair_ratios`): a load drifting during the run moves both sides of a pair.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import tempfile
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from crazympc import runner
-from crazympc.baselines.report_method import ReportBaseline
+from crazympc.baselines.report_method import ReportForm, build_report_method
 from crazympc.config import Method, load_config
 from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.sim.closed_loop import ClosedLoopResult, LoopOptions, run_closed_loop
@@ -71,12 +78,14 @@ class Variant:
         casadi_linearisation: Condensed collocation linearised by CasADi through its Newton solve
             (the transcription's implicit-stage description dropped) instead of by the glue's own
             implicit integrator.
-        inline: The report's method with the dynamics written out as MX expressions.
+        report_form: The form of the report's method a ``baseline`` variant builds.
+        inline: The report's Opti form with the dynamics written out as MX expressions.
     """
 
     backend: str
     overrides: tuple[str, ...] = ()
     casadi_linearisation: bool = False
+    report_form: ReportForm = ReportForm.NLPSOL
     inline: bool = False
 
 
@@ -88,10 +97,15 @@ VARIANTS = {
     "rti@casadi": Variant("rti", ("solver.hpipm='casadi'",)),  # the portable HPIPM build
     "rti-2threads": Variant("rti", ("solver.prepare_threads=2",)),  # the stage evaluations on two threads
     "sqp-casadi-lin": Variant("sqp", casadi_linearisation=True),  # Gauss-Newton, CasADi's linearisation
-    "baseline-inline": Variant("baseline", inline=True),  # the report's method, dynamics inlined as MX
+    "baseline-opti": Variant("baseline", report_form=ReportForm.OPTI),  # the report's method on Opti/MX
+    "baseline-inline": Variant("baseline", report_form=ReportForm.OPTI, inline=True),  # ... dynamics inline MX
 }
+#: What every speed-up is against: the report's method as its authors ran it.
+REFERENCE = "baseline"
+#: The second, labelled reference of the ``*_vs_opti`` speed-ups: the report's method on Opti/MX.
+OPTI_REFERENCE = "baseline-opti"
 #: The backends of a default run, in table order.
-BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "sqp-exact", "rti", "rti@casadi", "rti-2threads")
+BACKENDS = ("baseline", "baseline-opti", "ipopt", "fatrop", "sqp", "sqp-exact", "rti", "rti@casadi", "rti-2threads")
 #: Every backend ``--backend`` can select: the default ones, then the variants run only on request.
 ALL_BACKENDS = (*BACKENDS, "sqp-casadi-lin", "baseline-inline")
 #: (backend, method) pairs whose closed loop is skipped (open-loop solves still measured). Empty
@@ -135,7 +149,7 @@ def _stats(values: list[float]) -> dict[str, float | None]:
 
 def backend_overrides(method: Method, backend: str) -> list[str]:
     """The ``--set`` overrides that select ``backend``: a backend, ``baseline`` (the report's
-    method, which keeps the IPOPT settings) or one of :data:`VARIANTS`; sqp and rti take
+    method, which sets its own IPOPT options) or one of :data:`VARIANTS`; sqp and rti take
     collocation in its condensed form."""
     variant = VARIANTS.get(backend, Variant(backend))
     name = variant.backend
@@ -160,16 +174,16 @@ def bench_config(
 
 
 def build_for_backend(cfg, backend: str):
-    """The NLP of ``cfg`` and its controller: the report's Opti/MX/IPOPT method for ``baseline``
-    (and ``baseline-inline``), else the configured backend in an
+    """The NLP of ``cfg`` and its controller: the report's method for ``baseline`` (as its authors
+    ran it), ``baseline-opti`` and ``baseline-inline`` (its Opti/MX form; see
+    :func:`~crazympc.baselines.report_method.build_report_method`), else the configured backend in an
     :class:`~crazympc.controller.NmpcController`."""
     variant = VARIANTS.get(backend, Variant(backend))
     dyn = runner.build_dynamics(cfg)
     ocp = runner.build_ocp(cfg, dyn)
     nlp = runner.build_transcription(cfg).transcribe(ocp)
     if variant.backend == "baseline":
-        tr = cfg.transcription
-        return nlp, ReportBaseline(nlp, tr.degree, tr.scheme, inline=variant.inline)
+        return nlp, build_report_method(nlp, variant.report_form, inline=variant.inline)
     if variant.casadi_linearisation:
         nlp = _without_implicit_stage(nlp)
     return nlp, runner.build_controller(cfg, nlp)
@@ -191,7 +205,8 @@ def run_bench(
     config_file: Path | None = None,
     overrides: Sequence[str] = (),
 ) -> list[BenchRow]:
-    """Run the benchmark; ``on_row`` receives each finished row (to print or save as it goes).
+    """Run the benchmark, case by case; ``on_row`` receives each finished row (to print or save as
+    it goes; the rows of a case finish together, since its backends run interleaved).
 
     Raises:
         ConfigError: ``config_file`` or ``overrides`` do not make a valid configuration (checked for
@@ -203,12 +218,7 @@ def run_bench(
                 bench_config(case, backend, Path(tmp), config_file, overrides)
     rows = []
     for case in cases:
-        for backend in backends:
-            row = BenchRow(case.label, backend)
-            try:
-                row.results = _measure(case, backend, quick, repeats, loops, config_file, tuple(overrides))
-            except CrazyMpcError as exc:
-                row.results = {"error": str(exc)}
+        for row in _measure_case(case, backends, quick, repeats, loops, config_file, tuple(overrides)):
             row.results["case_name"] = case.name
             rows.append(row)
             if on_row is not None:
@@ -217,39 +227,107 @@ def run_bench(
     return rows
 
 
-def _measure(
+@dataclass
+class _Live:
+    """A built row being measured: its configuration, NLP, controller and what was measured so far."""
+
+    cfg: Any
+    nlp: Nlp
+    ctrl: Any
+    x0: np.ndarray
+    x_ref: np.ndarray
+    open_loop: list[float] = field(default_factory=list)
+    runs: list[ClosedLoopResult] = field(default_factory=list)
+    split: StepSplit = field(default_factory=lambda: StepSplit())
+    authors_times: list[float] = field(default_factory=list)
+
+
+def _measure_case(
     case: BenchCase,
-    backend: str,
+    backends: tuple[str, ...],
     quick: bool,
     repeats: int,
     loops: int,
     config_file: Path | None,
     overrides: tuple[str, ...],
-) -> dict[str, Any]:
-    with tempfile.TemporaryDirectory(prefix="crazympc-bench-") as tmp:
-        cfg = bench_config(case, backend, Path(tmp), config_file, overrides)
-        out, nlp, ctrl = _builds(cfg, backend)
-        x0, x_ref = runner.task_states(cfg)
-        open_loop = []
+) -> list[BenchRow]:
+    """Every backend of one case, interleaved: all are built first; then each open-loop repeat
+    times every backend once (A B C, A B C, ...), and so does each closed-loop repeat, so that a
+    load drifting during the case moves the baseline and the backends alike. A backend that fails
+    (a :class:`~crazympc.errors.CrazyMpcError`) gets an ``error`` row and leaves the rotation."""
+    rows = {b: BenchRow(case.label, b) for b in backends}
+    live: dict[str, _Live] = {}
+
+    def attempt(backend: str, action: Callable[[], None]) -> None:
+        try:
+            action()
+        except CrazyMpcError as exc:
+            rows[backend].results = {"error": str(exc)}
+            live.pop(backend, None)
+
+    with ExitStack() as stack:
+        for b in backends:
+            tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="crazympc-bench-")))
+            attempt(b, lambda b=b, tmp=tmp: live.__setitem__(b, _build_row(case, b, tmp, config_file, overrides, rows)))
         for _ in range(repeats + 1):  # the first is a warm-up
-            ctrl.reset()
-            t = time.perf_counter()
-            ctrl.step(x0, x_ref)
-            open_loop.append(time.perf_counter() - t)
-        out["open_loop_ms"] = _stats(open_loop[1:])
-        if (backend, case.method) in SKIP_CLOSED_LOOP:
-            out["closed_loop"] = "skipped: the solver does not converge on this NLP"
-            return out
+            for b in list(live):
+                attempt(b, lambda b=b: live[b].open_loop.append(_open_loop_once(live[b])))
         max_time = case.quick_max_time if quick else case.max_time
-        runs, split = [], StepSplit()
-        for _ in range(loops):  # the same run repeated: its per-step times pooled over the repeats
-            ctrl.reset()
-            runs.append(_closed_loop(cfg, nlp, ctrl, x0, x_ref, max_time, split))
-        out.update(_loop_results(runs, nlp, ctrl))
-        qp = _qp_of(ctrl)
-        out["split"] = split.as_dict() if qp is not None else None
-        out["split_ms"] = split.medians() if qp is not None else None
-        return out
+        for _ in range(loops):  # the same run repeated, interleaved; per-step times pooled over repeats
+            for b in list(live):
+                if (VARIANTS.get(b, Variant(b)).backend, case.method) not in SKIP_CLOSED_LOOP:
+                    attempt(b, lambda b=b: _closed_loop_once(live[b], max_time))
+        for b, run in live.items():
+            rows[b].results.update(_results(run, (VARIANTS.get(b, Variant(b)).backend, case.method)))
+    return list(rows.values())
+
+
+def _build_row(
+    case: BenchCase, backend: str, tmp: Path, config_file: Path | None, overrides: tuple[str, ...], rows
+) -> _Live:
+    cfg = bench_config(case, backend, tmp, config_file, overrides)
+    out, nlp, ctrl = _builds(cfg, backend)
+    rows[backend].results = out
+    x0, x_ref = runner.task_states(cfg)
+    return _Live(cfg, nlp, ctrl, x0, x_ref)
+
+
+def _open_loop_once(run: _Live) -> float:
+    """One solve of the first set-point problem from a cold guess, s."""
+    run.ctrl.reset()
+    t = time.perf_counter()
+    run.ctrl.step(run.x0, run.x_ref)
+    return time.perf_counter() - t
+
+
+def _closed_loop_once(run: _Live, max_time: float) -> None:
+    run.ctrl.reset()
+    run.runs.append(_closed_loop(run.cfg, run.nlp, run.ctrl, run.x0, run.x_ref, max_time, run.split))
+    run.authors_times.extend(getattr(run.ctrl, "authors_times", [])[1:])  # the report's timing, cold step apart
+
+
+def _results(run: _Live, skip_key: tuple[str, Method]) -> dict[str, Any]:
+    """A row's measurements, with the per-repeat values the speed-up ratios pair up."""
+    out: dict[str, Any] = {"open_loop_ms": _stats(run.open_loop[1:])}
+    per_repeat: dict[str, list[float | None]] = {"open_loop_ms": [1e3 * t for t in run.open_loop[1:]]}
+    if skip_key in SKIP_CLOSED_LOOP:
+        out["closed_loop"] = "skipped: the solver does not converge on this NLP"
+        per_repeat["step_total_ms"] = []
+    else:
+        out.update(_loop_results(run.runs, run.nlp, run.ctrl))
+        per_repeat["step_total_ms"] = [_run_step_median(r) for r in run.runs]
+        qp = _qp_of(run.ctrl)
+        out["split"] = run.split.as_dict() if qp is not None else None
+        out["split_ms"] = run.split.medians() if qp is not None else None
+        out["authors_time_ms"] = _stats(run.authors_times) if hasattr(run.ctrl, "authors_times") else None
+    out["per_repeat"] = per_repeat
+    return out
+
+
+def _run_step_median(run: ClosedLoopResult) -> float | None:
+    """Median step time (latency + preparation) of one run's steps after the first, ms."""
+    steps = np.add(run.t_wall[1:], run.t_prepare[1:])
+    return float(1e3 * np.median(steps)) if len(steps) else None
 
 
 def _builds(cfg, backend: str) -> tuple[dict[str, Any], Nlp, Any]:
@@ -386,14 +464,31 @@ def _loop_results(runs: list[ClosedLoopResult], nlp: Nlp, ctrl) -> dict[str, Any
         "gauss_newton_fallbacks": getattr(solver, "gauss_newton_fallbacks", None),
         # QPs solved again with the robust preset after the configured one failed, all loops:
         "qp_robust_retries": getattr(solver, "robust_retries", None),
+        # the report's method: measured states clipped onto the box before x0_hat, all loops:
+        "x0_projections": getattr(ctrl, "x0_projections", None),
     }
 
 
 def _ratios(rows: list[BenchRow]) -> None:
-    base = {r.case: r.results for r in rows if r.backend == "baseline"}
+    """Each row's speed-ups from the per-repeat pairs of its case: repeat i of the reference divided
+    by repeat i of the row (the two ran one after the other), as ``{"per_pair", "min", "median",
+    "max"}``; ``speedup_*`` against :data:`REFERENCE` (the report's method as its authors ran it),
+    ``speedup_*_vs_opti`` against :data:`OPTI_REFERENCE` (its Opti form). ``None`` without the
+    reference in the run."""
     for r in rows:
-        b = base.get(r.case, {})
-        for key in ("step_total_ms", "open_loop_ms"):
-            num = (b.get(key) or {}).get("median") if isinstance(b.get(key), dict) else None
-            den = (r.results.get(key) or {}).get("median") if isinstance(r.results.get(key), dict) else None
-            r.results[f"speedup_{key.removesuffix('_ms')}"] = num / den if num and den else None
+        case = [x for x in rows if x.case == r.case]
+        for ref_name, suffix in ((REFERENCE, ""), (OPTI_REFERENCE, "_vs_opti")):
+            ref = next((x.results for x in case if x.backend == ref_name), None)
+            for key in ("step_total", "open_loop"):
+                r.results[f"speedup_{key}{suffix}"] = pair_ratios(ref, r.results, f"{key}_ms")
+
+
+def pair_ratios(reference: dict[str, Any] | None, row: dict[str, Any], key: str) -> dict[str, Any] | None:
+    """``reference``'s repeat i over ``row``'s repeat i of ``per_repeat[key]``, for every repeat both
+    measured; their min, median and max. ``None`` when no pair exists."""
+    a = ((reference or {}).get("per_repeat") or {}).get(key) or []
+    b = (row.get("per_repeat") or {}).get(key) or []
+    pairs = [float(x / y) for x, y in zip(a, b, strict=False) if x and y]
+    if not pairs:
+        return None
+    return {"per_pair": pairs, "min": min(pairs), "median": float(np.median(pairs)), "max": max(pairs)}

@@ -3,7 +3,7 @@
 A run is written as one JSON file (:func:`bench_data`, :func:`write_bench`):
 
 ``schema``
-    ``"crazympc-bench/1"``.
+    ``"crazympc-bench/2"`` (``/1`` files, whose speed-ups were one ratio of medians, still render).
 ``date``
     UTC time the run finished, ISO 8601.
 ``provenance``
@@ -18,6 +18,18 @@ A run is written as one JSON file (:func:`bench_data`, :func:`write_bench`):
     ``linearisation_ms``, ``qp_ms``, ``glue_other_ms``, ``python_ms`` (the four add up to
     ``step_ms``), ``qp_iterations`` and ``solves``; ``split_ms`` their medians and
     ``us_per_qp_iteration``. A row that failed has ``error``.
+
+    ``per_repeat``: the row's value of each interleaved repeat, ``open_loop_ms`` (one cold solve
+    each) and ``step_total_ms`` (the median step of each closed-loop repeat, after its first step).
+    ``speedup_step_total`` and ``speedup_open_loop``: against the ``baseline`` row of the case (the
+    report's method as its authors ran it), ``{"per_pair", "min", "median", "max"}``, where
+    ``per_pair[i]`` is the baseline's ``per_repeat`` value i over the row's (the two ran back to
+    back); ``speedup_step_total_vs_opti`` and ``speedup_open_loop_vs_opti`` the same against the
+    ``baseline-opti`` row (the Opti/MX form); ``None`` without that reference in the run. The
+    report's method's rows also have ``authors_time_ms`` (``time.time()`` around each solve, as the
+    authors timed it) and ``x0_projections``.
+``ratios``
+    What the speed-ups are against and how they are formed (:data:`RATIO_METHOD`).
 
 :func:`bench_markdown` renders the tables from such a file, with its date, CPU and versions in the
 heading, so that a committed file is enough to regenerate them.
@@ -34,7 +46,16 @@ from crazympc.errors import ConfigError
 from crazympc.experiments.bench import BenchRow
 from crazympc.records import jsonable, provenance, write_atomic
 
-SCHEMA = "crazympc-bench/1"
+SCHEMA = "crazympc-bench/2"
+#: Older schemas :func:`load_bench` still reads (and :func:`bench_markdown` renders).
+READABLE = (SCHEMA, "crazympc-bench/1")
+#: How the speed-ups of a run are formed (recorded in every file, printed under its tables).
+RATIO_METHOD = {
+    "reference": "baseline",
+    "opti_reference": "baseline-opti",
+    "pairing": "interleaved repeats: per case, every backend's repeat i runs before any backend's repeat i + 1; "
+    "ratio i = reference repeat i / backend repeat i; min, median and max over the repeats",
+}
 
 
 def _ms(stats: object, key: str = "median") -> str:
@@ -56,6 +77,7 @@ def bench_data(rows: list[BenchRow], **run: Any) -> dict[str, Any]:
             "date": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             "provenance": provenance(),
             **run,
+            "ratios": RATIO_METHOD,
             "rows": [{"case": r.case, "backend": r.backend, **r.results} for r in rows],
         }
     )
@@ -79,7 +101,7 @@ def load_bench(path: Path) -> dict[str, Any]:
         raise ConfigError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
     except ValueError as exc:
         raise ConfigError(f"{str(path)!r} is not JSON: {exc}") from None
-    if not isinstance(data, dict) or data.get("schema") != SCHEMA or not isinstance(data.get("rows"), list):
+    if not isinstance(data, dict) or data.get("schema") not in READABLE or not isinstance(data.get("rows"), list):
         raise ConfigError(f"{str(path)!r} is not a crazympc bench file (schema {SCHEMA!r})")
     return data
 
@@ -97,10 +119,30 @@ def heading(data: dict[str, Any]) -> str:
 
 
 def bench_markdown(data: dict[str, Any]) -> str:
-    """The heading and both tables (per-step results; the split of the compiled backends' steps,
-    when the run has any)."""
-    parts = [heading(data), results_table(data["rows"]), split_table(data["rows"])]
+    """The heading, both tables (per-step results; the split of the compiled backends' steps, when
+    the run has any) and how the speed-ups were formed."""
+    parts = [heading(data), results_table(data["rows"]), split_table(data["rows"]), ratio_note(data)]
     return "\n\n".join(p for p in parts if p) + "\n"
+
+
+def ratio_note(data: dict[str, Any]) -> str:
+    """One line under the tables: what the speed-up columns divide."""
+    if data.get("schema") != SCHEMA:
+        return "Speed-ups: the baseline's median over the backend's, one run each (schema /1)."
+    return (
+        "Speed-ups: `baseline` (the report's method as its authors ran it: SX nlpsol, bounds in lbx/ubx, "
+        "unshifted warm start) over the backend, per pair of interleaved repeats, median (min-max) over the "
+        "repeats; \"vs Opti form\": the same against `baseline-opti` (the report's method on Opti/MX)."
+    )
+
+
+def speedup(value: object) -> str:
+    """A speed-up cell: ``median x (min-max)`` of the per-pair ratios, or a /1 file's single ratio."""
+    if isinstance(value, (int, float)):
+        return f"{value:.1f}x"
+    if not isinstance(value, dict) or value.get("median") is None:
+        return "-"
+    return f"{value['median']:.1f}x ({value['min']:.1f}-{value['max']:.1f})"
 
 
 _RESULTS = (
@@ -121,6 +163,7 @@ _RESULTS = (
     "build s cold / cached",
     "speed-up step",
     "speed-up open loop",
+    "speed-up step vs Opti form",
 )
 
 
@@ -155,8 +198,9 @@ def results_table(rows: list[dict[str, Any]]) -> str:
                 _num(x.get("plant_bound_excursion"), "{:.1e}") if closed else "-",
                 _ms(x.get("open_loop_ms")),
                 f"{x['build_cold_s']:.2f} / {x['build_cached_s']:.2f}",
-                _num(x.get("speedup_step_total"), "{:.1f}x"),
-                _num(x.get("speedup_open_loop"), "{:.1f}x"),
+                speedup(x.get("speedup_step_total")),
+                speedup(x.get("speedup_open_loop")),
+                speedup(x.get("speedup_step_total_vs_opti")),
             ]
         )
     return _table(_RESULTS, lines)
