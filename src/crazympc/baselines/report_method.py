@@ -21,6 +21,7 @@ not solvers to fly with: hard bounds only.
 
 from __future__ import annotations
 
+import re
 import time
 from enum import StrEnum
 
@@ -68,8 +69,22 @@ def build_report_method(
         return AuthorsMethod(nlp, project_x0=project_x0)
     scheme = collocation_of(nlp)
     if scheme is None:
-        return OptiReportMethod(nlp, inline=inline)
+        return OptiReportMethod(nlp, inline=inline, substeps=substeps_of(nlp))
     return OptiReportMethod(nlp, scheme.degree, scheme.family.value, inline=inline)
+
+
+def substeps_of(nlp: Nlp) -> int:
+    """The RK4 substeps per interval of a multiple-shooting NLP, as its description states them
+    (``"multiple shooting, RK4 x2, ..."``, written by
+    :class:`~crazympc.transcription.multiple_shooting.MultipleShooting`).
+
+    Raises:
+        ConfigError: a description that names no RK4 substeps.
+    """
+    found = re.search(r"RK4 x(\d+)", nlp.description)
+    if found is None:
+        raise ConfigError(f"the Opti form needs an RK4 multiple-shooting NLP; got {nlp.description}")
+    return int(found.group(1))
 
 
 def collocation_of(nlp: Nlp) -> CollocationScheme | None:
@@ -97,6 +112,7 @@ class OptiReportMethod:
     Args:
         nlp: The project's NLP of the same problem (used for its OCP, grid and method only).
         degree, scheme: Collocation settings when ``nlp`` is a collocation NLP.
+        substeps: RK4 steps per interval when ``nlp`` is a multiple-shooting NLP.
         inline: Write the dynamics out as MX expressions at every use (CasADi inlines the
             dynamics function) instead of calling the function.
     """
@@ -106,7 +122,9 @@ class OptiReportMethod:
     #: One constant reference state (13,) per solve, as the seed report: no node-by-node reference.
     takes_reference_horizon = False
 
-    def __init__(self, nlp: Nlp, degree: int = 2, scheme: str = "legendre", inline: bool = False):
+    def __init__(
+        self, nlp: Nlp, degree: int = 2, scheme: str = "legendre", inline: bool = False, substeps: int = 1
+    ):
         ocp = nlp.ocp
         if ocp.soft is not None:
             raise ConfigError("the report baseline has hard state bounds only (set ocp.soft = false)")
@@ -133,13 +151,17 @@ class OptiReportMethod:
         bounded = ocp.bounded_states.tolist()
         lo, hi = ocp.x_min[bounded], ocp.x_max[bounded]
         if nlp.method == "dms":
+            dt = h / substeps
             for k in range(N):
                 xk, uk = X[:, k], U[:, k]
-                k1 = f(xk, uk)
-                k2 = f(xk + h / 2 * k1, uk)
-                k3 = f(xk + h / 2 * k2, uk)
-                k4 = f(xk + h * k3, uk)
-                opti.subject_to(X[:, k + 1] == xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4))
+                xe = xk
+                for _ in range(substeps):
+                    k1 = f(xe, uk)
+                    k2 = f(xe + dt / 2 * k1, uk)
+                    k3 = f(xe + dt / 2 * k2, uk)
+                    k4 = f(xe + dt * k3, uk)
+                    xe = xe + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                opti.subject_to(X[:, k + 1] == xe)
                 cost += ocp.interval_weight(h) * stage(xk, uk)
         else:
             col = CollocationScheme.create(scheme, degree)

@@ -132,7 +132,7 @@ def ratio_note(data: dict[str, Any]) -> str:
     return (
         "Speed-ups: `baseline` (the report's method as its authors ran it: SX nlpsol, bounds in lbx/ubx, "
         "unshifted warm start) over the backend, per pair of interleaved repeats, median (min-max) over the "
-        "repeats; \"vs Opti form\": the same against `baseline-opti` (the report's method on Opti/MX)."
+        'repeats; "vs Opti form": the same against `baseline-opti` (the report\'s method on Opti/MX).'
     )
 
 
