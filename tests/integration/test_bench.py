@@ -11,10 +11,21 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from crazympc.baselines import AuthorsMethod, OptiReportMethod
 from crazympc.cli import app
 from crazympc.errors import ConfigError
-from crazympc.experiments.bench import ALL_BACKENDS, BACKENDS, CASES, bench_config, select
-from crazympc.experiments.bench_report import SCHEMA, bench_markdown, load_bench
+from crazympc.experiments.bench import (
+    ALL_BACKENDS,
+    BACKENDS,
+    CASES,
+    OPTI_REFERENCE,
+    REFERENCE,
+    bench_config,
+    build_for_backend,
+    pair_ratios,
+    select,
+)
+from crazympc.experiments.bench_report import RATIO_METHOD, SCHEMA, bench_markdown, load_bench, speedup
 
 RUNNER = CliRunner()
 
@@ -25,10 +36,12 @@ def test_filters_select_exactly_the_requested_cases_and_backends():
     assert backends == ("rti", "baseline")
     assert select() == (CASES, BACKENDS)  # nothing named: every case, the standard backends
     assert "baseline-inline" in ALL_BACKENDS and "baseline-inline" not in BACKENDS
+    assert BACKENDS[:2] == (REFERENCE, OPTI_REFERENCE) == ("baseline", "baseline-opti")
     with pytest.raises(ConfigError, match=r"unknown bench case 'dms'; allowed: dms-paper, dms-fair, dc-gl2$"):
         select(["dms"])
     with pytest.raises(
-        ConfigError, match=r"unknown bench backend 'acados'; allowed: baseline, ipopt, .*baseline-inline$"
+        ConfigError,
+        match=r"unknown bench backend 'acados'; allowed: baseline, baseline-opti, ipopt, .*baseline-inline$",
     ):
         select([], ["acados"])
 
@@ -37,7 +50,7 @@ def test_filters_select_exactly_the_requested_cases_and_backends():
     "args, message",
     [
         (["--case", "nope"], "unknown bench case 'nope'; allowed: dms-paper, dms-fair, dc-gl2"),
-        (["--backend", "rti", "--backend", "fast"], "unknown bench backend 'fast'; allowed: baseline, ipopt"),
+        (["--backend", "rti", "--backend", "fast"], "unknown bench backend 'fast'; allowed: baseline, baseline-opti"),
         (["--set", "solver.qp_tol"], "solver.qp_tol"),
     ],
 )
@@ -58,9 +71,27 @@ def test_the_configuration_layers_reach_every_row(tmp_path):
     assert cfg.solver.backend == "rti" and cfg.solver.hpipm == "casadi"  # the variant's own overrides
     assert cfg.solver.qp_tol == 1e-6  # the file
     assert cfg.solver.sqp_tol == 1e-5  # --set after the file
-    assert cfg.solver.cache_dir == str(tmp_path / "cache")  # the row's private cache: cold builds stay cold
+    assert str(cfg.solver.cache_dir) == str(tmp_path / "cache")  # the row's private cache: cold builds stay cold
     cond = bench_config(CASES[2], "sqp-casadi-lin", tmp_path / "cache")
     assert cond.transcription.condensed and cond.solver.backend == "sqp"
+
+
+def test_the_baseline_is_the_report_s_method_as_its_authors_ran_it_and_the_opti_form_is_named(tmp_path):
+    for backend, kind in (("baseline", AuthorsMethod), ("baseline-opti", OptiReportMethod)):
+        cfg = bench_config(CASES[2], backend, tmp_path / backend)
+        nlp, ctrl = build_for_backend(cfg, backend)
+        assert isinstance(ctrl, kind) and "xc" in nlp.w_layout.names()  # collocation states as variables
+    assert isinstance(build_for_backend(cfg, "baseline-inline")[1], OptiReportMethod)
+
+
+def test_speed_ups_pair_each_repeat_of_the_reference_with_the_same_repeat_of_the_row():
+    ref = {"per_repeat": {"step_total_ms": [10.0, 30.0, 12.0]}}
+    row = {"per_repeat": {"step_total_ms": [2.0, 3.0, 4.0]}}
+    got = pair_ratios(ref, row, "step_total_ms")
+    assert got == {"per_pair": [5.0, 10.0, 3.0], "min": 3.0, "median": 5.0, "max": 10.0}
+    assert pair_ratios(None, row, "step_total_ms") is None  # no reference in the run: no ratio
+    assert pair_ratios(ref, {"per_repeat": {"step_total_ms": [None, 3.0]}}, "step_total_ms")["per_pair"] == [10.0]
+    assert speedup(got) == "5.0x (3.0-10.0)" and speedup(None) == "-" and speedup(2.0) == "2.0x"  # /1 files
 
 
 def test_markdown_of_a_file_that_is_not_a_bench_file_is_a_one_line_error(tmp_path):
@@ -73,11 +104,12 @@ def test_markdown_of_a_file_that_is_not_a_bench_file_is_a_one_line_error(tmp_pat
 
 @pytest.fixture(scope="module")
 def measured(tmp_path_factory):
-    """One quick run through the command line: the report's method and RTI on the fair grid, twice."""
+    """One quick run through the command line: the report's method (both forms) and RTI on the fair
+    grid, two interleaved repeats."""
     tmp = tmp_path_factory.mktemp("bench")
     out = tmp / "bench.json"
     args = ["bench", "--quick", "--repeats", "2", "--loops", "2", "--case", "dms-fair", "--backend", "baseline"]
-    args += ["--backend", "rti", "--set", "solver.hpipm='casadi'", "--out", str(out)]
+    args += ["--backend", "rti", "--backend", "baseline-opti", "--set", "solver.hpipm='casadi'", "--out", str(out)]
     result = RUNNER.invoke(app, args)
     assert result.exit_code == 0, result.output
     return out, result.output
@@ -89,9 +121,10 @@ def test_bench_measures_baseline_and_backends_in_one_run(measured):
     assert data["schema"] == SCHEMA and data["date"].endswith("Z")
     assert data["provenance"]["cpu"] and data["provenance"]["cores"] >= 1
     assert data["provenance"]["versions"]["casadi"]
-    assert data["cases"] == ["dms-fair"] and data["backends"] == ["baseline", "rti"]
-    assert [(r["case_name"], r["backend"]) for r in data["rows"]] == [("dms-fair", "baseline"), ("dms-fair", "rti")]
-    base, rti = data["rows"]
+    assert data["cases"] == ["dms-fair"] and data["backends"] == ["baseline", "rti", "baseline-opti"]
+    assert [r["backend"] for r in data["rows"]] == ["baseline", "rti", "baseline-opti"]
+    assert {r["case_name"] for r in data["rows"]} == {"dms-fair"}
+    base, rti, opti = data["rows"]
     assert base["steps"] == rti["steps"]
     assert base["steps_per_loop"] == rti["steps_per_loop"] == [rti["steps"]] * 2  # the repeated runs are the same run
     assert base["failures"] == rti["failures"] == 0
@@ -100,6 +133,38 @@ def test_bench_measures_baseline_and_backends_in_one_run(measured):
     assert base["compiler_calls_cold"] == base["compiler_calls_cached"] == 0
     assert rti["hpipm_build"] == "casadi GENERIC" and base["hpipm"] is None  # --set reached the build
     assert base["split"] is None and base["split_ms"] is None
+    # the faithful baseline times itself as the authors did, too; the Opti form clips nothing
+    assert base["authors_time_ms"]["median"] > 0 and base["x0_projections"] >= 0
+    assert opti["x0_projections"] is None and rti["authors_time_ms"] is None
+    assert base["steps"] == opti["steps"] and opti["failures"] == 0
+
+
+@pytest.mark.slow
+def test_every_speed_up_is_the_per_pair_ratio_against_the_faithful_baseline(measured):
+    data = load_bench(measured[0])
+    assert data["ratios"] == RATIO_METHOD and data["ratios"]["reference"] == "baseline"
+    rows = {r["backend"]: r for r in data["rows"]}
+    base, opti = rows["baseline"], rows["baseline-opti"]
+    for row in data["rows"]:
+        for key, ref, suffix in (
+            ("step_total_ms", base, ""),
+            ("open_loop_ms", base, ""),
+            ("step_total_ms", opti, "_vs_opti"),
+            ("open_loop_ms", opti, "_vs_opti"),
+        ):
+            got = row[f"speedup_{key.removesuffix('_ms')}{suffix}"]
+            a, b = ref["per_repeat"][key], row["per_repeat"][key]
+            assert len(a) == len(b) == 2  # --loops 2 and --repeats 2: two pairs each
+            assert got["per_pair"] == pytest.approx([x / y for x, y in zip(a, b, strict=True)], rel=1e-12)
+            assert (got["min"], got["max"]) == (min(got["per_pair"]), max(got["per_pair"]))
+            assert got["median"] == pytest.approx(np.median(got["per_pair"]))
+    assert base["speedup_step_total"]["per_pair"] == [1.0, 1.0]  # the reference against itself
+    # each repeat's step time is the median of that repeat's steps (rti: its split, loop by loop)
+    rti = rows["rti"]
+    steps = np.asarray(rti["split"]["step_ms"])
+    cut = np.cumsum([n - 1 for n in rti["steps_per_loop"]])[:-1]
+    medians = [float(np.median(chunk)) for chunk in np.split(steps, cut)]
+    assert rti["per_repeat"]["step_total_ms"] == pytest.approx(medians)
 
 
 @pytest.mark.slow
@@ -136,6 +201,15 @@ def test_the_markdown_rendered_from_the_json_holds_its_rows_and_provenance(measu
     assert "--set solver.hpipm='casadi'" in heading
     lines = text.splitlines()
     assert sum(line.startswith("| dms N=20 h=0.05 (fair) | baseline |") for line in lines) == 1
+    for row in data["rows"]:  # the speed-up cells are the recorded per-pair ratios' median (min-max)
+        (line,) = [x for x in lines if x.startswith(f"| dms N=20 h=0.05 (fair) | {row['backend']} |")][:1]
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[-3:] == [
+            speedup(row["speedup_step_total"]),
+            speedup(row["speedup_open_loop"]),
+            speedup(row["speedup_step_total_vs_opti"]),
+        ]
+    assert "against `baseline-opti`" in text and "per pair of interleaved repeats" in text
     assert (
         sum(line.startswith("| dms N=20 h=0.05 (fair) | rti | casadi GENERIC |") for line in lines) == 2
     )  # both tables

@@ -6,7 +6,9 @@ their loop; and its Opti form.
 and the collocation states, ``X0 - x0_hat = 0`` first in g, IPOPT ``max_iter = 3000`` and defaults
 otherwise, the previous primal solution as the next guess, unshifted and without multipliers, and
 the NLP's own predicted x1 as the next state). It shares with the project only the dynamics
-function and the OCP's numbers. No test here times anything.
+function and the OCP's numbers; its references are parameters as the project's, and it writes its
+expressions in the project's floating-point order (IPOPT's iteration count can turn on a rounding
+difference of 1e-16 in a gradient). No test here times anything.
 """
 
 from __future__ import annotations
@@ -99,7 +101,8 @@ def _authors_nlp(ocp: Ocp, method: str, N: int, h: float, M: int, d: int, scheme
     dN = X - xr_p
     J += ca.dot(dN, QN * dN)
     opts = {"ipopt.max_iter": 3000, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"}
-    solver = ca.nlpsol("authors", "ipopt", {"x": ca.vertcat(*w), "p": ca.vertcat(x_hat, xr_p, ur_p), "f": J, "g": ca.vertcat(*g)}, opts)
+    problem = {"x": ca.vertcat(*w), "p": ca.vertcat(x_hat, xr_p, ur_p), "f": J, "g": ca.vertcat(*g)}
+    solver = ca.nlpsol("authors", "ipopt", problem, opts)
     n_g = ca.vertcat(*g).numel()
     return solver, np.concatenate(lbx), np.concatenate(ubx), np.zeros(n_g), sizes
 

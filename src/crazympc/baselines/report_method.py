@@ -122,9 +122,7 @@ class OptiReportMethod:
     #: One constant reference state (13,) per solve, as the seed report: no node-by-node reference.
     takes_reference_horizon = False
 
-    def __init__(
-        self, nlp: Nlp, degree: int = 2, scheme: str = "legendre", inline: bool = False, substeps: int = 1
-    ):
+    def __init__(self, nlp: Nlp, degree: int = 2, scheme: str = "legendre", inline: bool = False, substeps: int = 1):
         ocp = nlp.ocp
         if ocp.soft is not None:
             raise ConfigError("the report baseline has hard state bounds only (set ocp.soft = false)")
