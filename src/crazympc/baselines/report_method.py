@@ -13,9 +13,11 @@
   evaluation (``baseline-inline``).
 
 Build either with :func:`build_report_method` from the project's NLP of the configured problem.
-The Opti form writes its own cost: the seed's node-value stage cost for multiple shooting and the
-collocation-point quadrature for collocation (the project's default forms); the nlpsol form takes
-the project NLP's cost, whatever form the configuration chose. Both are reference implementations,
+The nlpsol form takes the project NLP's cost and input reference, whatever the configuration chose.
+The Opti form writes its own: the node value of l for multiple shooting, or RK4's quadrature of l at
+its stage states when the OCP's ``cost_quadrature`` is ``integral`` (read when the OCP has it), the
+collocation-point quadrature for collocation, and the OCP's input reference; its state reference is
+one constant state per solve. Both are reference implementations,
 not solvers to fly with: hard bounds only.
 """
 
@@ -34,6 +36,9 @@ from crazympc.errors import ConfigError
 from crazympc.integrators import CollocationFamily, CollocationScheme
 from crazympc.solvers.base import plan_solution
 from crazympc.transcription.base import Nlp
+
+#: RK4's quadrature weights (times 1/6 per substep) of the stage states.
+_RK4_B = (1.0, 2.0, 2.0, 1.0)
 
 
 class ReportForm(StrEnum):
@@ -150,17 +155,21 @@ class OptiReportMethod:
         lo, hi = ocp.x_min[bounded], ocp.x_max[bounded]
         if nlp.method == "dms":
             dt = h / substeps
+            integral = str(getattr(ocp, "cost_quadrature", "node")) == "integral"
             for k in range(N):
                 xk, uk = X[:, k], U[:, k]
-                xe = xk
+                xe, l_mean = xk, 0
                 for _ in range(substeps):
                     k1 = f(xe, uk)
                     k2 = f(xe + dt / 2 * k1, uk)
                     k3 = f(xe + dt / 2 * k2, uk)
                     k4 = f(xe + dt * k3, uk)
+                    if integral:  # RK4's quadrature of l at its stage states (a constant reference)
+                        stages = (xe, xe + dt / 2 * k1, xe + dt / 2 * k2, xe + dt * k3)
+                        l_mean += sum(b / (6 * substeps) * stage(xs, uk) for b, xs in zip(_RK4_B, stages, strict=True))
                     xe = xe + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
                 opti.subject_to(X[:, k + 1] == xe)
-                cost += ocp.interval_weight(h) * stage(xk, uk)
+                cost += ocp.interval_weight(h) * (l_mean if integral else stage(xk, uk))
         else:
             col = CollocationScheme.create(scheme, degree)
             Xc = [opti.variable(nx, degree) for _ in range(N)]
@@ -182,6 +191,8 @@ class OptiReportMethod:
         self._opti, self._X, self._U, self._x0, self._xr, self._ur = opti, X, U, x0, xr, ur
         self._Xc = Xc
         self._u_hover = dyn.hover_input()
+        # the configured input reference of the R term (a fixed one, else the hover input)
+        self._u_ref = getattr(ocp, "input_reference", dyn.hover_input)()
         self._guess: tuple[np.ndarray, np.ndarray, list[np.ndarray]] | None = None
         self._plan: np.ndarray | None = None
         self._age = 0
@@ -203,7 +214,7 @@ class OptiReportMethod:
         t0 = time.perf_counter()
         opti.set_value(self._x0, x)
         opti.set_value(self._xr, x_ref)
-        opti.set_value(self._ur, self._u_hover if u_ref is None else u_ref)
+        opti.set_value(self._ur, self._u_ref if u_ref is None else u_ref)
         if self._guess is None:
             xs = np.asarray(x, dtype=float)[:, None]
             opti.set_initial(self._X, np.repeat(xs, self.nlp.N + 1, axis=1))
