@@ -13,15 +13,19 @@ difference of 1e-16 in a gradient). No test here times anything.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 import pytest
 
+import crazympc
 from crazympc import runner
 from crazympc.baselines import AuthorsMethod, OptiReportMethod, build_report_method
 from crazympc.config import load_config
 from crazympc.controller import InputSource
 from crazympc.errors import ConfigError
+from crazympc.experiments.bench import build_for_backend
 from crazympc.ocp import Ocp
 
 STEPS = 5  # closed-loop steps compared (their loop: next state = the NLP's predicted x1)
@@ -212,3 +216,19 @@ def test_forms_and_problems_the_report_method_cannot_take_are_named_errors() -> 
     cond_nlp = runner.build_transcription(cond).transcribe(runner.build_ocp(cond, runner.build_dynamics(cond)))
     with pytest.raises(ConfigError, match=r"condensed\), legendre degree 2.*set transcription\.condensed = false"):
         build_report_method(cond_nlp)
+
+
+AUTHORS_PRESET = Path(crazympc.__file__).parent / "data" / "configs" / "authors.toml"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not AUTHORS_PRESET.exists(), reason="the authors preset is not in this tree")
+@pytest.mark.parametrize(("method", "solves"), [("dms", (7, 10, 64)), ("dc", (8, 15, 66))])
+def test_in_the_authors_configuration_and_loop_the_baseline_needs_the_solves_their_code_needs(method, solves):
+    # their configuration, their loop (no plant: the next state is the NLP's x1), their stop rule
+    cfg = load_config(method, "setpoint", "authors", overrides=["plant.kind='prediction'"])
+    nlp, ctrl = build_for_backend(cfg, "baseline")
+    loop = runner.run_task(cfg, ctrl, runner.build_plant(cfg), (nlp.ocp.x_min, nlp.ocp.x_max))
+    summary = runner.RunResult(cfg, nlp.description, 0, 0, 0.0, loop, nlp.ocp.x_min, nlp.ocp.x_max).summary()
+    got = (summary["solves_to_0.05m"], summary["solves_to_0.01m"], summary["converged_in_steps"])
+    assert got == solves and loop.failures == 0 and ctrl.x0_projections == 0
