@@ -25,11 +25,12 @@ from cflib.utils.encoding import decompress_quaternion
 from crazympc.errors import ConfigError, LinkError
 from crazympc.firmware import crtp
 from crazympc.firmware.firmware import Firmware
+from crazympc.firmware.params import FIRMWARE_PARAMS, ParamRejected
 from crazympc.firmware.rates import CONTROL_DT
 from crazympc.firmware.supervisor import SupervisorState
 from crazympc.setpoint import ThrustMap, ThrustMapPreset
 from crazympc.virtual_cf.log_toc import LOG_VARIABLES, _compress_quaternion, toc_crc
-from crazympc.virtual_cf.server import VirtualCrazyflie, serve
+from crazympc.virtual_cf.server import LINK_TIMEOUT, VirtualCrazyflie, serve
 from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, Vehicle, VehicleConfig
 
 # ---- helpers ---------------------------------------------------------------------------------------
@@ -554,6 +555,112 @@ def test_log_block_errors_match_the_firmware() -> None:
     assert control(b"\x03\x01\x01") == 2  # deleted
 
 
+# ---- one link, one pilot; what the peer served cannot make the vehicle do --------------------------------
+
+PEER_A, PEER_B = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
+CONNECT = crtp.encode(15, 1, b"\x00")  # what cflib sends first on a new link
+
+
+def _rpyt(roll: float, pitch: float, yawrate: float, thrust: int) -> bytes:
+    return crtp.encode(3, 0, struct.pack("<fffH", roll, pitch, yawrate, thrust))
+
+
+@pytest.mark.timeout(10)
+def test_a_second_peer_is_foreign_until_the_first_is_silent_for_the_link_timeout() -> None:
+    clock = _Clock()
+    vcf = VirtualCrazyflie(port=0, clock=clock)
+    fw = vcf.sim.firmware
+    assert LINK_TIMEOUT == 2.0  # the commander watchdog's COMMANDER_WDT_TIMEOUT_SHUTDOWN
+    assert vcf.handle_datagram(_rpyt(0, 0, 0, 0), PEER_B) == []  # nobody connected: nobody is served
+    assert vcf.stats.foreign == 1 and vcf.stats.setpoints == 0
+    (reply,) = vcf.handle_datagram(CONNECT, PEER_A)
+    assert reply[1:19] == b"Bitcraze Crazyflie" and vcf.link.owner == PEER_A and vcf.stats.takeovers == 1
+    assert vcf.handle_datagram(_rpyt(0, 0, 0, 0), PEER_A) == [] and vcf.stats.setpoints == 1
+    # the other socket: its setpoint, parameter write, log reset and connect request are not heard
+    before = fw.setpoint.copy()
+    assert vcf.handle_datagram(_rpyt(0, 0, 0, 50000), PEER_B) == []
+    stab_roll = struct.pack("<H", [p.full_name for p in FIRMWARE_PARAMS].index("flightmode.stabModeRoll"))
+    assert vcf.handle_datagram(crtp.encode(2, 2, stab_roll + b"\x00"), PEER_B) == []
+    assert vcf.handle_datagram(crtp.encode(5, 1, b"\x05"), PEER_B) == []
+    clock.now = 1.0
+    assert vcf.handle_datagram(CONNECT, PEER_B) == []
+    assert vcf.stats.foreign == 5 and vcf.stats.setpoints == 1 and fw.stats.rpyt_setpoints == 1
+    assert fw.setpoint == before and fw.params["flightmode.stabModeRoll"] == 1 and vcf.stats.rejected == 0
+    assert vcf.handle_datagram(b"\xff", PEER_B) == [b"\xff"]  # a scan probe is answered, from anyone
+    assert vcf.stats.foreign == 5 and vcf.stats.probes == 1
+    # A speaks at 1.5 s: B waits again; at 1.5 s + LINK_TIMEOUT the link is free and B connects
+    clock.now = 1.5
+    assert vcf.handle_datagram(crtp.encode(15, 0, b"ping"), PEER_A) == [crtp.encode(15, 0, b"ping")]
+    clock.now = 1.5 + LINK_TIMEOUT - 0.01
+    assert vcf.handle_datagram(CONNECT, PEER_B) == [] and vcf.stats.foreign == 6
+    clock.now = 1.5 + LINK_TIMEOUT
+    (reply,) = vcf.handle_datagram(CONNECT, PEER_B)
+    assert reply[1:19] == b"Bitcraze Crazyflie" and vcf.link.owner == PEER_B and vcf.stats.takeovers == 2
+    assert vcf.handle_datagram(_rpyt(0, 0, 0, 0), PEER_B) == [] and vcf.stats.setpoints == 2
+    assert vcf.handle_datagram(_rpyt(0, 0, 0, 0), PEER_A) == [] and vcf.stats.foreign == 7  # now A is the other
+    assert vcf.stats.setpoints == 2 and vcf.stats.errors == 0
+
+
+@pytest.mark.timeout(10)
+def test_non_finite_setpoints_are_rejected_and_counted() -> None:
+    vcf = VirtualCrazyflie(port=0)
+    fw = vcf.sim.firmware
+    assert vcf.handle_datagram(_rpyt(0, 0, 0, 0), PEER_A) == []  # no link yet: foreign
+    vcf.handle_datagram(CONNECT, PEER_A)
+    assert vcf.handle_datagram(_rpyt(0, 0, 0, 0), PEER_A) == [] and fw.stats.rpyt_setpoints == 1
+    before = fw.setpoint.copy()
+    nan, inf = float("nan"), float("inf")
+    for bad in (_rpyt(nan, 0, 0, 30000), _rpyt(0, -inf, 0, 30000), _rpyt(0, 0, inf, 30000)):
+        assert vcf.handle_datagram(bad, PEER_A) == []
+    assert vcf.stats.nonfinite_setpoints == 3 and fw.stats.rpyt_setpoints == 1 and fw.setpoint == before
+    # generic-commander setpoints (port 7): hover (type 10, <Bffff) and manual (type 11, <BfffHB)
+    assert vcf.handle_datagram(crtp.encode(7, 0, struct.pack("<Bffff", 10, 0.1, 0.0, nan, 0.4)), PEER_A) == []
+    assert vcf.handle_datagram(crtp.encode(7, 0, struct.pack("<BfffHB", 11, inf, 0, 0, 30000, 1)), PEER_A) == []
+    assert vcf.stats.nonfinite_setpoints == 5 and vcf.stats.rejected == 5 and fw.setpoint == before
+    with pytest.raises(crtp.NonFiniteSetpoint, match=r"generic setpoint type 10 with non-finite values"):
+        fw.handle_packet(7, 0, struct.pack("<Bffff", 10, 0.1, 0.0, nan, 0.4))
+    # a finite hover setpoint is still one the virtual Crazyflie does not serve
+    assert vcf.handle_datagram(crtp.encode(7, 0, struct.pack("<Bffff", 10, 0.1, 0, 0, 0.4)), PEER_A) == []
+    assert vcf.stats.unexpected == 1 and vcf.stats.nonfinite_setpoints == 5 and vcf.stats.errors == 0
+
+
+@pytest.mark.timeout(10)
+def test_out_of_range_and_read_only_parameter_writes_are_rejected_and_counted() -> None:
+    vcf = VirtualCrazyflie(port=0)
+    fw = vcf.sim.firmware
+    ids = {p.full_name: struct.pack("<H", i) for i, p in enumerate(FIRMWARE_PARAMS)}
+
+    def write(name: str, value: bytes) -> list[bytes]:
+        return vcf.handle_datagram(crtp.encode(2, 2, ids[name] + value))
+
+    # refused writes: the echo carries the value kept (the project's choice; param_logic.c has no range check)
+    nan = struct.pack("<f", float("nan"))
+    assert write("pid_rate.roll_kp", nan) == [crtp.encode(2, 2, ids["pid_rate.roll_kp"] + struct.pack("<f", 250.0))]
+    assert write("pid_rate.roll_kp", struct.pack("<f", float("-inf")))[0][3:] == struct.pack("<f", 250.0)
+    assert write("flightmode.stabModeRoll", b"\x02") == [crtp.encode(2, 2, ids["flightmode.stabModeRoll"] + b"\x01")]
+    assert write("stabilizer.controller", b"\x02") == [crtp.encode(2, 2, ids["stabilizer.controller"] + b"\x01")]
+    assert write("firmware.revision0", struct.pack("<I", 1)) == []  # read-only: no reply, as param_logic.c
+    assert vcf.stats.rejected_params == 5 and vcf.stats.rejected == 5
+    assert fw.params["pid_rate.roll_kp"] == 250.0 and fw._ctl.pids["rate_roll"].kp == 250.0
+    assert fw.params["flightmode.stabModeRoll"] == 1 and fw.params["stabilizer.controller"] == 1
+    assert fw.params["firmware.revision0"] == 0x20260800
+    # allowed writes still apply and echo
+    assert write("flightmode.stabModeRoll", b"\x00") == [crtp.encode(2, 2, ids["flightmode.stabModeRoll"] + b"\x00")]
+    assert write("pid_rate.roll_kp", struct.pack("<f", 200.0))[0][3:] == struct.pack("<f", 200.0)
+    assert fw.params["flightmode.stabModeRoll"] == 0 and fw._ctl.pids["rate_roll"].kp == 200.0
+    assert vcf.stats.rejected_params == 5
+    # set by name (misc channel): EINVAL for a refused value, EACCES for read-only, both counted
+    (reply,) = vcf.handle_datagram(crtp.encode(2, 3, b"\x00flightmode\x00stabModeYaw\x00\x08\x07"))
+    assert reply[-1] == 22 and fw.params["flightmode.stabModeYaw"] == 0  # EINVAL
+    (reply,) = vcf.handle_datagram(crtp.encode(2, 3, b"\x00firmware\x00modified\x00\x08\x01"))
+    assert reply[-1] == 13 and fw.params["firmware.modified"] == 0  # EACCES
+    assert vcf.stats.rejected_params == 7 and vcf.stats.errors == 0
+    with pytest.raises(ParamRejected, match=r"'flightmode\.stabModePitch' = 3 is not one of \[0, 1\]"):
+        fw.set_param("flightmode.stabModePitch", 3)
+    with pytest.raises(ParamRejected, match=r"'pid_attitude\.yawMaxDelta' must be finite, got inf"):
+        fw.set_param("pid_attitude.yawMaxDelta", float("inf"))
+
+
 # ---- the server on a socket -------------------------------------------------------------------------
 
 
@@ -597,6 +704,36 @@ def test_scan_probe_stop_and_port_release() -> None:
     assert not vcf.running
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as again:
         again.bind(("127.0.0.1", port))  # released
+
+
+@pytest.mark.timeout(20)
+def test_a_new_socket_connecting_within_the_link_timeout_is_answered_when_the_link_frees() -> None:
+    clock = _Clock()
+    vcf = VirtualCrazyflie(port=0, clock=clock).start()
+    try:
+        with (
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as first,
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as second,
+        ):
+            for sock in (first, second):
+                sock.settimeout(5.0)
+                sock.connect(("127.0.0.1", vcf.port))
+            first.send(CONNECT)
+            assert first.recv(64)[1:19] == b"Bitcraze Crazyflie"
+            first.send(_rpyt(0, 0, 0, 0))
+            second.send(_rpyt(0, 0, 0, 0))  # another socket's setpoint: counted, not applied
+            second.send(CONNECT)  # ... and its connect request waits for the first one's silence
+            _wait_until(lambda: vcf.stats.foreign == 2, 5.0, "the second socket's datagrams")
+            assert vcf.stats.setpoints == 1 and vcf.stats.replies == 1 and vcf.link.owner == first.getsockname()
+            clock.now = LINK_TIMEOUT  # the first socket has been silent for the link timeout
+            assert second.recv(64)[1:19] == b"Bitcraze Crazyflie"  # answered without being sent again
+            assert vcf.link.owner == second.getsockname() and vcf.stats.takeovers == 2
+            second.send(_rpyt(0, 0, 0, 0))
+            first.send(_rpyt(0, 0, 0, 0))
+            _wait_until(lambda: vcf.stats.datagrams == 6, 5.0, "the last two datagrams")
+            assert vcf.stats.setpoints == 2 and vcf.stats.foreign == 3 and vcf.stats.errors == 0
+    finally:
+        vcf.stop()
 
 
 @pytest.mark.timeout(20)

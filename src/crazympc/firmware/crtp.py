@@ -31,6 +31,15 @@ class CrtpError(ValueError):
     """A datagram or payload is not a valid CRTP packet of the expected form."""
 
 
+class NonFiniteSetpoint(CrtpError):
+    """A setpoint packet of the right form carries NaN or infinity in a float field.
+
+    The firmware's decoders copy the floats as they come (``crtp_commander_rpyt.c``,
+    ``crtp_commander_generic.c``); rejecting such a setpoint is the project's choice, as crazympc's
+    own flight supervisor refuses non-finite plans: a NaN reaching the PIDs would poison them.
+    """
+
+
 class Port(IntEnum):
     """CRTP ports (cflib ``crtpstack.py`` ``CRTPPort``; firmware ``crtp.h``)."""
 
@@ -170,22 +179,48 @@ def decode_rpyt(payload: bytes) -> RpytPacket:
     """Decode an rpyt setpoint payload.
 
     Raises:
-        CrtpError: payload not exactly 14 bytes, or a non-finite angle or rate.
+        CrtpError: payload not exactly 14 bytes.
+        NonFiniteSetpoint: a non-finite angle or rate.
     """
     if len(payload) != RPYT_FORMAT.size:
         raise CrtpError(f"rpyt setpoint payload must be {RPYT_FORMAT.size} bytes, got {len(payload)}")
     roll, pitch, yawrate, thrust = RPYT_FORMAT.unpack(payload)
     if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yawrate)):
-        raise CrtpError(f"rpyt setpoint with non-finite values roll={roll}, pitch={pitch}, yawrate={yawrate}")
+        raise NonFiniteSetpoint(f"rpyt setpoint with non-finite values roll={roll}, pitch={pitch}, yawrate={yawrate}")
     return RpytPacket(roll, pitch, yawrate, thrust)
 
 
 #: Generic-commander setpoint types (cflib ``commander.py`` / firmware ``crtp_commander_generic.c``).
 GENERIC_TYPE_STOP = 0
+#: Float fields of the other generic-commander setpoint types, after the type byte (cflib 0.1.34
+#: ``commander.py``: ``<Bffff`` for velocity-world 1 and 8, z-distance 2 and 9, hover 5 and 10,
+#: position 7; ``<BfffHB`` for manual 11). Full-state (6) packs integers only.
+GENERIC_FLOAT_LAYOUTS: dict[int, struct.Struct] = {
+    **{t: struct.Struct("<ffff") for t in (1, 2, 5, 7, 8, 9, 10)},
+    11: struct.Struct("<fffHB"),
+}
 #: Meta-command channel and its notify-setpoint-stop command (``commander.py`` ``META_COMMAND_CHANNEL``).
 META_COMMAND_CHANNEL = 1
 META_NOTIFY_SETPOINT_STOP = 0
 NOTIFY_STOP_FORMAT = struct.Struct("<BI")
+
+
+def check_generic_setpoint_finite(payload: bytes) -> None:
+    """Refuse a generic-commander setpoint (port 7, channel 0) whose float fields are not all finite.
+
+    Only a payload of the exact size of its type's layout (:data:`GENERIC_FLOAT_LAYOUTS`) is
+    checked; any other passes through to the commander, which serves or refuses it by its type.
+
+    Raises:
+        NonFiniteSetpoint: NaN or infinity in a float field.
+    """
+    layout = GENERIC_FLOAT_LAYOUTS.get(payload[0]) if payload else None
+    if layout is None or len(payload) != 1 + layout.size:
+        return
+    values = layout.unpack_from(payload, 1)
+    floats = [v for v in values if isinstance(v, float)]
+    if not all(math.isfinite(v) for v in floats):
+        raise NonFiniteSetpoint(f"generic setpoint type {payload[0]} with non-finite values {floats}")
 
 
 def decode_notify_stop(payload: bytes) -> int:

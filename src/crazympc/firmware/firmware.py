@@ -43,7 +43,7 @@ from crazympc.firmware.commander import (
     rpyt_setpoint,
 )
 from crazympc.firmware.controller_pid import PidCascade, PositionController
-from crazympc.firmware.params import FIRMWARE_PARAMS, PARAM_BY_NAME, coerce_param_value
+from crazympc.firmware.params import FIRMWARE_PARAMS, PARAM_BY_NAME, check_param_write
 from crazympc.firmware.power_distribution import IDLE_THRUST, mix_legacy
 from crazympc.firmware.rates import ATTITUDE_RATE_HZ, CONTROL_DT, SUPERVISOR_EVERY
 from crazympc.firmware.supervisor import (
@@ -129,16 +129,14 @@ class Firmware:
         """Set a parameter as a CRTP write does; returns the stored value.
 
         Raises:
-            ConfigError: unknown or read-only parameter, or a non-finite integer value.
+            ConfigError: unknown parameter.
+            ParamRejected: a write the firmware refuses (read-only, non-finite, outside the allowed
+                values: :func:`~crazympc.firmware.params.check_param_write`); nothing changes.
         """
         spec = PARAM_BY_NAME.get(full_name)
         if spec is None:
             raise ConfigError(f"unknown parameter {full_name!r}; available: {sorted(PARAM_BY_NAME)}")
-        if spec.read_only:
-            raise ConfigError(f"parameter {full_name!r} is read-only")
-        stored = coerce_param_value(spec, value)
-        if isinstance(stored, float) and not math.isfinite(stored):
-            return self.params[full_name]  # a NaN/inf gain would poison the PIDs: keep the old value
+        stored = check_param_write(spec, value)
         self.params[full_name] = stored
         self._apply_param(full_name)
         return stored
@@ -215,6 +213,8 @@ class Firmware:
             True if it was a supported setpoint and was applied.
 
         Raises:
+            crtp.NonFiniteSetpoint: NaN or infinity in a float field of an rpyt or generic setpoint
+                (nothing changes).
             crtp.CrtpError: a supported packet type with a malformed payload.
         """
         if port == crtp.Port.COMMANDER and channel == 0:
@@ -229,6 +229,7 @@ class Firmware:
                     raise crtp.CrtpError(f"stop setpoint must be 1 byte, got {len(payload)}")
                 self.handle_stop_setpoint()
                 return True
+            crtp.check_generic_setpoint_finite(payload)
             return False
         if port == crtp.Port.COMMANDER_GENERIC and channel == crtp.META_COMMAND_CHANNEL:
             self.handle_notify_setpoint_stop(crtp.decode_notify_stop(payload))

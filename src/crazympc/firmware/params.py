@@ -2,6 +2,15 @@
 
 Writes reach the emulation through :meth:`crazympc.firmware.firmware.Firmware.set_param`; the
 default PID gains are the firmware's (``platform_defaults_cf2.h``).
+
+Which writes are refused (:func:`check_param_write`, raising :class:`ParamRejected`): a write to a
+read-only parameter (``param_logic.c`` ignores it too, and sends no reply); a non-finite value (the
+firmware's ``paramWriteProcess`` copies any bytes; refusing NaN and infinity is the project's
+choice: they would poison the PIDs); and a value outside the parameter's :attr:`ParamSpec.allowed`
+values: the enumerations the firmware reads the parameter as (``RPYType`` for
+``flightmode.stabMode*``), or, for ``stabilizer.controller``, the controllers this emulation runs
+(the project's choice: the virtual Crazyflie must not pretend to fly a controller it does not
+have). A wire value always fits its C type (the write carries the type's bytes).
 """
 
 from __future__ import annotations
@@ -17,6 +26,12 @@ from crazympc.firmware import crtp
 #: Flight-mode values (``crtp_commander_rpyt.c`` RPYType): ``flightmode.stabModeRoll/Pitch/Yaw``.
 STAB_MODE_RATE = 0
 STAB_MODE_ANGLE = 1
+_STAB_MODES = (STAB_MODE_RATE, STAB_MODE_ANGLE)
+_RPY_TYPE = "crtp_commander_rpyt.c (RPYType: RATE = 0, ANGLE = 1)"
+
+
+class ParamRejected(ConfigError):
+    """A parameter write the virtual Crazyflie refuses: read-only, non-finite or outside the allowed values."""
 
 
 @dataclass(frozen=True)
@@ -29,6 +44,7 @@ class ParamSpec:
         default: Boot value.
         read_only: Read-only in the TOC.
         source: Where the parameter and its default come from.
+        allowed: The values a write may set (None: any value of the type).
     """
 
     group: str
@@ -37,6 +53,7 @@ class ParamSpec:
     default: float
     read_only: bool = False
     source: str = ""
+    allowed: tuple[int, ...] | None = None
 
     @property
     def full_name(self) -> str:
@@ -70,12 +87,19 @@ def _gain_params() -> tuple[ParamSpec, ...]:
 
 #: Parameters offered, in TOC order. Writes take effect immediately where emulated.
 FIRMWARE_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("stabilizer", "controller", crtp.PARAM_UINT8, 1, source="controller.c (1 = PID, the one emulated)"),
+    ParamSpec(
+        "stabilizer",
+        "controller",
+        crtp.PARAM_UINT8,
+        1,
+        source="controller.c (0 = auto-select, which is PID; 1 = PID, the one emulated)",
+        allowed=(0, 1),
+    ),
     ParamSpec("stabilizer", "estimator", crtp.PARAM_UINT8, 2, source="estimator.c (2 = Kalman; not emulated)"),
     ParamSpec("stabilizer", "stop", crtp.PARAM_UINT8, 0, source="supervisor.c paramEmergencyStop"),
-    ParamSpec("flightmode", "stabModeRoll", crtp.PARAM_UINT8, STAB_MODE_ANGLE, source="crtp_commander_rpyt.c"),
-    ParamSpec("flightmode", "stabModePitch", crtp.PARAM_UINT8, STAB_MODE_ANGLE, source="crtp_commander_rpyt.c"),
-    ParamSpec("flightmode", "stabModeYaw", crtp.PARAM_UINT8, STAB_MODE_RATE, source="crtp_commander_rpyt.c"),
+    ParamSpec("flightmode", "stabModeRoll", crtp.PARAM_UINT8, STAB_MODE_ANGLE, source=_RPY_TYPE, allowed=_STAB_MODES),
+    ParamSpec("flightmode", "stabModePitch", crtp.PARAM_UINT8, STAB_MODE_ANGLE, source=_RPY_TYPE, allowed=_STAB_MODES),
+    ParamSpec("flightmode", "stabModeYaw", crtp.PARAM_UINT8, STAB_MODE_RATE, source=_RPY_TYPE, allowed=_STAB_MODES),
     *_gain_params(),
     ParamSpec("pid_attitude", "yawMaxDelta", crtp.PARAM_FLOAT, 0.0, source="attitude_pid_controller.c YAW_MAX_DELTA"),
     ParamSpec("pm", "lowVoltage", crtp.PARAM_FLOAT, 3.2, source="pm_stm32f4.c DEFAULT_BAT_LOW_VOLTAGE"),
@@ -96,12 +120,28 @@ def coerce_param_value(spec: ParamSpec, value: float) -> float | int:
     are rounded to float32.
 
     Raises:
-        ConfigError: a non-finite value for an integer parameter.
+        ParamRejected: a non-finite value for an integer parameter.
     """
     vtype = crtp.PARAM_TYPES[spec.type_code]
     if vtype.is_float:
         return float(np.float32(value))
     if not math.isfinite(float(value)):
-        raise ConfigError(f"parameter {spec.full_name} is an integer; got {value!r}")
+        raise ParamRejected(f"parameter {spec.full_name} is an integer; got {value!r}")
     packed = crtp.pack_value(vtype, value)
     return crtp.unpack_value(vtype, packed)
+
+
+def check_param_write(spec: ParamSpec, value: float) -> float | int:
+    """The value a write of ``value`` stores, or why the firmware refuses it (module docstring).
+
+    Raises:
+        ParamRejected: read-only parameter, non-finite value, or a value outside ``spec.allowed``.
+    """
+    if spec.read_only:
+        raise ParamRejected(f"parameter {spec.full_name!r} is read-only")
+    stored = coerce_param_value(spec, value)
+    if not math.isfinite(stored):
+        raise ParamRejected(f"parameter {spec.full_name!r} must be finite, got {value!r}")
+    if spec.allowed is not None and stored not in spec.allowed:
+        raise ParamRejected(f"parameter {spec.full_name!r} = {stored!r} is not one of {list(spec.allowed)}")
+    return stored

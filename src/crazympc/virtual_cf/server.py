@@ -10,9 +10,11 @@ setpoints and link pings. cflib never resends over UDP, so every request it wait
 One background thread owns the socket and the simulation: it answers datagrams as they arrive
 (replying from the bound socket to the sender), steps :class:`SimulatedCrazyflie` in 2 ms control
 periods against the wall clock (physics at ``plant_dt``, 1 ms by default), and sends started log
-blocks at their periods to the last client that spoke. Malformed, truncated and unexpected
-datagrams are counted in :attr:`VirtualCrazyflie.stats` and ignored; nothing a datagram contains
-can stop the server.
+blocks at their periods to the peer served. One link, one pilot (:mod:`crazympc.virtual_cf.peer`):
+the first peer that connects is served; other peers' datagrams are counted as foreign and ignored
+until it has been silent for the link timeout. Malformed, truncated and unexpected datagrams, and
+non-finite setpoints and refused parameter writes of the peer served, are counted in
+:attr:`VirtualCrazyflie.stats` and have no effect; nothing a datagram contains can stop the server.
 """
 
 from __future__ import annotations
@@ -34,10 +36,11 @@ from crazympc.firmware import crtp
 from crazympc.firmware.crtp import CrtpError
 from crazympc.firmware.rates import CONTROL_DT
 from crazympc.firmware.supervisor import SupervisorState
+from crazympc.virtual_cf.peer import LINK_TIMEOUT, Address, PeerLink
 from crazympc.virtual_cf.services import CrtpServices, ServerStats, UnexpectedPacket
 from crazympc.virtual_cf.vehicle import SimulatedCrazyflie, VehicleConfig
 
-__all__ = ["DEFAULT_PORT", "ServerStats", "Snapshot", "VirtualCrazyflie", "serve"]
+__all__ = ["DEFAULT_PORT", "LINK_TIMEOUT", "ServerStats", "Snapshot", "VirtualCrazyflie", "serve"]
 
 logger = logging.getLogger(__name__)
 
@@ -48,6 +51,10 @@ MAX_CATCH_UP = 0.1
 #: When idle, the loop wakes once this much simulated time is due (datagrams wake it at once), s.
 #: Control steps then run in short bursts: the simulation trails the wall clock by at most this.
 STEP_BATCH = 0.005
+#: Receive buffer asked of the kernel, bytes: room for thousands of queued datagrams, so that a
+#: flood from another socket does not make the kernel drop the pilot's datagrams while the loop
+#: steps the simulation (Linux caps it at ``net.core.rmem_max``).
+RECEIVE_BUFFER = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -86,7 +93,10 @@ class VirtualCrazyflie:
         config: The vehicle (default :class:`VehicleConfig`).
         host: Address to bind, loopback by default.
         port: UDP port; 0 lets the OS pick a free one (read :attr:`port` after :meth:`start`).
-        clock: The wall clock the simulation follows, s (monotonic; a test may drive its own).
+        clock: The wall clock the simulation and the link timeout follow, s (monotonic; a test may
+            drive its own).
+        link_timeout: Silence of the peer served after which another may connect, s
+            (:data:`~crazympc.virtual_cf.peer.LINK_TIMEOUT`).
 
     Raises:
         ConfigError: invalid vehicle configuration or port.
@@ -102,6 +112,7 @@ class VirtualCrazyflie:
         host: str = "127.0.0.1",
         port: int = DEFAULT_PORT,
         clock: Callable[[], float] = time.monotonic,
+        link_timeout: float = LINK_TIMEOUT,
     ):
         if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
             raise ConfigError(f"port = {port!r} must be an integer 0..65535 (0 = any free port)")
@@ -117,7 +128,7 @@ class VirtualCrazyflie:
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
         self._bound_port: int | None = None
-        self._peer: tuple[str, int] | None = None
+        self.link = PeerLink(link_timeout)
         self._wall0 = 0.0
         self._clock = clock
         self.services = CrtpServices(self.sim, self.stats)
@@ -154,6 +165,7 @@ class VirtualCrazyflie:
             return
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
             sock.bind((self.host, self._requested_port))
         except OSError as exc:
             sock.close()
@@ -258,6 +270,7 @@ class VirtualCrazyflie:
                 break  # the socket was closed under us: stop
             if readable:
                 self._drain(sock)
+            self._answer_waiting_connect()
             self._advance()
 
     def _drain(self, sock: socket.socket) -> None:
@@ -272,6 +285,18 @@ class VirtualCrazyflie:
                 return
             for reply in self.handle_datagram(data, addr):
                 self._send(reply, addr)
+
+    def _answer_waiting_connect(self) -> None:
+        """Hand the link to a peer whose connect request waited for the owner's silence, and answer it."""
+        with self._lock:
+            waiting = self.link.take_waiting(self._clock())
+            if waiting is None:
+                return
+            self.stats.takeovers += 1
+            addr, data = waiting
+            replies = self._serve(data)
+        for reply in replies:
+            self._send(reply, addr)
 
     def _send(self, data: bytes, addr: tuple[str, int]) -> None:
         sock = self._sock
@@ -300,35 +325,49 @@ class VirtualCrazyflie:
                     break
 
     def _send_due_logs(self) -> None:
-        if not self.services.logging or self._peer is None:
+        owner = self.link.owner
+        if not self.services.logging or owner is None:
             return
         for packet in self.services.due_log_packets():
-            self._send(packet, self._peer)
+            self._send(packet, owner)
             self.stats.log_packets += 1
 
-    def handle_datagram(self, data: bytes, addr: tuple[str, int] | None = None) -> list[bytes]:
+    def handle_datagram(self, data: bytes, addr: Address | None = None) -> list[bytes]:
         """Process one datagram and return the reply datagrams (thread-safe, never raises).
 
-        The loop sends the replies to ``addr``; tests may call this directly without a socket.
+        The loop sends the replies to ``addr``. A datagram from a peer other than the one served is
+        counted in ``stats.foreign`` and gets no reply (:mod:`crazympc.virtual_cf.peer`); scan
+        probes are answered from anyone. Without ``addr`` (a test calling directly, no socket) the
+        datagram is served as the peer served's.
         """
         self.stats.datagrams += 1
+        data = bytes(data)
+        if data == crtp.NULL_PACKET:
+            self.stats.probes += 1
+            return [crtp.NULL_PACKET]
+        with self._lock:
+            if addr is not None:
+                owner = self.link.owner
+                if not self.link.admit(addr, data, self._clock()):
+                    self.stats.foreign += 1
+                    return []
+                if self.link.owner != owner:
+                    self.stats.takeovers += 1
+            return self._serve(data)
+
+    def _serve(self, data: bytes) -> list[bytes]:
+        """The replies to one datagram of the peer served (call with the lock held; never raises)."""
         try:
             pk = crtp.decode(data)
         except CrtpError:
             self.stats.malformed += 1
             return []
-        if pk.is_null:
-            self.stats.probes += 1
-            return [crtp.NULL_PACKET]
         handler = self.services.handlers.get(pk.port)
         if handler is None:
             self.stats.unexpected += 1
             return []
         try:
-            with self._lock:
-                if addr is not None:
-                    self._peer = addr
-                return handler(pk)
+            return handler(pk)
         except CrtpError:
             self.stats.malformed += 1
         except UnexpectedPacket as exc:

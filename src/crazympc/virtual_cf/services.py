@@ -15,8 +15,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from crazympc.firmware import crtp
-from crazympc.firmware.crtp import CrtpError, Port
-from crazympc.firmware.params import FIRMWARE_PARAMS, ParamSpec
+from crazympc.firmware.crtp import CrtpError, NonFiniteSetpoint, Port
+from crazympc.firmware.params import FIRMWARE_PARAMS, ParamRejected, ParamSpec
 from crazympc.virtual_cf.log_toc import LOG_VARIABLES, LogFrame, LogVariable, stored_value, toc_crc
 from crazympc.virtual_cf.vehicle import SimulatedCrazyflie
 
@@ -58,8 +58,14 @@ class ServerStats:
         malformed: Datagrams that are not valid CRTP, or a known request with a bad payload.
         unexpected: Valid CRTP the virtual Crazyflie does not serve (port, channel or command).
         errors: Internal errors while handling a datagram (logged, never fatal).
-        probes: Scan probes (the null packet 0xFF) answered.
+        probes: Scan probes (the null packet 0xFF) answered, from any peer.
         setpoints: Commander setpoints applied.
+        nonfinite_setpoints: Setpoints refused for NaN or infinity in a float field (no effect).
+        rejected_params: Parameter writes refused: read-only, non-finite or outside the allowed
+            values (no effect; :mod:`crazympc.firmware.params`).
+        foreign: Datagrams from a peer other than the one served, ignored: no reply, no effect
+            (:mod:`crazympc.virtual_cf.peer`; scan probes are answered and counted in ``probes``).
+        takeovers: Peers that took the link (1 once the first client connected).
         log_packets: Log-data packets sent.
         send_errors: Sends that failed.
         overruns: Times the simulation fell more than 0.1 s behind the wall clock and dropped time.
@@ -72,14 +78,19 @@ class ServerStats:
     errors: int = 0
     probes: int = 0
     setpoints: int = 0
+    nonfinite_setpoints: int = 0
+    rejected_params: int = 0
+    foreign: int = 0
+    takeovers: int = 0
     log_packets: int = 0
     send_errors: int = 0
     overruns: int = 0
 
     @property
     def rejected(self) -> int:
-        """Datagrams counted and ignored: malformed + unexpected."""
-        return self.malformed + self.unexpected
+        """Datagrams of the peer served that were refused: malformed + unexpected + nonfinite_setpoints
+        + rejected_params (``foreign`` is apart: another peer's datagrams are not refused, just not heard)."""
+        return self.malformed + self.unexpected + self.nonfinite_setpoints + self.rejected_params
 
 
 @dataclass
@@ -209,7 +220,12 @@ class CrtpServices:
 
     # commander (ports 3 and 7)
     def _on_commander(self, pk: crtp.CrtpPacket) -> list[bytes]:
-        if self.sim.firmware.handle_packet(pk.port, pk.channel, pk.payload):
+        try:
+            applied = self.sim.firmware.handle_packet(pk.port, pk.channel, pk.payload)
+        except NonFiniteSetpoint:
+            self.stats.nonfinite_setpoints += 1  # no reply: the commander never answers
+            return []
+        if applied:
             self.stats.setpoints += 1
             return []
         raise UnexpectedPacket(f"commander port {pk.port} channel {pk.channel} type not emulated")
@@ -370,9 +386,13 @@ class CrtpServices:
             return [crtp.encode(Port.PARAM, _PARAM_WRITE_CH, id_bytes + bytes((errno.ENOENT,)))]
         vtype = crtp.PARAM_TYPES[spec.type_code]
         value = crtp.unpack_value(vtype, payload[2:])
-        if spec.read_only:
-            raise UnexpectedPacket(f"write to read-only {spec.full_name} (param_logic.c sends no reply)")
-        self.sim.firmware.set_param(spec.full_name, value)
+        try:
+            self.sim.firmware.set_param(spec.full_name, value)
+        except ParamRejected:
+            self.stats.rejected_params += 1
+            if spec.read_only:
+                return []  # param_logic.c: a write to a read-only parameter gets no reply
+        # the echo carries the value stored: the one written, or the one kept after a refusal
         return [crtp.encode(Port.PARAM, _PARAM_WRITE_CH, id_bytes + self._param_bytes(spec))]
 
     def _param_misc(self, payload: bytes) -> list[bytes]:
@@ -418,13 +438,18 @@ class CrtpServices:
         spec = next((p for p in self._params if p.group == group and p.name == name), None)
         if spec is None:
             err = errno.ENOENT
-        elif spec.read_only:
-            err = errno.EACCES
         elif (type_byte & 0x0F) != spec.type_code or len(value_bytes) != crtp.PARAM_TYPES[spec.type_code].size:
-            err = errno.EINVAL
+            err = errno.EINVAL  # paramWriteByNameProcess checks the type before read-only
+        elif spec.read_only:
+            self.stats.rejected_params += 1
+            err = errno.EACCES
         else:
             value = crtp.unpack_value(crtp.PARAM_TYPES[spec.type_code], value_bytes)
-            self.sim.firmware.set_param(spec.full_name, value)
-            err = 0
+            try:
+                self.sim.firmware.set_param(spec.full_name, value)
+                err = 0
+            except ParamRejected:
+                self.stats.rejected_params += 1
+                err = errno.EINVAL  # the project's choice: the firmware has no range check to answer with
         reply = bytes((_MISC_SETBYNAME,)) + rest[: n_end + 1] + bytes((err,))
         return [crtp.encode(Port.PARAM, _PARAM_MISC_CH, reply)]
