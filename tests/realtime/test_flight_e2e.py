@@ -19,7 +19,7 @@ from crazympc.config import load_config
 from crazympc.crazyflie.calibration import calibrate, find_profile
 from crazympc.crazyflie.commands import fly_command, report_flight_command
 from crazympc.crazyflie.flight import FlightOptions, FlightResult, fly
-from crazympc.crazyflie.flightlog import read_flight_log
+from crazympc.crazyflie.flightlog import read_flight_log, report_flight
 from crazympc.crazyflie.simlink import VirtualCrazyflieProcess
 from crazympc.crazyflie.supervisor import Phase
 from crazympc.setpoint import ThrustMap
@@ -135,6 +135,61 @@ def test_a_heavier_vehicle_with_another_thrust_map_after_calibration(tmp_path: P
     _check_landed_at_rest(snap)
     _check_log(res.log_path, res)
     _check_log(tmp_path / "calibration.jsonl")
+
+
+#: The judged bound on the figure-8's tracking RMSE over its second period through cflib, m.
+FIGURE8_RMSE_BOUND = 0.02
+
+
+def _check_figure8(res: FlightResult, snap: dict) -> None:
+    """Two periods tracked (the second fully measured), held at the end point, landed; RMSE below 2 cm."""
+    reasons = [tr.reason for tr in res.transitions]
+    assert res.succeeded and res.exit_code == 0, reasons
+    assert res.path == "figure8" and res.tracked and res.held and res.landed, reasons
+    assert [tr.target for tr in res.transitions][2:4] == [Phase.PATH, Phase.TRACK], reasons
+    assert res.tracking_samples >= 0.9 * 8.0 * 50.0  # the second period's cycles at 50 Hz
+    assert res.tracking_rmse_m < FIGURE8_RMSE_BOUND, (res.tracking_rmse_m, res.tracking_max_error_m)
+    assert abs(snap["state"][0]) < 0.1 and abs(snap["state"][1]) < 0.1  # landed below the end point (0, 0)
+    _check_landed_at_rest(snap)
+    _check_log(res.log_path, res)
+    summary = read_flight_log(res.log_path).summary
+    assert summary["tracking_rmse_m"] == res.tracking_rmse_m and summary["succeeded"]
+
+
+@pytest.mark.timeout(180)
+def test_figure8_through_cflib_tracks_within_2_cm(tmp_path: Path) -> None:
+    cfg = load_config("dms", "figure8", "default")  # the RTI backend at 50 Hz
+    with VirtualCrazyflieProcess(VehicleConfig()) as vcf:
+        res = fly(
+            vcf.uri, cfg, FlightOptions(rate_hz=50.0), log_path=tmp_path / "figure8.jsonl", cache_dir=tmp_path / "cache"
+        )
+        snap = vcf.snapshot()
+    _check_figure8(res, snap)
+    assert "tracking.png" in [p.name for p in report_flight(res.log_path, tmp_path / "report")]
+
+
+@pytest.mark.timeout(240)
+def test_figure8_on_a_heavier_vehicle_after_calibration(tmp_path: Path) -> None:
+    vehicle = VehicleConfig(mass=0.033 * 1.15)  # 15 % heavier than the model, the same thrust map
+    profiles = tmp_path / "profiles"
+    with VirtualCrazyflieProcess(vehicle) as vcf:
+        cal = calibrate(
+            vcf.uri, profile_dir=profiles, log_path=tmp_path / "calibration.jsonl", cache_dir=tmp_path / "cache"
+        )
+        assert cal.profile.hover_command == pytest.approx(ThrustMap().hover_command_for(0.033 * 1.15), rel=0.02)
+        time.sleep(0.5)
+        res = fly(
+            vcf.uri,
+            load_config("dms", "figure8", "default"),
+            FlightOptions(rate_hz=50.0),
+            profile=find_profile(vcf.uri, folder=profiles),
+            log_path=tmp_path / "heavy_figure8.jsonl",
+            cache_dir=tmp_path / "cache",
+        )
+        snap = vcf.snapshot()
+    assert res.thrust_map.startswith("calibrated")
+    assert res.thrust_correction == pytest.approx(1.0, abs=0.05)  # the calibration left little to correct
+    _check_figure8(res, snap)
 
 
 @pytest.mark.timeout(120)

@@ -22,8 +22,10 @@ Signatures (SI units; ``None``: the default)::
                 rate_hz=None ([flight] rate_hz), log_dir="flights", vehicle_profile=None, profile_dir=None,
                 thrust_preset=None, hold_time=None, timeout=None, takeoff_height=None,
                 cache_dir=None, report=False, options=None) -> int
-        0: reached within the task tolerance, held, landed; 1: landed (or stopped) safely without
-        that; 2: an error (bad option, no connection, link lost in flight). The controller is the
+        0: reached within the task tolerance, held, landed (a path task: also tracked both periods
+        with the tracking RMSE after the first within task.tol); 1: landed (or stopped) safely
+        without that; 2: an error (bad option, a task or option the flight cannot fly, no
+        connection, link lost in flight). The controller is the
         real-time iteration backend (condensed collocation for dc) unless ``config`` or
         ``overrides`` choose another; with IPOPT use a lower rate_hz (docs/flying.md).
     calibrate_command(uri, name=None, profile_dir=None, params_set=None ("seed_corrected"),
@@ -108,10 +110,10 @@ def fly_command(
         profile = find_profile(uri, vehicle_profile, profile_dir)
         opts = _flight_options(options or cfg.flight, rate_hz, hold_time, timeout, takeoff_height, thrust_preset)
         log_path = default_log_path(cfg, FLY_LOG_DIR if log_dir is None else log_dir)
-        print(
-            f"flying {cfg.method.value}/{cfg.task_name} ({cfg.preset}) on {uri} at {opts.rate_hz:g} Hz, "
-            f"target {list(cfg.task.target)} m; log {log_path}"
-        )
+        ref = cfg.task.reference()
+        aim = f"target {list(cfg.task.target)} m" if ref is None else f"path {cfg.task.path.value} for two periods"
+        what = f"{cfg.method.value}/{cfg.task_name} ({cfg.preset})"
+        print(f"flying {what} on {uri} at {opts.rate_hz:g} Hz, {aim}; log {log_path}")
         res = fly(uri, cfg, opts, log_path=log_path, profile=profile, cache_dir=cache_dir)
         _print_flight(res)
         if report:
@@ -149,6 +151,21 @@ def _print_flight(res: FlightResult) -> None:
         f"reached: {res.reached} (after {res.time_to_reach or 0:.2f} s), held: {res.held}, landed: "
         f"{res.landed}; {res.cycles} cycles, {solve}, {res.overruns} late, {res.failures} failed; "
         f"thrust map {res.thrust_map}, correction {res.thrust_correction:.3f}"
+    )
+    if res.path is not None:
+        print(_tracking_line(res))
+
+
+def _tracking_line(res: FlightResult) -> str:
+    """A path task's tracking: both periods flown, the RMSE and largest error after the first, the bound."""
+    rmse, worst = res.tracking_rmse_m, res.tracking_max_error_m
+    window = f"path time {res.tracking_from_s:g}-{res.path_time:g} s"
+    if rmse is None or worst is None:
+        return f"{res.path}: tracked: {res.tracked}, no samples over {window}"
+    return (
+        f"{res.path}: tracked: {res.tracked}; tracking RMSE {1e3 * rmse:.1f} mm, max {1e3 * worst:.1f} mm over "
+        f"{window} ({res.tracking_samples} cycles); within the {1e3 * (res.tracking_bound_m or 0):.0f} mm bound: "
+        f"{res.tracked_within_bound}"
     )
 
 

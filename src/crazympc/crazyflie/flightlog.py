@@ -178,7 +178,13 @@ def read_flight_log(path: str | Path) -> FlightLog:
 
 # ---- the report -----------------------------------------------------------------------------------
 
-_PHASE_COLOURS = {"takeoff": "#fde7c3", "track": "#dceefb", "hold": "#d9f2d9", "land": "#f3dcf5"}
+_PHASE_COLOURS = {
+    "takeoff": "#fde7c3",
+    "track": "#dceefb",
+    "path": "#e8e2f7",
+    "hold": "#d9f2d9",
+    "land": "#f3dcf5",
+}
 
 
 def _phase_spans(log: FlightLog, t: np.ndarray) -> list[tuple[float, float, str]]:
@@ -211,7 +217,9 @@ def report_flight(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     Figures: ``trajectory.png`` (3-D path and top view with take-off point and target),
     ``deviation.png`` (position deviation from the phase's target, per axis and norm, with the
     tolerance), ``setpoints.png`` (roll, pitch, yaw rate and thrust sent, with the input source),
-    ``solve_times.png`` (solve time per cycle against the control period, and the thrust correction).
+    ``solve_times.png`` (solve time per cycle against the control period, and the thrust correction);
+    for a path task also ``tracking.png`` (:func:`tracking_figure`: the reference against the flown
+    path, top view and x, y, z over time, and the tracking error).
 
     Raises:
         ConfigError: unreadable log, or a log without cycles.
@@ -231,12 +239,14 @@ def report_flight(log_path: str | Path, out_dir: str | Path) -> list[Path]:
         f"{head.get('method', '?')} / {head.get('task', '?')} / {head.get('preset', '?')} at "
         f"{head.get('rate_hz', '?')} Hz — {head.get('uri', '')}"
     )
-    figures = (
+    figures: tuple[tuple[str, Any], ...] = (
         ("trajectory.png", _trajectory_figure),
         ("deviation.png", _deviation_figure),
         ("setpoints.png", _setpoints_figure),
         ("solve_times.png", _solve_times_figure),
     )
+    if any(c.get("p_ref") is not None for c in log.cycles):
+        figures += (("tracking.png", tracking_figure),)
     paths = []
     for name, draw in figures:
         fig = draw(plt, log, head, title)
@@ -406,6 +416,61 @@ def _solve_times_figure(plt: Any, log: FlightLog, head: dict[str, Any], title: s
     axes[1].set_xlabel("time since connect [s]")
     axes[1].grid(True, alpha=0.3)
     axes[1].legend(fontsize=8, loc="upper right")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def tracking_figure(plt: Any, log: FlightLog, head: dict[str, Any], title: str) -> Any:
+    """A path task: the reference against the flown path in the top view (the PATH phase; the error
+    window drawn bold) and x, y, z over time (the logged target: the path's reference at each sample's
+    time while the path is tracked, the phase's target otherwise), and the tracking error |p - p_ref|
+    with its RMSE over the window (from the summary) and the bound."""
+    t, x, target = log.column("t"), log.column("x_meas"), log.column("target")
+    p_ref, path_t = log.column("p_ref"), log.column("path_t")
+    spans = _phase_spans(log, t)
+    path = head.get("path") or {}
+    lo_t, hi_t = float(path.get("tracking_from", 0.0)), float(path.get("path_time", np.inf))
+    on_path = np.isfinite(path_t)
+    window = on_path & (path_t >= lo_t - 1e-9) & (path_t <= hi_t + 1e-9)
+    summary = log.summary or {}
+    fig = plt.figure(figsize=(14, 8))
+    grid = fig.add_gridspec(4, 2, width_ratios=(1.0, 1.3))
+    top = fig.add_subplot(grid[:, 0])
+    top.plot(x[:, 0], x[:, 1], color="0.75", lw=1, label="flown (whole flight)")
+    top.plot(p_ref[on_path, 0], p_ref[on_path, 1], "k--", lw=1.2, label="reference p_ref")
+    top.plot(x[on_path, 0], x[on_path, 1], color="C0", lw=1, label="flown (path phase)")
+    top.plot(x[window, 0], x[window, 1], color="C3", lw=1.6, label=f"flown, path time {lo_t:g}-{hi_t:g} s")
+    top.set_xlabel("x [m]")
+    top.set_ylabel("y [m]")
+    top.set_aspect("equal", adjustable="datalim")
+    top.grid(True, alpha=0.3)
+    top.legend(fontsize=8, loc="best")
+    top.set_title(f"{path.get('name', 'path')}: top view")
+    axes = [fig.add_subplot(grid[i, 1]) for i in range(4)]
+    for i, name in enumerate("xyz"):
+        ax = axes[i]
+        ax.plot(t, target[:, i], "k--", lw=1.0, label="reference (path, else the phase's target)")
+        ax.plot(t, x[:, i], color="C0", lw=1.0, label="flown")
+        _shade(ax, spans, label=i == 0)
+        ax.set_ylabel(f"{name} [m]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=3, loc="upper right")
+    err = np.linalg.norm(x[:, :3] - p_ref, axis=1)
+    axes[3].plot(t[on_path], 1e3 * err[on_path], color="C0", lw=1.0, label="|p - p_ref|")
+    axes[3].plot(t[window], 1e3 * err[window], color="C3", lw=1.2, label="in the error window")
+    rmse, bound = summary.get("tracking_rmse_m"), summary.get("tracking_bound_m") or path.get("bound")
+    if rmse is not None:
+        axes[3].axhline(1e3 * rmse, color="C3", ls=":", label=f"RMSE {1e3 * rmse:.1f} mm")
+    if bound is not None:
+        axes[3].axhline(1e3 * float(bound), color="C1", ls="--", label=f"bound {1e3 * float(bound):.0f} mm")
+    _shade(axes[3], spans)
+    axes[3].set_ylabel("tracking error [mm]")
+    axes[3].set_xlabel("time since connect [s]")
+    axes[3].grid(True, alpha=0.3)
+    axes[3].legend(fontsize=7, ncol=4, loc="upper right")
+    for ax in axes[:3]:
+        ax.sharex(axes[3])
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig

@@ -1,7 +1,9 @@
 """The flight supervisor: a pure state machine over phases, safety checks and input fallbacks.
 
-Phases: ``IDLE -> TAKEOFF -> TRACK <-> HOLD -> LAND -> STOPPED``. Every call takes what the flight
-loop observed and returns what changed; nothing here touches a radio, a clock or a file, so each rule
+Phases: ``IDLE -> TAKEOFF -> TRACK <-> HOLD -> LAND -> STOPPED``; a path task (``path_time`` given)
+flies ``IDLE -> TAKEOFF -> TRACK (to the path's start) -> PATH (for path_time s) -> TRACK (to its end
+point) <-> HOLD -> LAND -> STOPPED``. Every call takes what the flight loop observed and returns what
+changed; nothing here touches a radio, a clock or a file, so each rule
 is unit-testable. Every phase change is a :class:`Transition` with a reason; input fallbacks are
 :class:`Event` s with a reason.
 
@@ -55,6 +57,8 @@ class Phase(StrEnum):
     IDLE = "idle"
     TAKEOFF = "takeoff"
     TRACK = "track"
+    #: Tracking a path task's reference (its time counted from the start of this phase).
+    PATH = "path"
     HOLD = "hold"
     LAND = "land"
     STOPPED = "stopped"
@@ -85,7 +89,8 @@ class InputMode(StrEnum):
 _ALLOWED: dict[Phase, frozenset[Phase]] = {
     Phase.IDLE: frozenset({Phase.TAKEOFF, Phase.STOPPED}),
     Phase.TAKEOFF: frozenset({Phase.TRACK, Phase.LAND, Phase.STOPPED}),
-    Phase.TRACK: frozenset({Phase.HOLD, Phase.LAND, Phase.STOPPED}),
+    Phase.TRACK: frozenset({Phase.HOLD, Phase.PATH, Phase.LAND, Phase.STOPPED}),
+    Phase.PATH: frozenset({Phase.TRACK, Phase.LAND, Phase.STOPPED}),
     Phase.HOLD: frozenset({Phase.TRACK, Phase.LAND, Phase.STOPPED}),
     Phase.LAND: frozenset({Phase.LAND, Phase.STOPPED}),
     Phase.STOPPED: frozenset(),
@@ -191,9 +196,13 @@ class Supervisor:
         config: Thresholds.
         geofence: The box the vehicle must stay in.
         tol: Position deviation from the task target counted as reached, m.
+        path_time: A path task: how long the PATH phase tracks the path once its start is reached, s
+            (``None``: a set-point task, no PATH phase).
         phase: Current phase; ``land_mode``: how the current landing is flown.
         transitions: Every phase change so far; ``events``: every input-source change.
-        reached_at: Time the task target was first within ``tol`` (``None`` if never).
+        reached_at: Time the task target (a path task: the path's start) was first within ``tol``
+            (``None`` if never).
+        tracked: A path task's PATH phase ran its full ``path_time``.
         held: A full hold was completed.
         landed: A landing ended with the motors cut near the ground (or after a full blind descent).
     """
@@ -201,11 +210,13 @@ class Supervisor:
     config: SupervisorConfig
     geofence: Geofence
     tol: float
+    path_time: float | None = None
     phase: Phase = Phase.IDLE
     land_mode: LandMode | None = None
     transitions: list[Transition] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
     reached_at: float | None = None
+    tracked: bool = False
     held: bool = False
     landed: bool = False
     phase_since: float = 0.0
@@ -219,6 +230,9 @@ class Supervisor:
         tol = self.tol
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol <= 0:
             raise ConfigError(f"supervisor tol = {tol!r} m must be a positive finite number")
+        pt = self.path_time
+        if pt is not None and (isinstance(pt, bool) or not isinstance(pt, (int, float)) or not 0 < pt < math.inf):
+            raise ConfigError(f"supervisor path_time = {pt!r} s must be a positive finite number or None")
 
     # ---- phase changes ---------------------------------------------------------------------------
 
@@ -311,6 +325,7 @@ class Supervisor:
             if t - self._battery_low_since >= c.battery_debounce and self.phase in (
                 Phase.TAKEOFF,
                 Phase.TRACK,
+                Phase.PATH,
                 Phase.HOLD,
             ):
                 add(self.land(t, LandMode.NMPC, f"battery {obs.battery:.2f} V below {c.battery_min:.2f} V"))
@@ -339,7 +354,13 @@ class Supervisor:
             if dev <= self.tol:
                 if self.reached_at is None:
                     self.reached_at = t
-                out.append(self._go(t, Phase.HOLD, f"target reached within {self.tol:g} m ({dev:.3f} m)"))
+                if self.path_time is not None and not self.tracked:
+                    reason = (
+                        f"path start reached within {self.tol:g} m ({dev:.3f} m): tracking for {self.path_time:g} s"
+                    )
+                    out.append(self._go(t, Phase.PATH, reason))
+                else:
+                    out.append(self._go(t, Phase.HOLD, f"target reached within {self.tol:g} m ({dev:.3f} m)"))
             elif self._task_elapsed(t) > c.task_timeout:
                 out.append(
                     self._go(
@@ -349,6 +370,10 @@ class Supervisor:
                         LandMode.NMPC,
                     )
                 )
+        elif self.phase is Phase.PATH:
+            if self.path_time is not None and elapsed >= self.path_time - 1e-9:
+                self.tracked = True
+                out.append(self._go(t, Phase.TRACK, f"path tracked for {self.path_time:g} s: to its end point"))
         elif self.phase is Phase.HOLD:
             if dev > self.tol:
                 out.append(self._go(t, Phase.TRACK, f"left the {self.tol:g} m tolerance while holding ({dev:.3f} m)"))
@@ -373,8 +398,14 @@ class Supervisor:
         return out
 
     def _task_elapsed(self, t: float) -> float:
+        """Time since the task began: the take-off ended, or (a path task) the PATH phase ended (the
+        path's own duration is not counted against ``task_timeout``)."""
         started = next(
-            (tr.t for tr in reversed(self.transitions) if tr.target is Phase.TRACK and tr.source is Phase.TAKEOFF),
+            (
+                tr.t
+                for tr in reversed(self.transitions)
+                if tr.target is Phase.TRACK and tr.source in (Phase.TAKEOFF, Phase.PATH)
+            ),
             self.phase_since,
         )
         return t - started

@@ -19,7 +19,7 @@ from crazympc.crazyflie.calibration import VehicleProfile
 from crazympc.crazyflie.flight.course import Course
 from crazympc.crazyflie.flight.inputs import SetpointSource
 from crazympc.crazyflie.flight.planning import Planner
-from crazympc.crazyflie.flight.result import FlightResult, FlightStats
+from crazympc.crazyflie.flight.result import FlightResult, FlightStats, PathWindow
 from crazympc.crazyflie.flight.worker import SolveOutcome
 from crazympc.crazyflie.flightlog import FlightLogWriter
 from crazympc.crazyflie.link import Clock, Link, StateSample, rotation, send_zero_setpoints
@@ -48,6 +48,7 @@ class FlightLoop:
             enlarged by ``supervisor.geofence_margin``), the start checks and the projection box.
         controller: What is flown (``controller.nlp.N`` gives the reference's node count).
         thrust_map, link, writer, profile: Force -> command; the vehicle; the log; its calibration.
+        path: A path task's window (``None``: a set-point task); its reference is ``cfg.task.reference()``.
     """
 
     def __init__(
@@ -61,8 +62,10 @@ class FlightLoop:
         link: Link,
         writer: FlightLogWriter,
         profile: VehicleProfile | None,
+        path: PathWindow | None = None,
     ):
         self.cfg, self.opts, self.dynamics = cfg, opts, dynamics
+        self.path = path
         self.pos_min, self.pos_max = (np.asarray(b, float)[STATE.p] for b in bounds)
         self.controller, self.thrust_map, self.link, self.writer = controller, thrust_map, link, writer
         self.profile = profile
@@ -71,9 +74,13 @@ class FlightLoop:
         self.N = int(getattr(controller.nlp, "N", 20))  # type: ignore[attr-defined]
         self.period = opts.period
         fence = Geofence.from_box(self.pos_min, self.pos_max, opts.supervisor.geofence_margin)
-        self.supervisor = Supervisor(opts.supervisor, fence, cfg.task.tol)
+        path_time = None if path is None else path.path_time
+        self.supervisor = Supervisor(opts.supervisor, fence, cfg.task.tol, path_time=path_time)
         self.adaptation = ThrustAdaptation(dynamics.params.mass, dynamics.params.gravity, opts.adaptation)
-        self.course = Course(cfg.task.target, self.h, self.N, opts.land_speed, opts.reference_speed)
+        reference = None if path is None else cfg.task.reference()
+        self.course = Course(
+            cfg.task.target, self.h, self.N, opts.land_speed, opts.reference_speed, reference, path_time
+        )
         self.inputs = SetpointSource(dynamics, thrust_map, opts, self.course, self.clock)
         self.stats = FlightStats()
         self.planner = Planner(controller, link, dynamics, opts, bounds, self.h, self.stats)
@@ -82,6 +89,8 @@ class FlightLoop:
         self.t_start = 0.0
         self.t_takeoff: float | None = None
         self.last_valid: np.ndarray | None = None
+        #: This period's (path time of the sample, reference position) in the PATH phase, else ``None``.
+        self.path_seen: tuple[float, np.ndarray] | None = None
 
     # ---- the whole flight ------------------------------------------------------------------------
 
@@ -106,6 +115,7 @@ class FlightLoop:
                 "takeoff_point": self.course.takeoff_point,
                 "target": self.course.target,
                 "latency_est": self.planner.latency,
+                **self._path_points(),
             },
             sync=True,
         )
@@ -182,7 +192,10 @@ class FlightLoop:
             height = start_z if start_z >= 0.1 else 0.3
         course = self.course
         course.takeoff_point = np.array([p0[0], p0[1], max(p0[2], 0.0) + height])
-        for name, point in (("take-off point", course.takeoff_point), ("target", course.target)):
+        points = [("take-off point", course.takeoff_point), ("target", course.target)]
+        if course.end_point is not None:
+            points = [points[0], ("path's start", course.target), ("path's end", course.end_point)]
+        for name, point in points:
             if np.any(point[:3] < self.pos_min) or np.any(point[:3] > self.pos_max):
                 raise ConfigError(
                     f"the {name} {np.round(point, 3).tolist()} m is outside the OCP box "
@@ -212,11 +225,27 @@ class FlightLoop:
         valid = x_meas is not None and bool(np.isfinite(x_meas).all())
         if valid:
             self.last_valid = x_meas[STATE.p].copy()
-        dev = float(np.linalg.norm(x_meas[STATE.p] - self.course.phase_target(sup.phase))) if valid else math.inf
+        self.path_seen = None
+        dev = self._deviation(sample) if valid else math.inf
         volts = None if battery is None else battery.voltage
         n_before = len(sup.transitions)
         sup.check(Observation(t, x_meas, age, volts, link.lost, self.interrupts, dev))
         return (sample, x_meas if valid else None, age, volts, dev), sup.transitions[n_before:]
+
+    def _deviation(self, sample: StateSample) -> float:
+        """Distance from the phase's target; in the PATH phase from the path's reference at the sample's
+        time (``sample.t - link_latency``), counted in the tracking error inside the window."""
+        course, p = self.course, sample.x[STATE.p]
+        t_sample = sample.t - self.opts.link_latency
+        p_ref = course.path_reference(t_sample) if self.supervisor.phase is Phase.PATH else None
+        if p_ref is None or course.path_start is None or self.path is None:
+            return float(np.linalg.norm(p - course.phase_target(self.supervisor.phase)))
+        dev = float(np.linalg.norm(p - p_ref))
+        path_t = t_sample - course.path_start
+        self.path_seen = (path_t, p_ref)
+        if self.path.counts(path_t):
+            self.stats.tracking_errors.append(dev)
+        return dev
 
     def _cycle(self, t: float, transitions: list[Transition]) -> None:
         """One period at ``t``: observe, solve, choose the input, send it, log it."""
@@ -240,7 +269,7 @@ class FlightLoop:
             return
         if x is not None and sup.phase is Phase.HOLD:
             self.stats.hold_devs.append(dev)
-        elif sup.phase is Phase.TRACK:
+        elif sup.phase in (Phase.TRACK, Phase.PATH):
             self.stats.hold_devs = []
         ph = sup.phase
         mode, outcome, more = self._input_mode(t, sample if x is not None else None)
@@ -263,9 +292,11 @@ class FlightLoop:
                 "thrust_correction": self.adaptation.correction,
                 "thrust_estimate": self.adaptation.estimate,
                 "latency_est": planner.latency,
-                "target": self.course.phase_target(sup.phase),
+                "target": self._target(),
             }
         )
+        if self.path_seen is not None:
+            record["path_t"], record["p_ref"] = self.path_seen
         if outcome is not None:
             record.update(outcome.log_fields())
         self._log(record, transitions, mode)
@@ -276,7 +307,8 @@ class FlightLoop:
         """The period's input source (solving first where the NMPC flies; ``sample``: a valid one)."""
         sup = self.supervisor
         ph, land_mode = sup.phase, sup.land_mode
-        if ph in (Phase.TAKEOFF, Phase.TRACK, Phase.HOLD) or (ph is Phase.LAND and land_mode is LandMode.NMPC):
+        flying = (Phase.TAKEOFF, Phase.TRACK, Phase.PATH, Phase.HOLD)
+        if ph in flying or (ph is Phase.LAND and land_mode is LandMode.NMPC):
             if sample is None:
                 # unreachable: an invalid state makes the supervisor land blind
                 return InputMode.BLIND_LAND, None, []
@@ -305,6 +337,12 @@ class FlightLoop:
 
     # ---- sending, logging and the result -------------------------------------------------------------
 
+    def _target(self) -> np.ndarray:
+        """The logged target: the path's reference at the sample's time in the PATH phase, else the phase's."""
+        if self.path_seen is not None and self.supervisor.phase is Phase.PATH:
+            return self.path_seen[1]
+        return self.course.phase_target(self.supervisor.phase)
+
     def _send_zero(self, record: dict[str, Any]) -> None:
         self.link.send_setpoint(RpytSetpoint.zero())
         record.update(
@@ -313,7 +351,7 @@ class FlightLoop:
                 "force_planned": 0.0,
                 "force_commanded": 0.0,
                 "thrust_correction": self.adaptation.correction,
-                "target": self.course.phase_target(self.supervisor.phase),
+                "target": self._target(),
             }
         )
 
@@ -365,6 +403,7 @@ class FlightLoop:
                 "profile": None if self.profile is None else self.profile.to_dict(),
                 "target": self.course.target,
                 "tol": cfg.task.tol,
+                "path": None if self.path is None else {**dataclasses.asdict(self.path), **self._path_points()},
                 "geofence_min": fence.lo,
                 "geofence_max": fence.hi,
                 "started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -372,6 +411,12 @@ class FlightLoop:
             },
             sync=True,
         )
+
+    def _path_points(self) -> dict[str, Any]:
+        course = self.course
+        if course.start_point is None:
+            return {}
+        return {"path_start_point": course.start_point, "path_end_point": course.end_point}
 
     def _finish(self) -> FlightResult:
         last = self.link.latest_state()
@@ -382,6 +427,7 @@ class FlightLoop:
             self.clock.now(),
             (self.adaptation.correction, self.thrust_map.describe()),
             None if last is None else last.x[STATE.p],
+            self.path,
         )
         try:
             self.writer.write({"type": "summary", **res.summary()}, sync=True)

@@ -21,9 +21,10 @@ class FlightResult:
         phase: Final phase (STOPPED unless the loop was cut short by an error).
         stop_reason: Why the motors stopped.
         transitions: Every phase change with its reason.
-        reached: The task target was within the tolerance at some point; ``time_to_reach``: s after
-            the take-off started.
-        held: The vehicle stayed within the tolerance for the full hold time.
+        reached: The task target (a path task: the path's start point) was within the tolerance at
+            some point; ``time_to_reach``: s after the take-off started.
+        held: The vehicle stayed within the tolerance (a path task: of the path's end point) for the
+            full hold time.
         hold_max_deviation: Largest deviation during the completed hold, m.
         deviation_at_land: Deviation from the target when the landing began, m.
         landed: A landing ended near the ground (or after a full blind descent) with the motors cut.
@@ -34,6 +35,16 @@ class FlightResult:
         sources: Count of each input source.
         thrust_correction: Final online thrust correction; ``thrust_map``: the map used.
         final_position: Last measured position, m.
+        path: A path task's reference (``circle``, ``figure8``, ``helix``); ``None``: a set-point task.
+        tracked: A path task tracked its path for the full ``path_time`` (two periods).
+        path_time: How long the path is tracked, s.
+        tracking_from_s: The tracking error is taken over the path times from this on, s (one period
+            unless ``task.settle_time`` says otherwise) up to ``path_time``.
+        tracking_rmse_m, tracking_max_error_m: RMS and largest |p - p_ref| over that window, m, the
+            measured position against the reference at the sample's time (``None`` without samples).
+        tracking_samples: Cycles in that window.
+        tracking_bound_m: A path task succeeds only with ``tracking_rmse_m`` at most this (the task
+            tolerance ``task.tol``), m.
     """
 
     uri: str
@@ -60,15 +71,32 @@ class FlightResult:
     thrust_correction: float
     thrust_map: str
     final_position: tuple[float, ...] | None
+    path: str | None = None
+    tracked: bool = False
+    path_time: float | None = None
+    tracking_from_s: float | None = None
+    tracking_rmse_m: float | None = None
+    tracking_max_error_m: float | None = None
+    tracking_samples: int = 0
+    tracking_bound_m: float | None = None
+
+    @property
+    def tracked_within_bound(self) -> bool:
+        """A path task: tracked for the full path time with an RMSE at most the bound (set-point: True)."""
+        if self.path is None:
+            return True
+        rmse, bound = self.tracking_rmse_m, self.tracking_bound_m
+        return self.tracked and rmse is not None and bound is not None and rmse <= bound
 
     @property
     def succeeded(self) -> bool:
-        """Reached, held, landed, link intact."""
-        return self.reached and self.held and self.landed and not self.link_lost
+        """Reached, held, landed, link intact; a path task also tracked its path within the bound."""
+        return self.reached and self.held and self.landed and not self.link_lost and self.tracked_within_bound
 
     @property
     def exit_code(self) -> int:
-        """0: reached, held and landed; 1: stopped safely otherwise; 2: the link was lost."""
+        """0: succeeded (reached, held and landed; a path task also tracked both periods with the RMSE
+        after the first within the bound); 1: stopped safely otherwise; 2: the link was lost."""
         if self.link_lost:
             return 2
         return 0 if self.succeeded else 1
@@ -76,9 +104,31 @@ class FlightResult:
     def summary(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "transitions"}
         d["transitions"] = [tr.to_dict() for tr in self.transitions]
+        d["tracked_within_bound"] = self.tracked_within_bound
         d["succeeded"] = self.succeeded
         d["exit_code"] = self.exit_code
         return d
+
+
+@dataclass(frozen=True)
+class PathWindow:
+    """What a path task flies and how its tracking is judged.
+
+    Attributes:
+        name: The path (``circle``, ``figure8``, ``helix``).
+        path_time: How long the path is tracked, s (two periods).
+        tracking_from: The error window starts at this path time, s, and ends at ``path_time``.
+        bound: The largest tracking RMSE that counts as success, m.
+    """
+
+    name: str
+    path_time: float
+    tracking_from: float
+    bound: float
+
+    def counts(self, path_t: float) -> bool:
+        """A sample at path time ``path_t`` s is in the error window."""
+        return self.tracking_from - 1e-9 <= path_t <= self.path_time + 1e-9
 
 
 @dataclass
@@ -92,6 +142,7 @@ class FlightStats:
         sources: Count of each input source.
         hold_devs: Deviations during the current hold, m.
         deviation_at_land: Deviation from the target when the landing after a hold began, m.
+        tracking_errors: A path task's |p - p_ref| in the tracking window, m.
     """
 
     cycles: int = 0
@@ -101,6 +152,14 @@ class FlightStats:
     sources: dict[str, int] = field(default_factory=dict)
     hold_devs: list[float] = field(default_factory=list)
     deviation_at_land: float | None = None
+    tracking_errors: list[float] = field(default_factory=list)
+
+    def tracking(self) -> tuple[float | None, float | None]:
+        """(RMS, largest) of the tracking errors, m (``None`` without any)."""
+        if not self.tracking_errors:
+            return (None, None)
+        e = np.asarray(self.tracking_errors)
+        return (float(np.sqrt(np.mean(e**2))), float(np.max(e)))
 
     def solve_ms(self) -> tuple[float | None, float | None, float | None]:
         """(median, p95, max) solve wall time, ms (``None`` without solves)."""
@@ -117,6 +176,7 @@ class FlightStats:
         t_end: float,
         thrust: tuple[float, str],
         final_position: np.ndarray | None,
+        path: PathWindow | None = None,
     ) -> FlightResult:
         """The result of a flight supervised by ``sup``.
 
@@ -126,6 +186,7 @@ class FlightStats:
             t_takeoff: Take-off time (``None``: never took off), s; ``t_end``: now, s.
             thrust: (final thrust correction, the thrust map's description).
             final_position: The last measured position, m.
+            path: A path task's window (``None``: a set-point task).
         """
         trs = tuple(sup.transitions)
         reach = None if sup.reached_at is None or t_takeoff is None else sup.reached_at - t_takeoff
@@ -155,4 +216,20 @@ class FlightStats:
             thrust_correction=thrust[0],
             thrust_map=thrust[1],
             final_position=None if final_position is None else tuple(float(v) for v in final_position),
+            **self._path_fields(sup, path),
         )
+
+    def _path_fields(self, sup: Supervisor, path: PathWindow | None) -> dict[str, Any]:
+        if path is None:
+            return {}
+        rmse, worst = self.tracking()
+        return {
+            "path": path.name,
+            "tracked": sup.tracked,
+            "path_time": path.path_time,
+            "tracking_from_s": path.tracking_from,
+            "tracking_rmse_m": rmse,
+            "tracking_max_error_m": worst,
+            "tracking_samples": len(self.tracking_errors),
+            "tracking_bound_m": path.bound,
+        }

@@ -11,6 +11,7 @@ from crazympc.controller import Controller
 from crazympc.crazyflie.calibration import VehicleProfile
 from crazympc.crazyflie.flight.loop import FlightLoop
 from crazympc.crazyflie.flight.result import FlightResult
+from crazympc.crazyflie.flight.task import check_flyable, check_path, path_window
 from crazympc.crazyflie.flight.thrust import flight_config, resolve_thrust_map
 from crazympc.crazyflie.flightlog import FlightLogWriter
 from crazympc.crazyflie.link import CflibLink, Link, install_sigint_counter, restore_sigint
@@ -41,7 +42,9 @@ def fly(
     Args:
         uri: cflib URI (ignored when ``link`` is given).
         cfg: The run configuration (method, preset, task, OCP, solver): the controller is built from
-            it unless ``controller`` is given; the task's target, tolerance and start height are used.
+            it unless ``controller`` is given; the task's target (a path task: its path, flown for two
+            periods between its start and end points), tolerance and start height are used
+            (:mod:`.task`).
         options: :class:`~crazympc.flight_options.FlightOptions`.
         log_path: The flight log (default :func:`default_log_path`).
         profile: The vehicle's calibration (selects the ``calibrated`` thrust map).
@@ -57,14 +60,20 @@ def fly(
 
     Raises:
         LinkError: the connection failed or no state arrived (nothing was flown).
-        ConfigError: invalid options, a thrust map without its profile, or a vehicle outside the geofence.
+        ConfigError: invalid options, a thrust map without its profile, a task or option the flight
+            path cannot fly (:func:`~crazympc.crazyflie.flight.task.check_flyable`), a path outside the
+            flight's OCP, or a vehicle outside the geofence: all before take-off.
     """
     opts = options or FlightOptions()
+    check_flyable(cfg)
+    window = path_window(cfg)
     dynamics = build_dynamics(cfg)
     thrust_map = resolve_thrust_map(dynamics, opts.thrust_preset, profile)
     if opts.thrust_headroom is not None:
         cfg = flight_config(cfg, dynamics, thrust_map, opts.thrust_headroom)
     ocp = build_ocp(cfg, dynamics)
+    if window is not None:
+        check_path(cfg, ocp, window)
     if controller is None:
         controller = build_controller(cfg, build_transcription(cfg).transcribe(ocp))
     if link is None:
@@ -73,7 +82,8 @@ def fly(
         link = CflibLink(uri, cache_dir=cache_dir)
     path = Path(log_path) if log_path is not None else default_log_path(cfg)
     writer = FlightLogWriter(path, fsync_every=max(opts.fsync_every, 1))
-    loop = FlightLoop(cfg, opts, dynamics, (ocp.x_min, ocp.x_max), controller, thrust_map, link, writer, profile)
+    bounds = (ocp.x_min, ocp.x_max)
+    loop = FlightLoop(cfg, opts, dynamics, bounds, controller, thrust_map, link, writer, profile, window)
     switch = sys.getswitchinterval()
     if opts.gil_switch_interval is not None:
         sys.setswitchinterval(opts.gil_switch_interval)
