@@ -132,7 +132,9 @@ class SupervisorConfig:
         takeoff_tol: Deviation from the take-off point that ends the take-off, m.
         hold_time: Time to stay within the task tolerance before landing, s.
         takeoff_timeout: Longest take-off, s.
-        task_timeout: Longest tracking + holding after the take-off, s.
+        task_timeout: Longest tracking + holding after the take-off, s (a path task: the approach to
+            its start, and again the track and hold of its end point; the path's own two periods are
+            not counted).
         land_timeout: Longest landing, s (then motors off).
         stale_after: A state older than this is stale (LAND blind), s.
         battery_min: LAND below this battery voltage, V ...
