@@ -62,8 +62,7 @@ def test_every_path_task_is_flown_for_two_periods_then_held_and_landed(tmp_path:
     log = read_flight_log(res.log_path)
     assert log.header["path"]["path_end_point"] == pytest.approx(END_POINTS[task], abs=1e-9)
     path_cycles = [c for c in log.cycles if c["phase"] == "path"]
-    assert "p_ref" not in path_cycles[0]  # measured in the period the path began, before its start
-    path_cycles = path_cycles[1:]
+    assert path_cycles[0]["path_t"] <= 0.0 < path_cycles[1]["path_t"]  # its sample preceded the path's start
     assert all(c["p_ref"] == c["target"] for c in path_cycles)
     assert all(b["path_t"] > a["path_t"] for a, b in itertools.pairwise(path_cycles))
     # the summary's RMSE is the log's: measured position against the logged reference, in the window

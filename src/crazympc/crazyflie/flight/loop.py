@@ -254,6 +254,8 @@ class FlightLoop:
         sample, x, age, volts, dev = seen
         transitions = transitions + new
         self._after_transitions(t, transitions, x)
+        if sup.phase is Phase.PATH and self.path_seen is None and sample is not None and x is not None:
+            dev = self._deviation(sample)  # the path began this period: measured against it from now on
         record: dict[str, Any] = {
             "type": "cycle",
             "k": self.stats.cycles,
