@@ -11,6 +11,7 @@ import math
 import os
 import platform
 import tempfile
+from datetime import UTC, datetime
 from enum import Enum
 from importlib import metadata
 from pathlib import Path
@@ -52,7 +53,7 @@ def write_atomic(path: Path, text: str) -> None:
 
 
 def provenance() -> dict[str, Any]:
-    """Machine and library versions, for every results file."""
+    """When (UTC) and on what machine, with which library versions: for every results file."""
     versions = {}
     for pkg in ("crazympc", "casadi", "numpy", "scipy", "matplotlib", "cflib"):
         try:
@@ -60,6 +61,7 @@ def provenance() -> dict[str, Any]:
         except metadata.PackageNotFoundError:
             versions[pkg] = None
     return {
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "cpu": cpu_name(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),

@@ -87,7 +87,7 @@ def provenance_line(root: Path, rel: str) -> str:
     prov = data.get("provenance", {})
     versions = prov.get("versions", {})
     libs = ", ".join(f"{k} {v}" for k, v in versions.items() if v and k != "crazympc")
-    date = data.get("date") or data.get("started") or prov.get("date") or "an unrecorded date"
+    date = prov.get("date") or data.get("date") or data.get("started") or "an unrecorded date"
     return (
         f"Measured {date} on {prov.get('cpu', 'an unnamed CPU')} ({prov.get('cores', '?')} cores), "
         f"Python {prov.get('python', '?')}, {libs} (`{rel}`)."
