@@ -8,8 +8,13 @@ carries the augmentations of :class:`~crazympc.dynamics.Dynamics` and, every ste
    the controller predicts with.
 2. **Disturbance estimate** (``offset_free``): the model predicted the state now from the last
    measurement and the input applied since; the world-frame velocity it got wrong is the
-   integrated disturbance acceleration, so ``d += gain * (v_measured - v_predicted) / h``
-   (clipped to ``d_max``). With a constant disturbance the prediction error vanishes only when d
+   integrated disturbance acceleration, so ``d += gain * (v_measured - v_predicted) / dt``
+   (clipped to ``d_max``), dt the time since the last measurement: h when the estimator is stepped
+   once per control period (the simulation), any other period when the caller passes it (the flight
+   loop steps it at its own rate, 50 Hz on h = 0.05 s). The prediction spans that same dt, and at a
+   period dt other than h the gain becomes ``1 - (1 - gain) ** (dt / h)``: whatever the call period,
+   the estimate's error shrinks by ``1 - gain`` per h of time (the same observer in continuous time).
+   With a constant disturbance the prediction error vanishes only when d
    is exact, and then the NMPC's steady state has no position offset (its equilibrium input does
    not depend on the position). A thrust-coefficient or mass error appears as d_z, a steady push
    as d_x, d_y.
@@ -26,6 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from crazympc.controller import ControlStep, NmpcController
@@ -106,11 +112,17 @@ class PredictiveController:
         self._advance = rk4(dyn.f, h, m, "advance")
         self._ahead = rk4(dyn.f, options.delay, m, "ahead") if options.delay > 0 else None
         self._rest = rk4(dyn.f, h - options.delay, m, "rest") if options.delay > 0 else None
+        self._span = rk4(dyn.f, ca.SX.sym("dt"), m, "span")  # a period other than h
         self.reset()
 
     def reset(self) -> None:
         """Forget the warm start, the motor and disturbance estimates and the input history."""
         self.inner.reset()
+        self.restart_estimate()
+
+    def restart_estimate(self) -> None:
+        """Forget the motor and disturbance estimates and the input history, keep the warm start (the
+        flight's warm-up solves on the ground are not measurements of the vehicle in flight)."""
         self.motors = self.dynamics.hover_input().copy()
         self.disturbance = np.zeros(3)
         self._last: np.ndarray | None = None  # the model state at the last measurement
@@ -120,30 +132,60 @@ class PredictiveController:
         self._u_old = self._u_active.copy()  # over the last period: before the new input arrived
         self._u_new: np.ndarray | None = None  # ... and after
 
-    def estimate(self, x: np.ndarray) -> np.ndarray:
-        """Update the motor and disturbance estimates with a new measurement; the model state now."""
+    def estimate(self, x: np.ndarray, dt: float | None = None, observe: bool = True) -> np.ndarray:
+        """Update the motor and disturbance estimates with a new measurement; the model state now.
+
+        Args:
+            x: The measured 13-state.
+            dt: Time since the last measurement, s (``None``: one control period h).
+            observe: Update the disturbance estimate (``False``: keep it, e.g. on the ground, where the
+                ground's reaction is not a disturbance of the flying vehicle).
+
+        Raises:
+            ConfigError: ``dt`` is not a positive finite time.
+        """
         dyn, o = self.dynamics, self.options
+        if dt is not None and not (math.isfinite(dt) and dt > 0):
+            raise ConfigError(f"the time since the last measurement must be a positive time, got {dt!r} s")
+        period = self.h if dt is None else float(dt)
         if self._last is not None and self._u_new is not None:
-            pred = self._predict_period(self._last)
+            pred = self._predict_period(self._last, period)
             if dyn.motor_tau:
                 self.motors = pred[dyn.motor_slice]
-            if o.offset_free:
+            if o.offset_free and observe:
                 v_meas = rotation_matrix(x[STATE.q]) @ x[STATE.v]
                 v_pred = rotation_matrix(pred[STATE.q]) @ pred[STATE.v]
-                err = (v_meas - v_pred) / self.h
+                err = (v_meas - v_pred) / period
+                gain = o.observer_gain if period == self.h else 1.0 - (1.0 - o.observer_gain) ** (period / self.h)
                 if np.isfinite(err).all():
-                    self.disturbance = np.clip(self.disturbance + o.observer_gain * err, -o.d_max, o.d_max)
+                    self.disturbance = np.clip(self.disturbance + gain * err, -o.d_max, o.d_max)
         return dyn.augment(x, self.motors, self.disturbance)
 
-    def _predict_period(self, x_model: np.ndarray) -> np.ndarray:
-        """The model state one period after ``x_model`` under the inputs that reached the motors."""
-        if self._ahead is None:
-            return np.asarray(self._advance(x_model, self._u_new)).ravel()
-        mid = self._ahead(x_model, self._u_old)
-        return np.asarray(self._rest(mid, self._u_new)).ravel()
+    def _predict_period(self, x_model: np.ndarray, period: float | None = None) -> np.ndarray:
+        """The model state ``period`` (default h) after ``x_model`` under the inputs that reached the
+        motors: the old input for ``delay``, then the new one."""
+        if period is None or period == self.h:
+            if self._ahead is None:
+                return np.asarray(self._advance(x_model, self._u_new)).ravel()
+            mid = self._ahead(x_model, self._u_old)
+            return np.asarray(self._rest(mid, self._u_new)).ravel()
+        first = min(self.options.delay, period)
+        xk = self._span(x_model, self._u_old, first) if first > 0 else x_model
+        if period > first:
+            xk = self._span(xk, self._u_new, period - first)
+        return np.asarray(xk).ravel()
 
-    def step(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray | None = None) -> ControlStep:
-        """One step for the measured 13-state ``x`` and a 13-state reference ((13,) or (N+1, 13)).
+    def step(
+        self,
+        x: np.ndarray,
+        x_ref: np.ndarray,
+        u_ref: np.ndarray | None = None,
+        *,
+        dt: float | None = None,
+        observe: bool = True,
+    ) -> ControlStep:
+        """One step for the measured 13-state ``x`` and a 13-state reference ((13,) or (N+1, 13)),
+        ``dt`` s after the last one (``None``: one control period h; see :meth:`estimate`).
 
         Raises:
             ConfigError: a wrongly shaped or non-finite measurement or reference.
@@ -151,7 +193,7 @@ class PredictiveController:
         x = np.asarray(x, dtype=float)
         if x.shape != (STATE.size,) or not np.isfinite(x).all():
             raise ConfigError(f"measured state must be 13 finite numbers, got {x.tolist()}")
-        x_model = self.estimate(x)
+        x_model = self.estimate(x, dt, observe)
         start = x_model if self._ahead is None else np.asarray(self._ahead(x_model, self._u_active)).ravel()
         # The motor and disturbance states are not weighted: their references are constant (hover,
         # zero), so a set-point's parameters do not change from step to step and the real-time

@@ -137,3 +137,39 @@ def test_prediction_options_are_validated():
         _controller(["prediction.delay=0.05"])
     with pytest.raises(ConfigError, match="must be 13 finite"):
         _controller(["prediction.offset_free=true"])[1].step(np.full(13, np.nan), hover_state())
+
+
+def test_the_disturbance_estimate_is_the_same_at_any_call_period():
+    """Rotors 20 % weaker, the estimator stepped once per h (as in simulation) and at h / 2.5 (the
+    flight's 50 Hz on h = 0.05 s, the time since the last step passed in): both estimates converge to
+    the same d_z (within 2 % of -g/4), follow the same trajectory once past the first transient, and
+    the hover holds without a rate oscillation."""
+    cfg = load_config(
+        "dms",
+        "hover",
+        "fair",
+        overrides=["solver.backend=ipopt", "plant.thrust_scale=0.8", "prediction.offset_free=true"],
+    )
+    runs = {}
+    for period in (0.05, 0.02):
+        ctrl = build_controller(cfg, build_transcription(cfg).transcribe(build_ocp(cfg, build_dynamics(cfg))))
+        x_ref = hover_state((0, 0, 0.5))
+        x = x_ref.copy()
+        run = build_plant(cfg).start(x, np.random.default_rng(0), ctrl.dynamics.hover_input())
+        n = round(period / cfg.plant.dt)
+        d_z, rates = {}, []
+        for k in range(round(3.0 / period)):
+            st = ctrl.step(x, x_ref, dt=None if period == ctrl.h else period)
+            x = run.advance(n, [(0, st.u)])
+            d_z[round((k + 1) * period, 6)] = ctrl.disturbance[2]
+            rates.append(np.abs(x[STATE.w]).max())
+        assert d_z[3.0] == pytest.approx(-G / 4, rel=0.02), period
+        assert np.linalg.norm(x[STATE.p] - x_ref[STATE.p]) < 0.005, period
+        assert max(rates[-round(1.0 / period) :]) < 0.01, period  # the last second: no oscillation
+        runs[period] = d_z
+    for t in (0.5, 1.0, 1.5, 2.0, 2.5, 3.0):
+        assert runs[0.02][t] == pytest.approx(runs[0.05][t], rel=0.01), t
+    # a time since the last step that is not a positive time is refused
+    ctrl = build_controller(cfg, build_transcription(cfg).transcribe(build_ocp(cfg, build_dynamics(cfg))))
+    with pytest.raises(ConfigError, match="positive time"):
+        ctrl.step(hover_state((0, 0, 0.5)), hover_state((0, 0, 0.5)), dt=0.0)
