@@ -419,8 +419,11 @@ def plan_to_setpoint(
     """The setpoint for time ``t`` s after the start of a plan (the corrected Algorithm 2).
 
     Args:
-        x_plan: Planned node states (N+1, 13).
-        u_plan: Planned inputs (N, 4) in the dynamics' input unit.
+        x_plan: Planned node states (N+1, 13), or an augmented model's (N+1, 13 + motors + disturbance):
+            the attitude and yaw rate are read from the first 13 (the vehicle's).
+        u_plan: Planned inputs (N, 4) in the dynamics' input unit. With modelled motor lag these are the
+            motor commands, and the thrust comes from them, not from the plan's lagged motor states: the
+            firmware receives a command and its motors lag behind it physically, as the model's do.
         h: Node spacing of the plan, s.
         dynamics: The controller's dynamics (thrust coefficient and input model).
         thrust_map: Force -> base command.
@@ -434,8 +437,12 @@ def plan_to_setpoint(
     opts = options or SetpointOptions()
     x = np.asarray(x_plan, dtype=float)
     u = np.asarray(u_plan, dtype=float)
-    if x.ndim != 2 or x.shape[1] != STATE.size or u.ndim != 2 or u.shape[1] != 4 or x.shape[0] != u.shape[0] + 1:
-        raise ConfigError(f"plan must be states (N+1, 13) and inputs (N, 4), got {x.shape} and {u.shape}")
+    if x.ndim != 2 or x.shape[1] < STATE.size or u.ndim != 2 or u.shape[1] != 4 or x.shape[0] != u.shape[0] + 1:
+        raise ConfigError(
+            f"plan must be states (N+1, 13) (or more: an augmented model's) and inputs (N, 4), "
+            f"got {x.shape} and {u.shape}"
+        )
+    x = x[:, : STATE.size]  # the vehicle's states; an augmented plan's motor and disturbance states follow
     if not (np.isfinite(x).all() and np.isfinite(u).all()):
         raise ConfigError("plan is not finite: it must never be sent")
     x_att = sample_states(x, h, t + opts.attitude_time(h))

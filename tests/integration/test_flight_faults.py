@@ -26,9 +26,9 @@ from crazympc.crazyflie.simlink import LinkFaults, SimulatedLink
 from crazympc.crazyflie.supervisor import Phase
 from crazympc.dynamics import STATE, euler_to_quat, quat_to_euler
 from crazympc.firmware.firmware import SupervisorState
-from crazympc.flight_options import SupervisorConfig
+from crazympc.flight_options import AdaptationOptions, SupervisorConfig
 from crazympc.runner import build_dynamics
-from crazympc.setpoint import inputs_for_thrust
+from crazympc.setpoint import FW_2025_09_THRUST_MAX, inputs_for_thrust
 from crazympc.virtual_cf.vehicle import VehicleConfig
 
 CFG = load_config("dms", "setpoint", "fair")
@@ -265,3 +265,45 @@ def test_a_real_sigint_is_counted_and_lands(tmp_path: Path) -> None:
     land = next(tr for tr in res.transitions if tr.target is Phase.LAND)
     assert "Ctrl-C" in land.reason and res.landed, _reasons(res)
     _check_stopped_and_logged(res, link, read_flight_log(tmp_path / "sigint.jsonl"))
+
+
+def _height_offset(log: FlightLog) -> float:
+    """The mean height error over the last second (50 Hz) before the landing began, m."""
+    before = [c for c in log.cycles if c["phase"] in ("track", "hold") and c.get("x_meas") is not None]
+    return float(np.mean([c["x_meas"][2] - c["target"][2] for c in before[-50:]]))
+
+
+@pytest.mark.timeout(240)
+def test_offset_free_lag_aware_prediction_flies_a_weaker_vehicle_without_height_offset(tmp_path: Path) -> None:
+    """Thrust map 15 % weaker than the model's, the online thrust correction off (so that only the
+    prediction options differ): the plain NMPC sags several cm; with ``prediction.offset_free`` and
+    ``prediction.motor_tau = 0.07`` the augmented plans fly, the disturbance estimate (stepped at
+    50 Hz on h = 0.05 s) finds d_z = g - g / 0.85, and the vehicle reaches, holds and lands."""
+    offsets, logs, results = {}, {}, {}
+    for name, overrides in (
+        ("plain", []),
+        ("prediction", ["prediction.offset_free=true", "prediction.motor_tau=0.07"]),
+    ):
+        cfg = load_config("dms", "setpoint", "default", overrides=overrides)
+        link = SimulatedLink(VehicleConfig(thrust_max=0.85 * FW_2025_09_THRUST_MAX), latency=0.005)
+        link.clock.solve_cost = lambda step, wall: 0.0
+        options = FlightOptions(
+            rate_hz=50.0, supervisor=SupervisorConfig(hold_time=3.0), adaptation=AdaptationOptions(enabled=False)
+        )
+        log_path = tmp_path / f"{name}.jsonl"
+        res = fly(None, cfg, options, link=link, log_path=log_path)
+        log = read_flight_log(log_path)
+        _check_stopped_and_logged(res, link, log)
+        offsets[name], logs[name], results[name] = _height_offset(log), log, res
+        assert link.sim.vehicle.on_ground and res.thrust_correction == 1.0, name
+    res, log = results["prediction"], logs["prediction"]
+    assert res.succeeded and res.exit_code == 0, _reasons(res)
+    assert [tr.target for tr in res.transitions] == [Phase.TAKEOFF, Phase.TRACK, Phase.HOLD, Phase.LAND, Phase.STOPPED]
+    assert res.deviation_at_land is not None and res.deviation_at_land <= 0.05
+    assert offsets["plain"] < -0.03  # it sags by several cm (measured: 49 mm)
+    assert abs(offsets["prediction"]) < 0.003 and abs(offsets["prediction"]) < abs(offsets["plain"]) / 10
+    d = [c["disturbance"] for c in log.cycles if c["phase"] == "hold"]
+    g = 9.81
+    assert d[-1][2] == pytest.approx(g - g / 0.85, rel=0.05) and max(abs(d[-1][0]), abs(d[-1][1])) < 0.1
+    assert len(next(c["plan_x1"] for c in log.cycles if c.get("plan_x1") is not None)) == 13 + 4 + 3
+    assert "disturbance" not in logs["plain"].cycles[-1]

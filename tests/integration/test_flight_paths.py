@@ -106,8 +106,6 @@ def test_a_path_tracked_outside_the_bound_lands_with_exit_code_1(tmp_path: Path,
 @pytest.mark.parametrize(
     ("task", "overrides", "words"),
     [
-        ("setpoint", ["prediction.offset_free=true"], "prediction.offset_free = True: the flight path cannot fly"),
-        ("setpoint", ["prediction.motor_tau=0.07"], "prediction.motor_tau = 0.07: the flight path cannot fly"),
         ("figure8", ["prediction.delay=0.01"], "prediction.delay = 0.01: the flight path cannot fly"),
         ("hover-perturbed", [], "task.start_rpy_deg = [5.0, -5.0, 15.0] deg (task 'hover-perturbed')"),
         ("setpoint", ["task.hold_time=2"], "task.hold_time = 2 s is the simulation's hold"),
@@ -134,6 +132,9 @@ def test_the_set_point_tasks_stay_flyable_and_have_no_path() -> None:
         cfg = load_config("dms", task, "default")
         check_flyable(cfg)
         assert path_window(cfg) is None
+    # the estimator's motor states and disturbance estimate fly (test_flight_faults.py flies them)
+    check_flyable(load_config("dms", "figure8", "default", overrides=["prediction.offset_free=true"]))
+    check_flyable(load_config("dms", "setpoint", "default", overrides=["prediction.motor_tau=0.07"]))
     window = path_window(load_config("dms", "helix", "default", overrides=["task.settle_time=4"]))
     assert (window.name, window.path_time, window.tracking_from, window.bound) == ("helix", 16.0, 4.0, 0.05)
     assert window.counts(4.0) and window.counts(16.0) and not window.counts(3.99) and not window.counts(16.01)

@@ -207,6 +207,7 @@ class FlightLoop:
             t0 = time.perf_counter()
             self.warmup_step = self.controller.step(x0, x_ref)
             times.append(time.perf_counter() - t0)
+        self.planner.restart_estimate()
         synchronous = self.planner.runner.synchronous
         if times and not synchronous:
             self.planner.latency = float(min(np.median(times), 5.0 * self.period))
@@ -297,6 +298,8 @@ class FlightLoop:
                 "target": self._target(),
             }
         )
+        if planner.estimator is not None:
+            record["disturbance"] = planner.estimator.disturbance.copy()
         if self.path_seen is not None:
             record["path_t"], record["p_ref"] = self.path_seen
         if outcome is not None:

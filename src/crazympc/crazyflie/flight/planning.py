@@ -1,6 +1,17 @@
 """The plan being flown: each period the measured state is predicted to when a new plan takes effect,
 projected into the OCP's box, solved in the worker by the period's deadline, and a successful plan
-replaces the old one; the loop latency is measured from the solves."""
+replaces the old one; the loop latency is measured from the solves.
+
+With the ``[prediction]`` estimator (:class:`~crazympc.estimation.PredictiveController`: motor states,
+disturbance estimate) the two predictors compose without predicting twice: the flight's
+:class:`~.prediction.DelayPredictor` alone carries the measurement to the time the plan takes effect
+(with the estimator's motor time constant as its lag, and its disturbance estimate as a constant
+acceleration); the estimator gets that state with the time since its last one (``dt``, the loop's
+clock, not h), integrates its motor states over it and updates the disturbance from what it predicted
+for it. On the ground (below ``supervisor.land_cut_height``) the disturbance is not updated: the
+ground's reaction is no disturbance of the flying vehicle. ``prediction.delay`` (the estimator's own
+fixed delay step) is not flown (:func:`~.task.check_flyable`).
+"""
 
 from __future__ import annotations
 
@@ -16,6 +27,7 @@ from crazympc.crazyflie.flight.worker import Job, SolveOutcome, SolveRunner, sta
 from crazympc.crazyflie.link import Link
 from crazympc.crazyflie.supervisor import Phase
 from crazympc.dynamics import STATE, Dynamics
+from crazympc.estimation import PredictiveController
 from crazympc.flight_options import FlightOptions
 
 
@@ -54,7 +66,12 @@ class Planner:
         for sl in (STATE.v, STATE.w):
             frac = 1.0 if opts.box_projection is None else opts.box_projection
             self.x_lo[sl], self.x_hi[sl] = frac * x_min[sl], frac * x_max[sl]
-        self.predictor = DelayPredictor(dynamics, opts.motor_time_constant, opts.setpoint)
+        self.estimator = controller if isinstance(controller, PredictiveController) else None
+        pr = None if self.estimator is None else self.estimator.options
+        tau = pr.motor_tau if pr is not None and pr.motor_tau else opts.motor_time_constant
+        offset_free = pr is not None and pr.offset_free
+        self.predictor = DelayPredictor(dynamics, tau, opts.setpoint, disturbance=offset_free)
+        self._t_estimate: float | None = None  # when the state last handed to the estimator applies
         self.runner = SolveRunner(controller, self.clock)
         self.plan: Plan | None = None
         self.latency = 0.5 * self.period
@@ -67,6 +84,8 @@ class Planner:
         t_state = sample.t - opts.link_latency
         x_meas = sample.x
         on_ground = x_meas[2] < opts.supervisor.land_cut_height and phase is Phase.TAKEOFF
+        if self.estimator is not None:
+            self.predictor.disturbance = self.estimator.disturbance.copy()
         if opts.delay_compensation and not on_ground:
             x_pred = self.predictor.predict(x_meas, t_state, t0, self.plan)
         else:
@@ -74,7 +93,22 @@ class Planner:
         x_pred = on_the_ground(x_pred)
         if opts.box_projection is not None:
             x_pred = np.clip(x_pred, self.x_lo, self.x_hi)
-        self.runner.launch(x_pred, x_ref, t0, t0 - t_state)
+        self.runner.launch(x_pred, x_ref, t0, t0 - t_state, self._estimator_options(t0, x_meas))
+
+    def _estimator_options(self, t0: float, x_meas: np.ndarray) -> dict[str, Any] | None:
+        """The estimator's step arguments: the time since its last state (both at their plans' start)
+        and whether to update the disturbance (not on the ground)."""
+        if self.estimator is None:
+            return None
+        last, self._t_estimate = self._t_estimate, t0
+        dt = None if last is None else max(t0 - last, 1e-3)  # None: no earlier state (nothing to compare)
+        return {"dt": dt, "observe": bool(x_meas[2] >= self.opts.supervisor.land_cut_height)}
+
+    def restart_estimate(self) -> None:
+        """After the warm-up solves: the estimator's history starts with the first solve in flight."""
+        if self.estimator is not None:
+            self.estimator.restart_estimate()
+        self._t_estimate = None
 
     def solve(self, t: float, sample: Any, x_ref: np.ndarray, phase: Phase) -> SolveOutcome:
         """This period's solve (the period started at ``t``), with a deadline at its end.

@@ -72,21 +72,34 @@ class DelayPredictor:
     measured 13-state over a varying horizon (state age plus solve latency, possibly several periods)
     through the history of inputs sent and then the plan being flown, with the lag outside the model.
 
+    With the offset-free estimator (``disturbance``) the carried state also feels the estimator's
+    disturbance acceleration (:attr:`disturbance`, world frame, constant over the prediction), so the
+    state the NMPC starts from is the one its own model (with d) predicts; this is the flight's only
+    forward prediction (``prediction.delay``, the estimator's own, is not flown).
+
     Args:
-        dynamics: The model (13 states, 4 inputs).
+        dynamics: The model (its 13 vehicle states, 4 inputs; an augmented model's augmentations are
+            not used: the lag is ``motor_time_constant``'s, the disturbance ``disturbance``'s).
         motor_time_constant: First-order lag of each rotor force, s (0: none).
         setpoint_options: How plans become setpoints (the collective actually sent).
+        disturbance: Carry the world-frame disturbance acceleration :attr:`disturbance`.
     """
 
     MAX_STEP = 0.005
 
     def __init__(
-        self, dynamics: Dynamics, motor_time_constant: float = 0.0, setpoint_options: SetpointOptions | None = None
+        self,
+        dynamics: Dynamics,
+        motor_time_constant: float = 0.0,
+        setpoint_options: SetpointOptions | None = None,
+        disturbance: bool = False,
     ):
-        self.dynamics = dynamics
+        self.dynamics = dynamics = dynamics.rigid()
         self.setpoint_options = setpoint_options or SetpointOptions()
         hs = ca.SX.sym("h")
-        self._F = rk4(dynamics.f, hs, substeps=1, name="predict")
+        self._model = Dynamics(dynamics.params, dynamics.input_model, disturbance=True) if disturbance else dynamics
+        self._F = rk4(self._model.f, hs, substeps=1, name="predict")
+        self.disturbance = np.zeros(3)  # the estimator's, m/s^2 (world frame); used only with ``disturbance``
         self.tau = float(motor_time_constant)
         self._speed = dynamics.input_model.value == "motor_speed_krpm"
         self._ct = dynamics.params.thrust_coefficient
@@ -123,6 +136,8 @@ class DelayPredictor:
         f = self._forces_at(hist, t_from)
         pieces = self._pieces(hist, t_from, t_to, plan)
         xk = np.asarray(x, dtype=float).copy()
+        if self._model is not self.dynamics:
+            xk = self._model.augment(xk, d=self.disturbance)
         for a, b, fc in pieces:
             span = b - a
             if span <= 0:
@@ -135,7 +150,7 @@ class DelayPredictor:
                 f = self._lag(f, fc, dt)
             q = xk[STATE.q]
             xk[STATE.q] = q / np.linalg.norm(q)
-        return on_the_ground(xk)
+        return on_the_ground(xk[: STATE.size])
 
     def _forces_at(self, hist: list[tuple[float, np.ndarray]], t_from: float) -> np.ndarray:
         """The rotor forces at ``t_from``: the commands so far through the motor lag."""

@@ -5,9 +5,11 @@ The flight path flies the configuration's controller (``[params]``, ``[ocp]``, `
 ``task.settle_time``, the start height). It cannot fly, and refuses with a one-line error before
 anything is built or connected:
 
-* ``[prediction]`` (``motor_tau``, ``offset_free``, ``delay``): the estimator's augmented plans (motor
-  or disturbance states) are not what the setpoint conversion and the flight's own delay compensation
-  (``flight.delay_compensation``, ``flight.motor_time_constant``) take;
+* ``prediction.delay``: the estimator's fixed delay step would predict a second time what the flight's
+  own delay compensation (``flight.delay_compensation``: the measured state carried over its age and
+  the measured loop latency) predicts already; ``prediction.motor_tau`` and ``prediction.offset_free``
+  fly (:mod:`.planning`: the augmented plan's first 13 states and its motor commands become the
+  setpoint, the estimator is stepped at the flight's rate);
 * ``task.start_rpy_deg`` other than level (``hover-perturbed``): a flight starts on the ground, level;
 * ``task.hold_time`` > 0: the flight's hold is ``flight.supervisor.hold_time`` (``--hold``).
 
@@ -38,20 +40,10 @@ def check_flyable(cfg: RunConfig) -> None:
         ConfigError: naming the key, its value and what to do instead.
     """
     pr, t = cfg.prediction, cfg.task
-    given = [
-        f"prediction.{name} = {value!r}"
-        for name, value, active in (
-            ("motor_tau", pr.motor_tau, bool(pr.motor_tau)),
-            ("offset_free", pr.offset_free, pr.offset_free),
-            ("delay", pr.delay, pr.delay > 0),
-        )
-        if active
-    ]
-    if given:
+    if pr.delay > 0:
         raise ConfigError(
-            f"{', '.join(given)}: the flight path cannot fly [prediction] (its plans carry motor or "
-            "disturbance states; a flight compensates its delay with flight.delay_compensation and "
-            "flight.motor_time_constant): remove it for fly"
+            f"prediction.delay = {pr.delay!r}: the flight path cannot fly it (a flight compensates its delay "
+            "with flight.delay_compensation; predicting it twice would double it): remove it for fly"
         )
     if any(abs(v) > 0 for v in t.start_rpy_deg):
         raise ConfigError(

@@ -71,6 +71,7 @@ class Job:
     step: ControlStep | None = None
     t_done: float | None = None
     wall: float | None = None
+    options: dict[str, Any] | None = None  # extra keyword arguments of the step (the estimator's dt)
 
 
 class SolveRunner:
@@ -91,8 +92,11 @@ class SolveRunner:
     def busy(self) -> bool:
         return self.job is not None
 
-    def launch(self, x_pred: np.ndarray, x_ref: np.ndarray, t0: float, horizon: float) -> None:
-        job = Job(self.clock.now(), t0, x_pred, horizon)
+    def launch(
+        self, x_pred: np.ndarray, x_ref: np.ndarray, t0: float, horizon: float, options: dict[str, Any] | None = None
+    ) -> None:
+        """Start ``controller.step(x_pred, x_ref, **options)`` for a plan that takes effect at ``t0``."""
+        job = Job(self.clock.now(), t0, x_pred, horizon, options=options)
         self.job = job
         if self.synchronous:
             self._run(job, x_ref)
@@ -102,7 +106,11 @@ class SolveRunner:
 
     def _run(self, job: Job, x_ref: np.ndarray) -> None:
         w0 = time.perf_counter()
-        step = self.controller.step(job.x_pred, x_ref)
+        step = (
+            self.controller.step(job.x_pred, x_ref, **job.options)
+            if job.options
+            else self.controller.step(job.x_pred, x_ref)
+        )
         job.wall = time.perf_counter() - w0
         job.step = step
         if self.synchronous:
