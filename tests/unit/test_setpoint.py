@@ -299,6 +299,23 @@ def test_a_bad_plan_is_never_sent() -> None:
         plan_to_setpoint(x[:5], np.full((20, 4), 15.0), 0.05, DYN, MAPS[0])
 
 
+def test_an_augmented_plan_is_converted_from_its_vehicle_states_and_its_motor_commands() -> None:
+    """Motor and disturbance states after the 13 (an offset-free, lag-aware model's plan): the setpoint
+    is the 13-state plan's, its thrust from the commands; the lagged motor states are not read."""
+    x = np.tile(hover_state((0.0, 0.0, 0.5)), (21, 1))
+    x[:, STATE.q] = euler_to_quat(0.1, -0.05, 0.3)
+    x[:, STATE.w] = (0.2, -0.1, 0.4)
+    u = np.full((20, 4), 15.0)
+    u[0] = 16.0
+    extra = np.hstack([np.full((21, 4), 3.0), np.tile([0.1, -0.2, -1.5], (21, 1))])  # motors far from u
+    plain = plan_to_setpoint(x, u, 0.05, DYN, MAPS[0])
+    augmented = plan_to_setpoint(np.hstack([x, extra]), u, 0.05, DYN, MAPS[0])
+    assert augmented.setpoint == plain.setpoint and augmented.total_force == plain.total_force
+    assert np.array_equal(augmented.attitude_state, plain.attitude_state) and augmented.attitude_state.shape == (13,)
+    with pytest.raises(ConfigError, match=r"states \(N\+1, 13\)"):
+        plan_to_setpoint(x[:, :12], u, 0.05, DYN, MAPS[0])
+
+
 # ---- the signs through cflib's encoding into the virtual Crazyflie ----------------------------------
 
 

@@ -8,7 +8,9 @@ One period of :func:`fly` (rate ``FlightOptions.rate_hz``, independent of the co
    project's dynamics and the inputs already sent and those of the plan being flown (through the
    motor lag), over its age plus the measured loop latency (80th percentile of the last ten solve
    durations, plus ``link_latency``), to the time the new plan takes effect; its velocity and rates
-   are then clipped into a fraction of the OCP's bounds (``box_projection``);
+   are then clipped into a fraction of the OCP's bounds (``box_projection``); with the ``[prediction]``
+   estimator (motor states, disturbance estimate) this is the only forward prediction, and the
+   estimator is stepped with the loop's time since its last step (:mod:`.planning`);
 3. the NMPC is solved from that state for the phase's reference (:mod:`.course`: take-off point; the
    task target, approached along a straight-line ramp at ``reference_speed``; a path task's
    reference node by node over the horizon; a descending landing ramp), with the OCP's motor-speed

@@ -24,7 +24,8 @@ class Plan:
     """A solved plan anchored in time: node 0 applies at ``t0`` on the loop's clock.
 
     Attributes:
-        t0: Time of node 0, s. x: States (N+1, 13). u: Inputs (N, 4). h: Interval length, s.
+        t0: Time of node 0, s. x: States (N+1, nx): the model's (an augmented model's motor and
+            disturbance states after the vehicle's 13). u: Inputs (N, 4). h: Interval length, s.
     """
 
     t0: float
