@@ -106,6 +106,12 @@ class VehicleProfile:
         model_mass: Its mass, kg (for the record; the flight uses its own model's mass).
         guess_map: The thrust map the calibration started from.
         calibrated_utc: When.
+        thrust_scale, motor_time_constant, drag_xy, drag_z: Identified by ``crazympc identify``
+            (:mod:`crazympc.crazyflie.identify`; ``None``: not identified): the force per command over
+            the mass relative to the flight's map over the model's mass, the rotors' first-order lag (s),
+            linear drag (N/(m/s)); a parameter the logs did not excite holds its prior value and is named
+            in ``not_excited``. Each ``*_std`` is its standard deviation.
+        identified_utc, identified_from: When, and the logs' file names.
     """
 
     name: str
@@ -118,6 +124,17 @@ class VehicleProfile:
     model_mass: float = 0.0
     guess_map: str = ""
     calibrated_utc: str = ""
+    thrust_scale: float | None = None
+    thrust_scale_std: float | None = None
+    motor_time_constant: float | None = None
+    motor_time_constant_std: float | None = None
+    drag_xy: float | None = None
+    drag_xy_std: float | None = None
+    drag_z: float | None = None
+    drag_z_std: float | None = None
+    not_excited: tuple[str, ...] = ()
+    identified_utc: str = ""
+    identified_from: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         hc = self.hover_command
@@ -132,13 +149,31 @@ class VehicleProfile:
                 f"[{THRUST_COMMAND_MIN}, {THRUST_COMMAND_MAX}]"
             )
 
+        for key in ("not_excited", "identified_from"):
+            value = getattr(self, key)
+            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
+                raise ConfigError(f"vehicle profile {self.name!r}: {key} = {value!r} must be a list of names")
+            object.__setattr__(self, key, tuple(value))
+
     def to_dict(self) -> dict[str, Any]:
         return {"version": PROFILE_VERSION, **dataclasses.asdict(self)}
 
+    def with_values(self, **changes: Any) -> VehicleProfile:
+        """A copy with some fields changed (validated)."""
+        try:
+            return dataclasses.replace(self, **changes)
+        except TypeError as exc:
+            raise ConfigError(f"vehicle profile {self.name!r}: {exc}") from None
+
     def to_toml(self) -> str:
-        lines = ["# crazympc vehicle profile: written by `crazympc calibrate`", ""]
+        """TOML text; fields that are ``None`` (not identified) are left out, lists become arrays."""
+        lines = ["# crazympc vehicle profile: written by `crazympc calibrate` / `crazympc identify`", ""]
         for key, value in self.to_dict().items():
-            if isinstance(value, str):
+            if value is None:
+                continue
+            if isinstance(value, (list, tuple)):
+                lines.append(f"{key} = {json.dumps(list(value))}")
+            elif isinstance(value, str):
                 lines.append(f"{key} = {json.dumps(value)}")
             elif isinstance(value, bool):
                 lines.append(f"{key} = {'true' if value else 'false'}")
@@ -437,6 +472,7 @@ class _CalibrationFlight:
                 "t": t - self.t_start,
                 "phase": sup.phase.value,
                 "x_meas": x,
+                "state_age": age,
                 "deviation": dev,
                 "setpoint": sp.to_dict(),
                 "target": self.point,
@@ -485,6 +521,8 @@ class _CalibrationFlight:
                 "task": "calibrate",
                 "preset": self.guess.preset.value,
                 "rate_hz": self.opts.rate_hz,
+                "model_mass": self.mass,
+                "gravity": self.gravity,
                 "target": self.point,
                 "takeoff_point": self.point,
                 "tol": self.opts.steady_tol,

@@ -39,6 +39,10 @@ Signatures (SI units; ``None``: the default)::
         Serves until Ctrl-C; 0 then, 2 on an error (e.g. the port is taken).
     report_flight_command(log, out=None) -> int
         Writes the PNG figures next to the log (``<log stem>_report/``) or into ``out``; 0 or 2.
+    identify_command(logs, out=None, name=None, base_profile=None, profile_dir=None, latency=None) -> int
+        Fits thrust scale, motor lag and drag to the logs (``crazympc.crazyflie.identify``), prints the
+        estimates (or "not excited"), and with ``out`` writes the vehicle profile (``base_profile``, a
+        name in ``profile_dir`` or a path, extended with the identified fields); 0 or 2.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from crazympc.errors import CrazyMpcError
+from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.flight_options import CalibrationOptions, FlightOptions
 
 if TYPE_CHECKING:
@@ -271,6 +275,41 @@ def report_flight_command(log: str | Path, out: str | Path | None = None) -> int
         folder = Path(out) if out is not None else log_path.with_name(log_path.stem + "_report")
         for p in report_flight(log_path, folder):
             print(f"wrote {p}")
+        return 0
+    except CrazyMpcError as exc:
+        return _error(exc)
+
+
+def identify_command(
+    logs: Sequence[str | Path],
+    out: str | Path | None = None,
+    name: str | None = None,
+    base_profile: str | Path | None = None,
+    profile_dir: str | Path | None = None,
+    latency: float | None = None,
+) -> int:
+    """Identify the vehicle from flight or calibration logs; print the estimates; write ``out`` (a TOML
+    path) when given: ``base_profile`` (e.g. the vehicle's calibration) extended with the identified
+    fields, else ``out`` itself if it exists, else a new profile."""
+    try:
+        from crazympc.crazyflie.calibration import find_profile
+        from crazympc.crazyflie.identify import identified_profile, identify
+
+        res = identify(list(logs), latency=latency)
+        print(res.report())
+        if out is None:
+            return 0
+        out_path = Path(out)
+        if out_path.suffix != ".toml":
+            raise ConfigError(f"--out {str(out_path)!r} must be a .toml file")
+        if base_profile is not None:
+            base = find_profile(profile=base_profile, folder=profile_dir, required=True)
+        else:
+            base = find_profile(profile=out_path) if out_path.exists() else None
+        profile = identified_profile(res, base, name=name or out_path.stem)
+        profile = profile.with_values(name=name or out_path.stem)
+        path = profile.save(out_path.parent)
+        print(f"profile {profile.name!r} written to {path}")
         return 0
     except CrazyMpcError as exc:
         return _error(exc)

@@ -1,0 +1,120 @@
+"""`identify`: thrust scale and motor lag recovered from simulated flight and calibration logs of
+vehicles with known parameters; what a log cannot excite is said so; the written profile round-trips."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from crazympc.config import load_config
+from crazympc.crazyflie.calibration import VehicleProfile, calibrate, find_profile
+from crazympc.crazyflie.commands import identify_command
+from crazympc.crazyflie.flight import FlightOptions, fly
+from crazympc.crazyflie.identify import IdentificationError, identified_profile, identify
+from crazympc.crazyflie.simlink import SimulatedLink
+from crazympc.flight_options import SupervisorConfig
+from crazympc.virtual_cf.vehicle import VehicleConfig
+
+pytestmark = pytest.mark.timeout(120)
+
+LATENCY = 0.005  # s, each way: the simulated link's transport delay
+#: (mass factor, motor lag): a 15 % heavier vehicle with fast motors, a nominal one with slow motors.
+VEHICLES = [(1.15, 0.05), (1.0, 0.1)]
+IDS = ["15% heavier, tau 0.05 s", "nominal, tau 0.1 s"]
+
+
+def _vehicle(mass_factor: float, tau: float) -> VehicleConfig:
+    return VehicleConfig(mass=0.033 * mass_factor, motor_time_constant=tau)
+
+
+def _calibration_log(tmp_path: Path, mass_factor: float, tau: float) -> Path:
+    link = SimulatedLink(_vehicle(mass_factor, tau), latency=LATENCY, uri="udp://127.0.0.1:19850")
+    log = tmp_path / "calibration.jsonl"
+    calibrate(None, link=link, profile_dir=tmp_path, log_path=log)
+    return log
+
+
+def _flight_log(tmp_path: Path, mass_factor: float, tau: float) -> Path:
+    cfg = load_config("dms", "setpoint", "fair")
+    link = SimulatedLink(_vehicle(mass_factor, tau), latency=LATENCY)
+    log = tmp_path / "flight.jsonl"
+    options = FlightOptions(rate_hz=20.0, supervisor=SupervisorConfig(hold_time=1.0))  # IPOPT: a low rate
+    res = fly(None, cfg, options, link=link, log_path=log)
+    assert res.succeeded
+    return log
+
+
+@pytest.mark.parametrize(("mass_factor", "tau"), VEHICLES, ids=IDS)
+def test_identify_recovers_thrust_scale_and_motor_lag_from_a_flight_log(
+    tmp_path: Path, mass_factor: float, tau: float
+) -> None:
+    res = identify([_flight_log(tmp_path, mass_factor, tau)], latency=LATENCY)
+    k, lag = res.estimates["thrust_scale"], res.estimates["motor_time_constant"]
+    assert k.excited and lag.excited
+    assert k.value == pytest.approx(1.0 / mass_factor, rel=0.03)  # the map's force per command over 1.15 m
+    assert abs(lag.value - tau) < 0.010
+    assert 0 < k.std < 0.01 and 0 < lag.std < 0.01
+
+
+@pytest.mark.parametrize(("mass_factor", "tau"), VEHICLES, ids=IDS)
+def test_a_hover_calibration_log_identifies_thrust_and_lag_but_not_horizontal_drag(
+    tmp_path: Path, mass_factor: float, tau: float
+) -> None:
+    res = identify([_calibration_log(tmp_path, mass_factor, tau)], latency=LATENCY)
+    k, lag = res.estimates["thrust_scale"], res.estimates["motor_time_constant"]
+    assert k.value == pytest.approx(1.0 / mass_factor, rel=0.03) and abs(lag.value - tau) < 0.010
+    drag = res.estimates["drag_xy"]  # hovering on the vertical only: nothing moves horizontally
+    assert not drag.excited and drag.value == 0.0 and math.isinf(drag.std)
+    assert res.not_excited == ("drag_xy",)
+    assert "drag_xy: not excited" in res.report() and "inertia: not identified" in res.report()
+    # the hover command the thrust scale implies is the one the calibration measured
+    cal = find_profile(profile=tmp_path / "udp-127.0.0.1-19850.toml")
+    assert cal is not None and res.hover_command == pytest.approx(cal.hover_command, rel=0.01)
+
+
+def test_the_identified_profile_round_trips_and_old_profiles_still_load(tmp_path: Path) -> None:
+    log = _calibration_log(tmp_path, 1.15, 0.05)
+    cal_path = tmp_path / "udp-127.0.0.1-19850.toml"
+    old = VehicleProfile.load(cal_path)  # a calibration's profile: no identified fields
+    assert old.thrust_scale is None and old.not_excited == () and "thrust_scale" not in cal_path.read_text()
+    profile = identified_profile(identify([log], latency=LATENCY), old)
+    assert profile.hover_command == old.hover_command and profile.name == old.name
+    path = profile.save(tmp_path / "out")
+    back = find_profile(profile=path)
+    assert back == profile
+    assert back is not None and back.not_excited == ("drag_xy",) and math.isinf(back.drag_xy_std or 0.0)
+    assert back.motor_time_constant == pytest.approx(0.05, abs=0.01)
+    assert find_profile("udp://127.0.0.1:19850", folder=tmp_path) == old
+
+
+def test_identify_command_prints_the_estimates_and_writes_the_profile(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    log = _calibration_log(tmp_path, 1.0, 0.1)
+    out = tmp_path / "vehicles" / "cf1.toml"
+    assert identify_command([log], out=out, base_profile=tmp_path / "udp-127.0.0.1-19850.toml", latency=LATENCY) == 0
+    printed = capsys.readouterr().out
+    assert "thrust_scale = " in printed and "drag_xy: not excited" in printed and str(out) in printed
+    profile = find_profile(profile=out)
+    assert profile is not None and profile.name == "cf1" and profile.uri == "udp://127.0.0.1:19850"
+    assert profile.thrust_scale == pytest.approx(1.0, rel=0.03)
+    # a new profile without a base: the hover command is the identified one
+    assert identify_command([log], out=tmp_path / "new.toml", latency=LATENCY) == 0
+    new = find_profile(profile=tmp_path / "new.toml")
+    assert new is not None and new.hover_command == pytest.approx(profile.hover_command, rel=0.01)
+
+
+def test_bad_identify_arguments_are_one_line_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert identify_command([tmp_path / "missing.jsonl"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: flight log") and "cannot be read" in err and err.count("\n") == 1
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text('{"type": "header", "format": 1}\n')
+    with pytest.raises(IdentificationError, match="fewer than 3 cycles"):
+        identify([empty])
+    assert identify_command([empty], out=tmp_path / "x.txt") == 2
+    assert "fewer than 3 cycles" in capsys.readouterr().err
+    with pytest.raises(IdentificationError, match="at least one flight log"):
+        identify([])
