@@ -9,11 +9,12 @@ from pathlib import Path
 import pytest
 
 from crazympc.config import load_config
-from crazympc.crazyflie.calibration import VehicleProfile, calibrate, find_profile
+from crazympc.crazyflie.calibration import ThrustSteps, VehicleProfile, calibrate, find_profile
 from crazympc.crazyflie.commands import identify_command
 from crazympc.crazyflie.flight import FlightOptions, fly
 from crazympc.crazyflie.identify import IdentificationError, identified_profile, identify
 from crazympc.crazyflie.simlink import SimulatedLink
+from crazympc.errors import ConfigError
 from crazympc.flight_options import SupervisorConfig
 from crazympc.virtual_cf.vehicle import VehicleConfig
 
@@ -72,6 +73,31 @@ def test_a_hover_calibration_log_identifies_thrust_and_lag_but_not_horizontal_dr
     # the hover command the thrust scale implies is the one the calibration measured
     cal = find_profile(profile=tmp_path / "udp-127.0.0.1-19850.toml")
     assert cal is not None and res.hover_command == pytest.approx(cal.hover_command, rel=0.01)
+
+
+def test_on_a_noisy_estimate_the_lag_needs_the_thrust_steps(tmp_path: Path) -> None:
+    vehicle = _vehicle(1.15, 0.05).with_values(noise_position=0.002, noise_velocity=0.005, noise_attitude=0.002)
+    logs = {}
+    for steps in (None, ThrustSteps()):
+        logs[steps] = tmp_path / f"calibration_{steps is not None}.jsonl"
+        calibrate(None, link=SimulatedLink(vehicle, latency=LATENCY), log_path=logs[steps], save=False, steps=steps)
+    plain = identify([logs[None]], latency=LATENCY)
+    lag = plain.estimates["motor_time_constant"]
+    assert not lag.excited and lag.std > 0.01 and lag.value == lag.prior == 0.07  # kept, not a noisy estimate
+    assert plain.estimates["thrust_scale"].value == pytest.approx(1 / 1.15, rel=0.03)
+    stepped = identify([logs[ThrustSteps()]], latency=LATENCY)
+    lag = stepped.estimates["motor_time_constant"]
+    assert lag.excited and abs(lag.value - 0.05) < 0.010
+    assert stepped.estimates["thrust_scale"].value == pytest.approx(1 / 1.15, rel=0.03)
+
+
+def test_thrust_steps_are_validated() -> None:
+    with pytest.raises(ConfigError, match="amplitude in"):
+        ThrustSteps(amplitude=0.5)
+    with pytest.raises(ConfigError, match="period and duration"):
+        ThrustSteps(period=0.0)
+    steps = ThrustSteps(amplitude=0.1, period=0.4, duration=2.0)
+    assert [steps.force(t, 0.3) for t in (-0.1, 0.1, 0.3, 2.0)] == pytest.approx([0.0, 0.03, -0.03, 0.0])
 
 
 def test_the_identified_profile_round_trips_and_old_profiles_still_load(tmp_path: Path) -> None:

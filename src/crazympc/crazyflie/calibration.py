@@ -58,6 +58,7 @@ __all__ = [
     "CalibrationError",
     "CalibrationOptions",
     "CalibrationResult",
+    "ThrustSteps",
     "VehicleProfile",
     "calibrate",
     "calibration_supervisor",
@@ -279,6 +280,32 @@ def find_profile(
 
 
 @dataclass(frozen=True)
+class ThrustSteps:
+    """An identification manoeuvre flown after the hover command is averaged: the height controller's
+    force plus a square wave of +-``amplitude`` times the model's weight with ``period`` s, for
+    ``duration`` s, so that the log excites the motor lag (:mod:`crazympc.crazyflie.identify`).
+
+    Raises:
+        ConfigError: an amplitude outside (0, 0.3] or a non-positive period or duration.
+    """
+
+    amplitude: float = 0.1
+    period: float = 0.4
+    duration: float = 2.0
+
+    def __post_init__(self) -> None:
+        ok = all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in dataclasses.astuple(self))
+        if not ok or self.amplitude > 0.3:
+            raise ConfigError(f"thrust steps {self!r}: amplitude in (0, 0.3], period and duration > 0 s")
+
+    def force(self, t: float, weight: float) -> float:
+        """The step added at ``t`` s into the manoeuvre, N (zero outside it)."""
+        if not 0.0 <= t < self.duration:
+            return 0.0
+        return self.amplitude * weight * (1.0 if (t % self.period) < 0.5 * self.period else -1.0)
+
+
+@dataclass(frozen=True)
 class CalibrationResult:
     """The outcome of :func:`calibrate`.
 
@@ -307,6 +334,7 @@ def calibrate(
     log_path: str | Path | None = None,
     save: bool = True,
     cache_dir: str | Path | None = None,
+    steps: ThrustSteps | None = None,
 ) -> CalibrationResult:
     """Measure the vehicle's hover command and store it in its profile.
 
@@ -320,6 +348,7 @@ def calibrate(
         log_path: Write the calibration flight's log here (JSON lines, as a flight log).
         save: Write the profile.
         cache_dir: cflib's TOC cache folder.
+        steps: Fly these thrust steps after averaging (an identification manoeuvre; none by default).
 
     Raises:
         LinkError: the connection failed or no state arrived.
@@ -334,7 +363,7 @@ def calibrate(
         link = CflibLink(uri, cache_dir=cache_dir)
     guess = ThrustMap(opts.guess_preset)
     writer = FlightLogWriter(log_path) if log_path is not None else None
-    flight = _CalibrationFlight(link, opts, params.mass, params.gravity, guess, writer)
+    flight = _CalibrationFlight(link, opts, params.mass, params.gravity, guess, writer, steps)
     previous = install_sigint_counter(flight.on_sigint)
     try:
         link.connect(opts.connect_timeout)
@@ -368,14 +397,16 @@ def calibrate(
     return CalibrationResult(profile, path, guess_command, stop_reason, None if writer is None else writer.path)
 
 
-def calibration_supervisor(opts: CalibrationOptions) -> SupervisorConfig:
+def calibration_supervisor(opts: CalibrationOptions, extra_hold: float = 0.0) -> SupervisorConfig:
     """The supervisor of a calibration flight: ``opts.supervisor`` with the take-off tolerance, hold time
-    (settle + average) and task timeout of the calibration (no NMPC plans: no plan fallback)."""
+    (settle + average + ``extra_hold``, the thrust steps) and task timeout of the calibration (no NMPC
+    plans: no plan fallback)."""
+    hold = opts.settle_time + opts.average_time + extra_hold
     return dataclasses.replace(
         opts.supervisor,
         takeoff_tol=0.05,
-        hold_time=opts.settle_time + opts.average_time,
-        task_timeout=opts.supervisor.takeoff_timeout + opts.settle_time + opts.average_time + 5.0,
+        hold_time=hold,
+        task_timeout=opts.supervisor.takeoff_timeout + hold + 5.0,
         max_plan_age=1.0 / opts.rate_hz,
         max_hover_time=0.0,
     )
@@ -392,11 +423,13 @@ class _CalibrationFlight:
         gravity: float,
         guess: ThrustMap,
         writer: FlightLogWriter | None,
+        steps: ThrustSteps | None = None,
     ):
-        self.link, self.opts, self.guess, self.writer = link, opts, guess, writer
+        self.link, self.opts, self.guess, self.writer, self.steps = link, opts, guess, writer, steps
         self.mass, self.gravity = mass, gravity
         fence = Geofence.from_box(opts.box_min, opts.box_max, opts.supervisor.geofence_margin)
-        self.sup = Supervisor(calibration_supervisor(opts), fence, opts.steady_tol)
+        extra = 0.0 if steps is None else steps.duration
+        self.sup = Supervisor(calibration_supervisor(opts, extra), fence, opts.steady_tol)
         self.hover = HoverController(mass, gravity, opts.gains)
         self.sp_opts = SetpointOptions(max_tilt_deg=opts.gains.max_tilt_deg)
         self.commands: list[float] = []
@@ -500,8 +533,11 @@ class _CalibrationFlight:
         z_ref = min(point[2], max(self.p0[2], 0.0) + opts.climb_speed * (t - self.t_start))
         v_ref = np.array([0.0, 0.0, opts.climb_speed if z_ref < point[2] else 0.0])
         cmd = self.hover.update(x, np.array([point[0], point[1], z_ref]), dt, v_ref=v_ref)
-        sp = attitude_setpoint(cmd.roll, cmd.pitch, 0.0, cmd.total_force, guess, sp_opts)
-        if ph is Phase.HOLD and t - sup.phase_since >= opts.settle_time:
+        held = t - sup.phase_since if ph is Phase.HOLD else -1.0
+        averaged = opts.settle_time + opts.average_time
+        step = 0.0 if self.steps is None or held < 0 else self.steps.force(held - averaged, self.mass * self.gravity)
+        sp = attitude_setpoint(cmd.roll, cmd.pitch, 0.0, cmd.total_force + step, guess, sp_opts)
+        if opts.settle_time <= held < (averaged if self.steps is not None else math.inf):
             v_world = rotation(x[STATE.q]) @ x[STATE.v]
             if abs(v_world[2]) < opts.steady_speed and dev < opts.steady_tol and 0 < sp.thrust < 60000:
                 self.commands.append(sp.thrust * float(rotation(x[STATE.q])[2, 2]))

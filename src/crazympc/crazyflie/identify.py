@@ -48,11 +48,11 @@ __all__ = [
     "NAMES",
     "PRIOR",
     "RESOLUTION",
+    "Estimate",
     "IdentificationError",
     "IdentificationResult",
-    "Estimate",
-    "identify",
     "identified_profile",
+    "identify",
 ]
 
 #: The parameters, in the order of ``theta``.
