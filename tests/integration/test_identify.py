@@ -113,6 +113,13 @@ def test_the_identified_profile_round_trips_and_old_profiles_still_load(tmp_path
     assert back is not None and back.not_excited == ("drag_xy",) and math.isinf(back.drag_xy_std or 0.0)
     assert back.motor_time_constant == pytest.approx(0.05, abs=0.01)
     assert find_profile("udp://127.0.0.1:19850", folder=tmp_path) == old
+    # fly reads it as it reads a calibration's: the calibrated map holds the heavier vehicle
+    cfg = load_config("dms", "hover", "fair")
+    options = FlightOptions(rate_hz=20.0, supervisor=SupervisorConfig(hold_time=1.0))
+    link = SimulatedLink(_vehicle(1.15, 0.05), latency=LATENCY)
+    flight = fly(None, cfg, options, link=link, profile=back, log_path=tmp_path / "hover.jsonl")
+    assert flight.succeeded and flight.thrust_map.startswith("calibrated")
+    assert flight.thrust_correction == pytest.approx(1.0, abs=0.03)
 
 
 def test_identify_command_prints_the_estimates_and_writes_the_profile(
