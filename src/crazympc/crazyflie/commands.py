@@ -30,8 +30,9 @@ Signatures (SI units; ``None``: the default)::
         ``overrides`` choose another; with IPOPT use a lower rate_hz (docs/flying.md).
     calibrate_command(uri, name=None, profile_dir=None, params_set=None ("seed_corrected"),
                       height=None, guess_preset=None, timeout=None, log_path=None, cache_dir=None,
-                      options=None) -> int
+                      options=None, thrust_steps=False) -> int
         0: profile written; 2: error (including a calibration that could not hover steadily).
+        ``thrust_steps``: fly the identification manoeuvre (``ThrustSteps()``) after averaging.
     virtual_cf_command(port=19850, host="127.0.0.1", params=None, mass=None, thrust_preset=None,
                        thrust_max=None, hover_command=None, motor_time_constant=None,
                        noise_position=None, noise_velocity=None, noise_attitude=None, noise_rate=None,
@@ -188,12 +189,14 @@ def calibrate_command(
     log_path: str | Path | None = None,
     cache_dir: str | Path | None = None,
     options: CalibrationOptions | None = None,
+    thrust_steps: bool = False,
 ) -> int:
     """Measure the hover command of the vehicle at ``uri`` and write its profile (``None``: the default;
-    ``options`` with the arguments given overriding their fields)."""
+    ``options`` with the arguments given overriding their fields); ``thrust_steps``: then fly the thrust
+    steps of :class:`~crazympc.crazyflie.calibration.ThrustSteps` for ``identify``."""
     params_set = params_set or CALIBRATE_PARAMS
     try:
-        from crazympc.crazyflie.calibration import calibrate
+        from crazympc.crazyflie.calibration import ThrustSteps, calibrate
 
         given = _given(height=height, guess_preset=guess_preset, connect_timeout=timeout)
         opts = dataclasses.replace(options if options is not None else CalibrationOptions(), **given)
@@ -206,6 +209,7 @@ def calibrate_command(
             options=opts,
             log_path=log_path,
             cache_dir=cache_dir,
+            steps=ThrustSteps() if thrust_steps else None,
         )
         p = res.profile
         print(
