@@ -30,8 +30,9 @@ Signatures (SI units; ``None``: the default)::
         ``overrides`` choose another; with IPOPT use a lower rate_hz (docs/flying.md).
     calibrate_command(uri, name=None, profile_dir=None, params_set=None ("seed_corrected"),
                       height=None, guess_preset=None, timeout=None, log_path=None, cache_dir=None,
-                      options=None) -> int
+                      options=None, thrust_steps=False) -> int
         0: profile written; 2: error (including a calibration that could not hover steadily).
+        ``thrust_steps``: fly the identification manoeuvre (``ThrustSteps()``) after averaging.
     virtual_cf_command(port=19850, host="127.0.0.1", params=None, mass=None, thrust_preset=None,
                        thrust_max=None, hover_command=None, motor_time_constant=None,
                        noise_position=None, noise_velocity=None, noise_attitude=None, noise_rate=None,
@@ -39,6 +40,10 @@ Signatures (SI units; ``None``: the default)::
         Serves until Ctrl-C; 0 then, 2 on an error (e.g. the port is taken).
     report_flight_command(log, out=None) -> int
         Writes the PNG figures next to the log (``<log stem>_report/``) or into ``out``; 0 or 2.
+    identify_command(logs, out=None, name=None, base_profile=None, profile_dir=None, latency=None) -> int
+        Fits thrust scale, motor lag and drag to the logs (``crazympc.crazyflie.identify``), prints the
+        estimates (or "not excited"), and with ``out`` writes the vehicle profile (``base_profile``, a
+        name in ``profile_dir`` or a path, extended with the identified fields); 0 or 2.
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from crazympc.errors import CrazyMpcError
+from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.flight_options import CalibrationOptions, FlightOptions
 
 if TYPE_CHECKING:
@@ -184,12 +189,14 @@ def calibrate_command(
     log_path: str | Path | None = None,
     cache_dir: str | Path | None = None,
     options: CalibrationOptions | None = None,
+    thrust_steps: bool = False,
 ) -> int:
     """Measure the hover command of the vehicle at ``uri`` and write its profile (``None``: the default;
-    ``options`` with the arguments given overriding their fields)."""
+    ``options`` with the arguments given overriding their fields); ``thrust_steps``: then fly the thrust
+    steps of :class:`~crazympc.crazyflie.calibration.ThrustSteps` for ``identify``."""
     params_set = params_set or CALIBRATE_PARAMS
     try:
-        from crazympc.crazyflie.calibration import calibrate
+        from crazympc.crazyflie.calibration import ThrustSteps, calibrate
 
         given = _given(height=height, guess_preset=guess_preset, connect_timeout=timeout)
         opts = dataclasses.replace(options if options is not None else CalibrationOptions(), **given)
@@ -202,6 +209,7 @@ def calibrate_command(
             options=opts,
             log_path=log_path,
             cache_dir=cache_dir,
+            steps=ThrustSteps() if thrust_steps else None,
         )
         p = res.profile
         print(
@@ -271,6 +279,41 @@ def report_flight_command(log: str | Path, out: str | Path | None = None) -> int
         folder = Path(out) if out is not None else log_path.with_name(log_path.stem + "_report")
         for p in report_flight(log_path, folder):
             print(f"wrote {p}")
+        return 0
+    except CrazyMpcError as exc:
+        return _error(exc)
+
+
+def identify_command(
+    logs: Sequence[str | Path],
+    out: str | Path | None = None,
+    name: str | None = None,
+    base_profile: str | Path | None = None,
+    profile_dir: str | Path | None = None,
+    latency: float | None = None,
+) -> int:
+    """Identify the vehicle from flight or calibration logs; print the estimates; write ``out`` (a TOML
+    path) when given: ``base_profile`` (e.g. the vehicle's calibration) extended with the identified
+    fields, else ``out`` itself if it exists, else a new profile."""
+    try:
+        from crazympc.crazyflie.calibration import find_profile
+        from crazympc.crazyflie.identify import identified_profile, identify
+
+        res = identify(list(logs), latency=latency)
+        print(res.report())
+        if out is None:
+            return 0
+        out_path = Path(out)
+        if out_path.suffix != ".toml":
+            raise ConfigError(f"--out {str(out_path)!r} must be a .toml file")
+        if base_profile is not None:
+            base = find_profile(profile=base_profile, folder=profile_dir, required=True)
+        else:
+            base = find_profile(profile=out_path) if out_path.exists() else None
+        profile = identified_profile(res, base, name=name or out_path.stem)
+        profile = profile.with_values(name=name or out_path.stem)
+        path = profile.save(out_path.parent)
+        print(f"profile {profile.name!r} written to {path}")
         return 0
     except CrazyMpcError as exc:
         return _error(exc)
