@@ -1,0 +1,5 @@
+"""``python -m crazympc.cli``."""
+
+from crazympc.cli import main
+
+main()
