@@ -57,6 +57,7 @@ def tiny_study_plan(N_grid: tuple[int, ...] = (5, 10)):
         backends=("ipopt",),
         presets=("fair",),
         tasks=("hover",),
+        authors_backends=(),
     )
 
 

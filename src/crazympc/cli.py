@@ -249,7 +249,10 @@ def bench_cmd(
 
 @app.command("study")
 def study_cmd(
-    quick: Annotated[bool, typer.Option("--quick", help="The reduced grid (under 2 minutes; what CI runs).")] = False,
+    quick: Annotated[bool, typer.Option("--quick", help="The smallest grid (what CI runs).")] = False,
+    full: Annotated[
+        bool, typer.Option("--full", help="The whole grid (docs/study.md); the default is smaller.")
+    ] = False,
     out: OutOpt = Path("results/study"),
     resume: Annotated[
         bool, typer.Option("--resume", help="Keep the finished experiments in --out, run the rest.")
@@ -258,38 +261,35 @@ def study_cmd(
         bool, typer.Option("--overwrite", help="Discard the experiments in --out and start again.")
     ] = False,
 ) -> None:
-    """The report's study: open-loop sweeps, closed-loop runs, figures, tables, a fair comparison."""
-    from rich.progress import TimeRemainingColumn
+    """The report's study: open-loop sweeps, closed-loop runs, figures, tables, a fair comparison.
+
+    The default grid makes every figure and table at fewer points than --full; off a terminal, one line
+    per finished experiment with an ETA."""
+    from contextlib import nullcontext
 
     from crazympc.experiments.study import StudyPlan, run_study
+    from crazympc.experiments.study.progress import EtaLines, RichBar, rich_progress
 
-    plan = StudyPlan.quick_plan() if quick else StudyPlan.full()
+    if quick and full:
+        _fail("--quick and --full exclude each other: choose one grid")
+    plan = StudyPlan.quick_plan() if quick else StudyPlan.full() if full else StudyPlan.default_plan()
     units = plan.units()
-    total = sum(u.cost() for u in units)
-    cols = (
-        TextColumn("{task.description:<52}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("experiments"),
-        TimeElapsedColumn(),
-        TextColumn("left ~"),
-        TimeRemainingColumn(),
-    )
     done = {"n": 0}
     try:
-        with Progress(*cols, console=console, transient=True) as progress:
-            bar = progress.add_task("study", total=total)
-            count = progress.add_task("", total=len(units), visible=False)
-
-            def started(unit, cost):
-                progress.update(bar, description=unit.label)
+        with rich_progress(console, len(units)) if console.is_terminal else nullcontext() as bar:
+            if bar is None:
+                console.print(f"study: {len(units)} experiments ({plan.name} grid) into {out}", highlight=False)
+            shown = (
+                RichBar(bar, units) if bar is not None else EtaLines(units, lambda t: console.print(t, markup=False))
+            )
 
             def finished(unit, cost, skipped):
                 done["n"] += 1
-                progress.update(bar, advance=cost)
-                progress.update(count, advance=1)
+                shown.on_done(unit, cost, skipped)
 
-            outcome = run_study(plan, out, resume=resume, overwrite=overwrite, on_start=started, on_done=finished)
+            outcome = run_study(
+                plan, out, resume=resume, overwrite=overwrite, on_start=shown.on_start, on_done=finished
+            )
     except CrazyMpcError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:

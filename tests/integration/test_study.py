@@ -16,7 +16,16 @@ from crazympc.cli import app
 from crazympc.errors import ConfigError
 from crazympc.experiments.reporting import read_csv
 from crazympc.experiments.study import ClosedLoopUnit, OpenLoopUnit, StudyPlan, run_study, units_dir
-from crazympc.experiments.study.tables import closed_loop_table, open_loop_table, speedup_table
+from crazympc.experiments.study.authors import authors_table, claim_sentences, claims_table
+from crazympc.experiments.study.plan import SpeedupUnit
+from crazympc.experiments.study.progress import EtaLines
+from crazympc.experiments.study.tables import (
+    SPEEDUP_COLUMNS,
+    closed_loop_table,
+    open_loop_table,
+    speedup_rows,
+    speedup_table,
+)
 from tests.conftest import tiny_study_plan
 from tests.unit.test_architecture import import_graph
 
@@ -92,7 +101,8 @@ def test_report_tables_are_regenerated_from_the_csv(quick_study):
     md = (out / "report.md").read_text()
     cl = read_csv(out / "data" / "closed_loop.csv")
     ol = read_csv(out / "data" / "open_loop.csv")
-    for table in (closed_loop_table(cl), speedup_table(cl), open_loop_table(ol)):
+    sp = read_csv(out / "data" / "speedups.csv")
+    for table in (closed_loop_table(cl), speedup_table(sp), open_loop_table(ol), claims_table(cl)):
         assert table.markdown() in md
     # ... and the CSV's numbers are the trajectories' own: recompute one median step time.
     row = next(
@@ -122,6 +132,27 @@ def test_quick_study_reproduces_the_model_facts(quick_study):
     assert cl[("paper", "setpoint", "dc", "ipopt")]["steps_to_converge"] != ""
     md = (out / "report.md").read_text()
     assert "only collocation reached 0.05 m" in md  # the conclusion follows the data
+
+
+@pytest.mark.slow
+def test_quick_study_reproduces_the_authors_counts(quick_study):
+    """The configuration behind the report's numbers, flown as the authors did (the NLP's prediction as
+    the plant, their stopping rule): the counts of the authors' own code (docs/model.md)."""
+    plan = StudyPlan.quick_plan()
+    if not plan.authors_backends:
+        pytest.skip("the quick plan has no authors runs")
+    out, _ = quick_study
+    cl = read_csv(out / "data" / "closed_loop.csv")
+    table = authors_table(cl)
+    assert len(table.rows) == 2 * 2 * len(plan.authors_backends)  # plants x methods x backends
+    assert table.markdown() in (out / "report.md").read_text()
+    want = {"dms": ("7", "10", "64"), "dc": ("8", "15", "66")}
+    for r in cl:
+        if r["preset"] == "authors" and r["plant_kind"] == "prediction":
+            got = (r["solves_to_0.05m"], r["solves_to_0.01m"], r["converged_in_steps"])
+            assert got == want[r["method"]], (r["method"], r["backend"], got)
+            assert not r["error"] and r["failures"] == "0" and float(r["authors_average_ms"]) > 0
+    assert {r["plant_kind"] for r in cl if r["preset"] == "authors"} == {"prediction", "real"}
 
 
 def test_interrupted_study_resumes_without_rerunning_finished_experiments(tmp_path):
@@ -197,3 +228,129 @@ def test_the_study_never_imports_the_robustness_sweep():
     assert sorted(m for m in seen if m.startswith("crazympc.experiments.robustness")) == []
     # the shared reporting module sits below both
     assert sorted(d for d in graph["crazympc.experiments.reporting"] if d.startswith("crazympc.experiments")) == []
+
+
+# ---- tables from synthetic records (no solves) ---------------------------------------------------------
+
+
+def _authors_row(method, backend, plant, s05, s01, conv, avg, **kw):
+    row = {c: "" for c in ("error", "grid", "step_ms_median", "failures", "steps_to_converge")}
+    row.update(
+        {
+            "preset": "authors",
+            "task": "setpoint",
+            "method": method,
+            "backend": backend,
+            "plant_kind": plant,
+            "stop_rule": "count",
+            "grid": "N=20 h=0.1",
+            "solves_to_0.05m": str(s05),
+            "solves_to_0.01m": str(s01),
+            "converged_in_steps": str(conv),
+            "authors_average_ms": str(avg),
+            "failures": "0",
+            **kw,
+        }
+    )
+    return row
+
+
+def _synthetic_closed_loop():
+    rows = []
+    for plant in ("prediction", "real"):
+        for backend, scale in (("ipopt", 1.0), ("baseline", 2.0)):
+            rows.append(_authors_row("dms", backend, plant, 7, 10, 64, 30.0 * scale))
+            rows.append(_authors_row("dc", backend, plant, 8, 15, 66, 40.0 * scale))
+    for preset, dms_steps in (("paper", ""), ("fair", "22")):
+        for method, steps, ms in (("dms", dms_steps, "20"), ("dc", "23", "30")):
+            rows.append(
+                {
+                    "preset": preset,
+                    "task": "setpoint",
+                    "method": method,
+                    "backend": "ipopt",
+                    "plant_kind": "",
+                    "steps_to_converge": steps,
+                    "step_ms_median": ms,
+                    "error": "",
+                }
+            )
+    return rows
+
+
+def test_authors_table_puts_the_authors_counts_beside_the_reports_figures():
+    table = authors_table(_synthetic_closed_loop())
+    assert table.title == "Table D" and "RK4 substep: h = 0.1 s with 2 substeps" in table.caption
+    col = {name: i for i, name in enumerate(table.header)}
+    for name in ("solves to 0.05 m", "solves to 0.01 m", "converged in (steps)", "their average ms"):
+        assert name in col
+    assert len(table.rows) == 8
+    first = table.rows[0]  # prediction plant, DMS, IPOPT first
+    assert first[col["plant"]].startswith("NLP's prediction") and first[col["method"]] == "dms"
+    assert [first[col[k]] for k in ("solves to 0.05 m", "solves to 0.01 m", "converged in (steps)")] == [
+        "7",
+        "10",
+        "64",
+    ]
+    assert (
+        first[col["their code: solves to 0.05 / 0.01 m"]] == "7 / 10" and first[col["their code: converged in"]] == "64"
+    )
+    assert first[col["report average ms"]] == "75.80" and first[col["report steps"]] == "84"
+    dc = next(r for r in table.rows if r[col["method"]] == "dc" and r[col["backend"]] == "report's method")
+    assert [dc[col["solves to 0.01 m"]], dc[col["report average ms"]], dc[col["report steps"]]] == ["15", "31.39", "15"]
+    assert table.rows[-1][col["plant"]] == "real plant"
+
+
+def test_the_reports_claims_are_regenerated_per_configuration():
+    table = claims_table(_synthetic_closed_loop())
+    verdict = {(r[0], r[1], r[2], r[4].split(":")[0]): r[3] for r in table.rows}
+    few, fast = "collocation converges in fewer steps", "collocation is faster"
+    # authors: DMS needs 10 solves to 0.01 m and 64 steps, DC 15 and 66; DC's average is longer
+    assert verdict[("authors, NLP's prediction as plant", "ipopt", few, "solves to 0.01 m")] == "does not survive"
+    assert verdict[("authors, real plant", "report's method", few, "their 'converged in'")] == "does not survive"
+    assert verdict[("authors, real plant", "ipopt", fast, "their average")] == "does not survive"
+    # paper: DMS never reaches 0.05 m, DC does; fair: 22 against 23 steps
+    assert verdict[("paper", "ipopt", few, "steps to 0.05 m")] == "survives"
+    assert verdict[("fair", "ipopt", few, "steps to 0.05 m")] == "does not survive"
+    sentences = claim_sentences(table)
+    assert any(
+        s.startswith("The report's claim that collocation converges in fewer steps survives in the paper")
+        for s in sentences
+    )
+    assert len(sentences) == 8  # two claims in each of four configurations
+
+
+def test_speedups_come_from_interleaved_runs_with_their_spread():
+    unit = SpeedupUnit("fair", "dms", ("ipopt", "rti"), repeats=3, max_time=1.0)
+    runs = []
+    for load in (1.0, 2.0, 3.0):  # the load triples between runs: every term of a run moves with it
+        wall = {
+            "baseline": [500.0] + [40.0 * load] * 4,
+            "ipopt": [90.0] + [20.0 * load] * 4,
+            "rti": [9.0] + [0.5 * load] * 4,
+        }
+        cpu = {k: [v / load for v in vs] for k, vs in wall.items()}
+        runs.append({"steps": 5, "wall_ms": wall, "cpu_ms": cpu, "ok": {k: [True] * 5 for k in wall}})
+    record = {"kind": "speedup", "spec": {"preset": "fair", "method": "dms", "reference": "baseline"}, "error": None}
+    record["result"] = {"reference": unit.reference, "grid": "N=20 h=0.05", "runs": runs, "config_hashes": {}}
+    rows = speedup_rows([record])
+    assert len(rows) == 9 and set(rows[0]) == set(SPEEDUP_COLUMNS)
+    assert {r["ratio"] for r in rows if r["backend"] == "rti"} == {80.0}  # the cold first step is left out
+    table = speedup_table([{k: str(v) for k, v in r.items()} for r in rows])
+    col = {name: i for i, name in enumerate(table.header)}
+    rti = next(r for r in table.rows if r[col["backend"]] == "rti")
+    assert rti[col["x report's method"]] == "80.00 (80.00-80.00)" and rti[col["x ipopt"]] == "40.00 (40.00-40.00)"
+    assert rti[col["runs"]] == "3" and rti[col["median ms"]] == "1.00"
+
+
+def test_progress_lines_off_a_terminal_name_each_experiment_with_an_eta():
+    plan = tiny_study_plan()
+    units = plan.units()
+    clock = iter([0.0, 0.0, 2.0, 2.0, 5.0])
+    lines: list[str] = []
+    eta = EtaLines(units[:2], lines.append, now=lambda: next(clock))
+    for unit in units[:2]:
+        eta.on_start(unit, unit.cost())
+        eta.on_done(unit, unit.cost(), False)
+    assert lines[0].startswith(f"[1/2] {units[0].label}: 2.0 s (elapsed 0:02, ETA ~")
+    assert lines[1] == f"[2/2] {units[1].label}: 3.0 s (elapsed 0:05, ETA ~0:00)"

@@ -7,22 +7,28 @@ backends gain over the report's method.
 
 from __future__ import annotations
 
+import numpy as np
+
 from crazympc.experiments.reporting import num
+from crazympc.experiments.study.authors import claim_sentences, claims_table
 from crazympc.experiments.study.plan import REPORT_CLOSED_LOOP, StudyPlan
+from crazympc.experiments.study.tables import speedup_summary
 
 Rows = list[dict[str, str]]
 
 
-def conclude(ol_rows: Rows, cl_rows: Rows, plan: StudyPlan) -> list[str]:
-    """The conclusions of the study, each sentence computed from the CSV rows."""
+def conclude(ol_rows: Rows, cl_rows: Rows, plan: StudyPlan, speedups: Rows | None = None) -> list[str]:
+    """The conclusions of the study, each sentence computed from the CSV rows (``speedups``: the rows
+    of ``data/speedups.csv``, the interleaved runs)."""
     out: list[str] = []
     for preset in plan.presets:
         out += _setpoint(cl_rows, preset, plan.backends)
     out += _report_claim(cl_rows, plan.backends)
     out += _report_step_counts(cl_rows)
+    out += claim_sentences(claims_table(cl_rows))
     out += _open_loop(ol_rows, plan)
     for preset in plan.presets:
-        out += _real_time_iteration(cl_rows, preset)
+        out += _real_time_iteration(cl_rows, speedups or [], preset)
     return out
 
 
@@ -158,18 +164,18 @@ def _open_loop(ol_rows: Rows, plan: StudyPlan) -> list[str]:
     return out
 
 
-def _real_time_iteration(cl_rows: Rows, preset: str) -> list[str]:
-    """The real-time iteration against the report's method in the same run, per method."""
+def _real_time_iteration(cl_rows: Rows, speedups: Rows, preset: str) -> list[str]:
+    """The real-time iteration against the report's method, from the interleaved runs, per method."""
     out = []
     for method in ("dms", "dc"):
-        base = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="baseline")
+        ratios = speedup_summary(speedups, preset, method, "rti")
         rti = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="rti")
         ipo = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="ipopt")
-        if base and rti and num(base["step_ms_median"]) and num(rti["step_ms_median"]):
-            b, r = float(base["step_ms_median"]), float(rti["step_ms_median"])
+        if ratios:
+            spread = f"{np.median(ratios):.0f}x, {min(ratios):.0f}-{max(ratios):.0f}x over {len(ratios)} runs"
             out.append(
-                f"Real-time iteration, {preset} {method.upper()}: median step {r:.2f} ms against "
-                f"{b:.1f} ms for the report's method in the same run ({b / r:.0f}x); steps to 0.05 m "
-                f"{_steps_text(rti)} against IPOPT's {_steps_text(ipo)}."
+                f"Real-time iteration, {preset} {method.upper()}: {spread} faster per step than the report's "
+                f"method at the same states (interleaved runs); steps to 0.05 m {_steps_text(rti)} against "
+                f"IPOPT's {_steps_text(ipo)}."
             )
     return out

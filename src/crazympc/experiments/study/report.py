@@ -14,6 +14,7 @@ from pathlib import Path
 from crazympc.config import load_config
 from crazympc.experiments.reporting import ReportTable, png_data, read_csv, read_robustness, write_table_csv
 from crazympc.experiments.study import figures as figs
+from crazympc.experiments.study.authors import authors_table, claims_table
 from crazympc.experiments.study.conclusions import conclude
 from crazympc.experiments.study.plan import StudyPlan
 from crazympc.experiments.study.tables import (
@@ -69,17 +70,19 @@ def write_report(out: Path, plan: StudyPlan) -> dict[str, Path]:
         "fig10": figs.fig_hover(out, cl, fig_dir, plan.presets, plan.tasks),
         "fig11": figs.fig_step_times(out, cl, fig_dir, plan.presets, backends),
     }
-    ol_rows, cl_rows = read_csv(ol), read_csv(cl)
+    ol_rows, cl_rows, sp_rows = read_csv(ol), read_csv(cl), read_csv(paths["speedups"])
     paper_h = {m: load_config(m, "setpoint", "paper").transcription.h for m in ("dms", "dc")}
     tables = [
         table_ii(ol_rows, paper_h, plan.N_for_h),
-        speedup_table(cl_rows),
+        speedup_table(sp_rows),
         closed_loop_table(cl_rows),
         open_loop_table(ol_rows),
+        authors_table(cl_rows),
+        claims_table(cl_rows),
     ]
     for t in tables:
         write_table_csv(t, out / "data" / f"table_{t.title.split()[-1].lower()}.csv")
-    conclusions = conclude(ol_rows, cl_rows, plan)
+    conclusions = conclude(ol_rows, cl_rows, plan, sp_rows)
     study = json.loads((out / "study.json").read_text(encoding="utf-8"))
     errors = [r for r in ol_rows + cl_rows if r.get("error")]
     md = _markdown(study, plan, made, tables, conclusions, errors, out)
@@ -99,10 +102,12 @@ def _header_lines(study: dict, plan: StudyPlan) -> list[str]:
     return [
         f"Machine: {prov.get('cpu')} ({prov.get('cores')} cores), {prov.get('platform')}; Python "
         f"{prov.get('python')}, CasADi {v.get('casadi')}, numpy {v.get('numpy')}, crazympc {v.get('crazympc')}.",
-        f"Started {study.get('started')}; {'quick (reduced) grid' if plan.quick else 'full grid'}: N in "
+        f"Started {study.get('started')}; the {plan.name} grid: N in "
         f"{list(plan.N_grid)} at h in {list(plan.h_for_N)} s, h in {list(plan.h_grid)} s at N = {plan.N_for_h}, "
         f"{plan.repeats} repeats per open-loop point, backends {list(plan.backends)}, closed-loop presets "
-        f"{list(plan.presets)} on tasks {list(plan.tasks)}.",
+        f"{list(plan.presets)} on tasks {list(plan.tasks)}, {plan.speedup_repeats} interleaved runs of "
+        f"{plan.speedup_steps} steps per speed-up"
+        + (f", the authors' configuration with {list(plan.authors_backends)}." if plan.authors_backends else "."),
         "Every number below comes from the CSV files in data/ (open_loop.csv, open_loop_deviation.csv, "
         "closed_loop.csv and the per-run trajectories in data/closed_loop/); each experiment's full "
         "configuration and its hash are in data/units/.",
@@ -133,7 +138,7 @@ def _robustness_markdown(out: Path) -> list[str]:
 
 
 def _markdown(study, plan, made, tables, conclusions, errors, out: Path) -> str:
-    t2, tc, tb, ta = tables
+    t2, tc, tb, ta, td, te = tables
     lines = ["# crazympc study: direct multiple shooting vs direct collocation for the Crazyflie 2.1", ""]
     lines += [*_header_lines(study, plan), "", "## Conclusions (computed from the data)", ""]
     lines += [f"- {c}" for c in conclusions] + [""]
@@ -143,6 +148,9 @@ def _markdown(study, plan, made, tables, conclusions, errors, out: Path) -> str:
             lines += [t2.markdown(), ""]
         else:
             lines += [tc.markdown(), "", tb.markdown(), ""]
+            if td.rows:
+                lines += [td.markdown(), ""]
+            lines += [te.markdown(), ""]
         for k in keys:
             if made.get(k):
                 lines += [f"![{k}](figures/{made[k].name})", "", f"*{CAPTIONS[k]}*", ""]
@@ -166,7 +174,7 @@ _CSS = (
 
 
 def _html(study, plan, made, tables: list[ReportTable], conclusions, errors, out: Path) -> str:
-    t2, tc, tb, ta = tables
+    t2, tc, tb, ta, td, te = tables
     h = [
         "<!DOCTYPE html><html><head><meta charset='utf-8'><title>crazympc study</title>",
         f"<style>{_CSS}</style></head><body>",
@@ -177,7 +185,11 @@ def _html(study, plan, made, tables: list[ReportTable], conclusions, errors, out
     h += [f"<li>{html.escape(c)}</li>" for c in conclusions] + ["</ul>"]
     for title, keys in _fig_order():
         h.append(f"<h2>{html.escape(title)}</h2>")
-        h += [t2.html()] if title.startswith("Open") else [tc.html(), tb.html()]
+        h += (
+            [t2.html()]
+            if title.startswith("Open")
+            else [tc.html(), tb.html(), *([td.html()] if td.rows else []), te.html()]
+        )
         for k in keys:
             p = made.get(k)
             if p:

@@ -28,9 +28,11 @@ from crazympc.controller import ControlStep
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.experiments.bench import build_for_backend
+from crazympc.experiments.study.interleave import run_speedup
 from crazympc.experiments.study.plan import (
     ClosedLoopUnit,
     OpenLoopUnit,
+    SpeedupUnit,
     StudyPlan,
     Unit,
     trajectories_dir,
@@ -151,6 +153,8 @@ def _run_unit(unit: Unit, out: Path, cache_dir: Path | None) -> dict[str, Any]:
             warnings.simplefilter("ignore")
             if isinstance(unit, OpenLoopUnit):
                 record["result"] = _open_loop(unit, cfg)
+            elif isinstance(unit, SpeedupUnit):
+                record["result"] = run_speedup(unit, cache_dir, build_for_backend)
             else:
                 record["result"] = _closed_loop(unit, cfg, out)
     except (CrazyMpcError, RuntimeError) as exc:  # a failed build or solve is a measured outcome

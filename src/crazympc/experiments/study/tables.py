@@ -64,9 +64,34 @@ CLOSED_LOOP_COLUMNS = (
     "max_violation_applied",
     "stopped",
     "build_s",
+    "plant_kind",
+    "stop_rule",
+    "solves_to_0.05m",
+    "solves_to_0.01m",
+    "converged_in_steps",
+    "authors_average_ms",
     "trajectory",
     "setpoints",
     "error",
+    "config_hash",
+)
+#: Columns of ``data/speedups.csv``: one row per interleaved run and backend.
+SPEEDUP_COLUMNS = (
+    "preset",
+    "method",
+    "grid",
+    "reference",
+    "backend",
+    "run",
+    "steps",
+    "failures",
+    "reference_median_ms",
+    "median_ms",
+    "ratio",
+    "pair_ratio_median",
+    "reference_cpu_median_ms",
+    "cpu_median_ms",
+    "cpu_ratio",
     "config_hash",
 )
 
@@ -175,6 +200,13 @@ def closed_loop_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "max_violation_applied": s.get("max_violation_applied"),
                 "stopped": s.get("stopped"),
                 "build_s": s.get("build_time_s"),
+                "plant_kind": spec.get("plant_kind"),
+                "stop_rule": spec.get("stop_rule"),
+                # the authors' metrics (present once the run summary has them)
+                "solves_to_0.05m": s.get("solves_to_0.05m"),
+                "solves_to_0.01m": s.get("solves_to_0.01m"),
+                "converged_in_steps": s.get("converged_in_steps"),
+                "authors_average_ms": s.get("authors_average_ms"),
                 "trajectory": files.get("trajectory"),
                 "setpoints": files.get("setpoints"),
                 "error": rec.get("error"),
@@ -184,19 +216,61 @@ def closed_loop_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def _ratio_rows(record: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per interleaved run and backend: medians of the reference's and the backend's step
+    times (wall and CPU, after the cold first step), their ratios, and the median of the per-step
+    ratios (reference's step k over the backend's step k, at the same state)."""
+    spec, res = record["spec"], record.get("result") or {}
+    ref = res.get("reference", spec.get("reference", "baseline"))
+    rows = []
+    for i, run in enumerate(res.get("runs", [])):
+        rw, rc = np.asarray(run["wall_ms"][ref][1:]), np.asarray(run["cpu_ms"][ref][1:])
+        for backend in run["wall_ms"]:
+            bw, bc = np.asarray(run["wall_ms"][backend][1:]), np.asarray(run["cpu_ms"][backend][1:])
+            if not (len(rw) and len(bw)):
+                continue
+            rows.append(
+                {
+                    "preset": spec["preset"],
+                    "method": spec["method"],
+                    "grid": res.get("grid"),
+                    "reference": ref,
+                    "backend": backend,
+                    "run": i,
+                    "steps": len(bw),
+                    "failures": int(len(bw) - sum(run["ok"][backend][1:])),
+                    "reference_median_ms": float(np.median(rw)),
+                    "median_ms": float(np.median(bw)),
+                    "ratio": float(np.median(rw) / np.median(bw)),
+                    "pair_ratio_median": float(np.median(rw / bw)),
+                    "reference_cpu_median_ms": float(np.median(rc)),
+                    "cpu_median_ms": float(np.median(bc)),
+                    "cpu_ratio": float(np.median(rc) / np.median(bc)) if np.median(bc) > 0 else None,
+                    "config_hash": (res.get("config_hashes") or {}).get(backend),
+                }
+            )
+    return rows
+
+
+def speedup_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of ``data/speedups.csv``: every interleaved run of every speed-up experiment."""
+    return [row for rec in records if rec.get("kind") == "speedup" and not rec.get("error") for row in _ratio_rows(rec)]
+
+
 def write_csvs(out: Path) -> dict[str, Path]:
-    """Flatten the experiment records into the three study CSVs; returns their paths."""
+    """Flatten the experiment records into the study's CSVs; returns their paths."""
     records = collect(out)
     ol, dev = open_loop_rows(records)
-    cl = closed_loop_rows(records)
     paths = {
         "open_loop": out / "data" / "open_loop.csv",
         "open_loop_deviation": out / "data" / "open_loop_deviation.csv",
         "closed_loop": out / "data" / "closed_loop.csv",
+        "speedups": out / "data" / "speedups.csv",
     }
     write_atomic(paths["open_loop"], csv_text(OPEN_LOOP_COLUMNS, ol, _fmt))
     write_atomic(paths["open_loop_deviation"], csv_text(DEVIATION_COLUMNS, dev, _fmt))
-    write_atomic(paths["closed_loop"], csv_text(CLOSED_LOOP_COLUMNS, cl, _fmt))
+    write_atomic(paths["closed_loop"], csv_text(CLOSED_LOOP_COLUMNS, closed_loop_rows(records), _fmt))
+    write_atomic(paths["speedups"], csv_text(SPEEDUP_COLUMNS, speedup_rows(records), _fmt))
     return paths
 
 
@@ -291,7 +365,7 @@ def open_loop_table(open_loop: list[dict[str, str]]) -> ReportTable:
     return t
 
 
-_BACKEND_ORDER = {b: i for i, b in enumerate(("baseline", "ipopt", "fatrop", "sqp", "rti"))}
+_BACKEND_ORDER = {b: i for i, b in enumerate(("baseline", "baseline-opti", "ipopt", "fatrop", "sqp", "rti"))}
 
 
 def closed_loop_table(closed_loop: list[dict[str, str]]) -> ReportTable:
@@ -347,41 +421,81 @@ def closed_loop_table(closed_loop: list[dict[str, str]]) -> ReportTable:
     return t
 
 
-def speedup_table(closed_loop: list[dict[str, str]]) -> ReportTable:
-    """Median step time of every backend on the set-point task against the report's method and IPOPT."""
+def _spread(values: list[float]) -> str:
+    """'median (min-max)' of ratios over the interleaved runs."""
+    if not values:
+        return "-"
+    a = np.asarray(values, dtype=float)
+    if len(a) == 1:
+        return f"{a[0]:.2f}"
+    return f"{np.median(a):.2f} ({a.min():.2f}-{a.max():.2f})"
+
+
+def _cross_ratios(group: list[dict[str, str]], other: str, backend: str) -> list[float]:
+    """Per interleaved run: ``other``'s median step time over ``backend``'s, both from that run."""
+    by_run: dict[str, dict[str, float]] = {}
+    for r in group:
+        ms = num(r["median_ms"])
+        if ms:
+            by_run.setdefault(r["run"], {})[r["backend"]] = ms
+    return [v[other] / v[backend] for v in by_run.values() if other in v and backend in v]
+
+
+def speedup_table(speedups: list[dict[str, str]]) -> ReportTable:
+    """Table C: every backend against the report's method, from the interleaved runs (``speedups.csv``)."""
     t = ReportTable(
         "Table C",
-        "Speed of every backend on the closed-loop set-point task: median step time and its ratio to the "
-        "report's method (Opti, MX, IPOPT defaults) and to the project's IPOPT, measured in the same run.",
+        "Speed-up of every backend over the report's method on the closed-loop set-point task, from "
+        "interleaved runs: the report's method flies, and at every step each backend solves the same "
+        "state right after it (order reversed every other step). Per run, the ratio of the median step "
+        "times (after the cold first step); shown as the median over the runs with (min-max). CPU: the "
+        "same ratio of process CPU times, which waiting for a core does not inflate.",
         [
             "preset",
             "method",
+            "grid",
             "backend",
+            "runs",
             "median ms",
             "x report's method",
+            "x report's method (CPU)",
+            "x Opti form",
             "x ipopt",
-            "steps to 0.05 m",
             "failed solves",
         ],
     )
-    rows = [r for r in closed_loop if r["task"] == "setpoint" and not r["error"]]
-    for preset in sorted({r["preset"] for r in rows}):
-        for method in ("dms", "dc"):
-            group = {r["backend"]: r for r in rows if r["preset"] == preset and r["method"] == method}
-            base = num((group.get("baseline") or {}).get("step_ms_median"))
-            ip = num((group.get("ipopt") or {}).get("step_ms_median"))
-            for b in sorted(group, key=lambda b: _BACKEND_ORDER.get(b, 9)):
-                med = num(group[b]["step_ms_median"])
-                t.rows.append(
-                    [
-                        preset,
-                        method,
-                        b,
-                        _ms(group[b]["step_ms_median"]),
-                        f"{base / med:.1f}" if base and med else "-",
-                        f"{ip / med:.1f}" if ip and med else "-",
-                        _int(group[b]["steps_to_converge"]) if group[b]["steps_to_converge"] else "never",
-                        group[b]["failures"],
-                    ]
-                )
+    keys = sorted({(r["preset"], r["method"]) for r in speedups}, key=lambda k: (k[0], k[1] != "dms"))
+    for preset, method in keys:
+        group = [r for r in speedups if r["preset"] == preset and r["method"] == method]
+        for b in sorted({r["backend"] for r in group}, key=lambda b: _BACKEND_ORDER.get(b, 9)):
+            rows = [r for r in group if r["backend"] == b]
+            med = [x for x in (num(r["median_ms"]) for r in rows) if x is not None]
+            cpu = [x for x in (num(r["cpu_ratio"]) for r in rows) if x is not None]
+            opti = _cross_ratios(group, "baseline-opti", b) if b != "baseline-opti" else []
+            t.rows.append(
+                [
+                    preset,
+                    method,
+                    rows[0]["grid"],
+                    b,
+                    str(len(rows)),
+                    _ms(str(np.median(med))) if med else "-",
+                    _spread([x for x in (num(r["ratio"]) for r in rows) if x is not None]),
+                    _spread(cpu),
+                    _spread(opti),
+                    _spread(_cross_ratios(group, "ipopt", b)),
+                    str(sum(int(r["failures"] or 0) for r in rows)),
+                ]
+            )
     return t
+
+
+def speedup_summary(speedups: list[dict[str, str]], preset: str, method: str, backend: str) -> list[float]:
+    """The per-run ratios (report's method over ``backend``) of one preset and method."""
+    return [
+        x
+        for r in speedups
+        if (r["preset"], r["method"], r["backend"]) == (preset, method, backend)
+        for x in [num(r["ratio"])]
+        if x is not None
+    ]
