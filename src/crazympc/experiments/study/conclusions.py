@@ -172,10 +172,10 @@ def _real_time_iteration(cl_rows: Rows, speedups: Rows, preset: str) -> list[str
         rti = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="rti")
         ipo = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="ipopt")
         if ratios:
-            spread = f"{np.median(ratios):.0f}x, {min(ratios):.0f}-{max(ratios):.0f}x over {len(ratios)} runs"
+            spread = f"{min(ratios):.0f}-{max(ratios):.0f}x over {len(ratios)} interleaved runs"
             out.append(
-                f"Real-time iteration, {preset} {method.upper()}: {spread} faster per step than the report's "
-                f"method at the same states (interleaved runs); steps to 0.05 m {_steps_text(rti)} against "
-                f"IPOPT's {_steps_text(ipo)}."
+                f"Real-time iteration, {preset} {method.upper()}: {np.median(ratios):.0f}x faster per step than "
+                f"the report's method at the same states ({spread}); steps to 0.05 m {_steps_text(rti)} "
+                f"against IPOPT's {_steps_text(ipo)}."
             )
     return out

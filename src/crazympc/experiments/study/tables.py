@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from crazympc.experiments.reporting import ReportTable, csv_text, num
-from crazympc.experiments.study.plan import REPORT_CLOSED_LOOP, REPORT_TABLE_II, units_dir
+from crazympc.experiments.study.plan import AUTHORS_TABLE_II, REPORT_CLOSED_LOOP, REPORT_TABLE_II, units_dir
 from crazympc.records import write_atomic
 
 OPEN_LOOP_COLUMNS = (
@@ -304,7 +304,10 @@ def table_ii(open_loop: list[dict[str, str]], paper_h: dict[str, float], N: int 
         "Table II",
         f"Settings of the methods. 'report' is the report's table as printed; 'this study' is the paper "
         f"configuration run here, with the smallest position deviation from the reference along the "
-        f"open-loop IPOPT solution at N = {N} (the closed-loop tolerance is 0.05 m for both).",
+        f"open-loop IPOPT solution at N = {N} (the closed-loop tolerance is 0.05 m for both). The report's "
+        f"DMS timestep of {AUTHORS_TABLE_II['dms']['substep_s']:g} s is the RK4 substep of the configuration "
+        f"behind its numbers: h = {AUTHORS_TABLE_II['dms']['h_s']:g} s with {AUTHORS_TABLE_II['dms']['substeps']} "
+        "substeps (Table D).",
         ["method", "source", "timestep s", "min deviation m", "integrator", "order / degree"],
     )
     for method in ("dc", "dms"):
