@@ -83,9 +83,11 @@ def test_quick_study_tables_have_one_row_per_experiment(quick_study):
     ol = read_csv(out / "data" / "open_loop.csv")
     cl = read_csv(out / "data" / "closed_loop.csv")
     want_ol = {(u.method, u.N, u.h, u.backend) for u in units if isinstance(u, OpenLoopUnit)}
-    want_cl = {(u.preset, u.task, u.method, u.backend) for u in units if isinstance(u, ClosedLoopUnit)}
+    want_cl = {
+        (u.preset, u.task, u.method, u.backend, u.plant_kind or "") for u in units if isinstance(u, ClosedLoopUnit)
+    }
     assert {(r["method"], int(r["N"]), float(r["h_s"]), r["backend"]) for r in ol} == want_ol
-    assert {(r["preset"], r["task"], r["method"], r["backend"]) for r in cl} == want_cl
+    assert {(r["preset"], r["task"], r["method"], r["backend"], r["plant_kind"]) for r in cl} == want_cl
     assert len(ol) == len(want_ol) and len(cl) == len(want_cl)
     assert not any(r["error"] for r in ol + cl)
     # Table II has the report's row and ours for both methods.

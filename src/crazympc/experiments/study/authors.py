@@ -1,8 +1,8 @@
 """The report's numbers beside ours: the ``authors`` preset's table and the report's claims per configuration.
 
 The configuration behind the report's numbers (``authors``: N = 20, h = 0.1 s for both methods, their
-weights, bounds, tolerance 0.01 m, stage cost and input reference; ``../shared/notes/model.md``, "How
-the report's authors actually ran it") is flown twice: against the NLP's own predicted next state, as
+weights, bounds, tolerance 0.01 m, stage cost and input reference; docs/model.md, "The authors'
+problem in crazympc") is flown twice: against the NLP's own predicted next state, as
 the report measured, and against the real plant. Table D puts its solves to 0.05 m and 0.01 m, their
 stopping rule's "converged in N steps" and their "average solution time" (the sum of whole step times
 over solves + 1) beside what the authors' code gives and what the report prints. Table E regenerates

@@ -98,7 +98,7 @@ def run_speedup(unit: SpeedupUnit, cache_dir, build: Build) -> dict[str, Any]:
     runs = []
     for _ in range(unit.repeats):
         both.reset()
-        plant = runner.build_plant(cfg)
+        plant = runner.build_loop_plant(cfg, nlp.ocp)
         loop = runner.run_task(cfg, both, plant, (nlp.ocp.x_min, nlp.ocp.x_max))
         runs.append(
             {

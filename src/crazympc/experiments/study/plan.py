@@ -43,9 +43,9 @@ REPORT_TABLE_II = {
     "dc": {"timestep_s": 0.05, "min_deviation_m": 0.05, "integrator": "Collocation", "degree": "2"},
     "dms": {"timestep_s": 0.05, "min_deviation_m": 0.05, "integrator": "Explicit RK4", "degree": "3"},
 }
-#: Backends flown on the ``authors`` preset (empty until that preset exists), and its two plants: the
-#: NLP's own prediction (what the report measured) and the real, finer plant.
-AUTHORS_BACKENDS: tuple[str, ...] = ()
+#: Backends flown on the ``authors`` preset, and its two plants: the NLP's own prediction (what the
+#: report measured) and the real, finer plant.
+AUTHORS_BACKENDS: tuple[str, ...] = ("ipopt",)
 REAL_PLANT = "real"
 AUTHORS_PLANTS = ("prediction", REAL_PLANT)
 #: (backend, method) pairs not run, with the reason. Empty since FATROP solves multiple shooting
@@ -68,7 +68,7 @@ _SOLVE_S_ESTIMATE = {
 }
 #: The report's "0.05 s" DMS timestep (its Table II), explained: in the configuration behind its numbers
 #: both methods run at h = 0.1 s, and multiple shooting integrates each interval with 2 RK4 substeps of
-#: 0.05 s (``../shared/notes/model.md``, "How the report's authors actually ran it").
+#: 0.05 s (docs/model.md, "The authors' problem in crazympc").
 AUTHORS_TABLE_II = {
     "dms": {"h_s": 0.1, "substeps": 2, "substep_s": 0.05, "tol_m": 0.01},
     "dc": {"h_s": 0.1, "substeps": 1, "substep_s": 0.1, "tol_m": 0.01},
@@ -166,8 +166,8 @@ class ClosedLoopUnit:
         steps = (self.max_time or cfg.task.max_time) / cfg.transcription.h
         if self.task == "setpoint":
             steps = min(steps, 40 if cfg.transcription.h >= 0.05 else 150)
-        if self.stop_rule == "count":
-            steps = min(steps, 80)
+        if self.stop_rule == "count":  # more than 50 steps below the tolerance, after reaching it
+            steps = 70
         per = _SOLVE_S_ESTIMATE.get(self.backend, 0.08)
         return (2.0 if self.backend in ("sqp", "rti") else 0.5) + steps * per * (2.0 if self.method == "dc" else 1.0)
 

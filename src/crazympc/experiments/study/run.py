@@ -225,7 +225,7 @@ class _SetpointRecorder:
 def _closed_loop(unit: ClosedLoopUnit, cfg: RunConfig, out: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     nlp, ctrl = build_for_backend(cfg, unit.backend)
-    plant = runner.build_plant(cfg)
+    plant = runner.build_loop_plant(cfg, nlp.ocp)
     build_s = time.perf_counter() - t0
     rec = _SetpointRecorder(ctrl, nlp.ocp.dynamics)
     loop = runner.run_task(cfg, rec, plant, (nlp.ocp.x_min, nlp.ocp.x_max))

@@ -371,6 +371,11 @@ def open_loop_table(open_loop: list[dict[str, str]]) -> ReportTable:
 _BACKEND_ORDER = {b: i for i, b in enumerate(("baseline", "baseline-opti", "ipopt", "fatrop", "sqp", "rti"))}
 
 
+def _preset(r: dict[str, str]) -> str:
+    """The preset of a closed-loop row, with its plant when the run named one (``authors``)."""
+    return f"{r['preset']} ({r['plant_kind']} plant)" if r.get("plant_kind") else r["preset"]
+
+
 def closed_loop_table(closed_loop: list[dict[str, str]]) -> ReportTable:
     t = ReportTable(
         "Table B",
@@ -395,17 +400,17 @@ def closed_loop_table(closed_loop: list[dict[str, str]]) -> ReportTable:
             "report steps",
         ],
     )
-    key = lambda r: (r["preset"], r["task"], r["method"], _BACKEND_ORDER.get(r["backend"], 9))  # noqa: E731
+    key = lambda r: (_preset(r), r["task"], r["method"], _BACKEND_ORDER.get(r["backend"], 9))  # noqa: E731
     for r in sorted(closed_loop, key=key):
         rep = REPORT_CLOSED_LOOP[r["method"]] if r["preset"] == "paper" and r["task"] == "setpoint" else None
         if r["error"]:
             t.rows.append(
-                [r["preset"], r["task"], r["method"], r["backend"], "-", "error: " + r["error"][:60], *["-"] * 8]
+                [_preset(r), r["task"], r["method"], r["backend"], "-", "error: " + r["error"][:60], *["-"] * 8]
             )
             continue
         t.rows.append(
             [
-                r["preset"],
+                _preset(r),
                 r["task"],
                 r["method"],
                 r["backend"],
