@@ -22,13 +22,15 @@ METHOD_WIDTH = {"dms": 2.6, "dc": 1.2}
 METHOD_NAME = {"dms": "multiple shooting (RK4)", "dc": "collocation (Gauss-Legendre 2)"}
 BACKEND_STYLE = {
     "baseline": ("o", "-"),
+    "baseline-opti": ("P", "-"),
     "ipopt": ("s", "--"),
     "fatrop": ("^", "-."),
     "sqp": ("D", ":"),
     "rti": ("v", (0, (1, 1))),
 }
 BACKEND_NAME = {
-    "baseline": "report's method (Opti/MX/IPOPT)",
+    "baseline": "report's method (SX nlpsol/IPOPT, as its authors ran it)",
+    "baseline-opti": "report's method, Opti/MX form",
     "ipopt": "IPOPT",
     "fatrop": "FATROP",
     "sqp": "SQP-HPIPM",

@@ -32,8 +32,12 @@ from crazympc.errors import ConfigError
 from crazympc.experiments.bench import backend_overrides
 from crazympc.records import jsonable
 
-#: Every solver backend of the project, and the report's own method ("baseline").
+#: Every solver backend of the project, and the report's own method as its authors ran it ("baseline":
+#: SX nlpsol, unshifted warm start; crazympc.baselines.report_method).
 BACKENDS = ("baseline", "ipopt", "fatrop", "sqp", "rti")
+#: The report's method in its Opti/MX form: a second, slower reference, timed in the interleaved runs
+#: beside the faithful one (every "x report's method" ratio is against "baseline").
+SECOND_REFERENCE = "baseline-opti"
 METHODS = (Method.DMS.value, Method.DC.value)
 #: The report's closed-loop numbers (its Section VI-B): average solve time per step, steps to converge.
 REPORT_CLOSED_LOOP = {"dms": {"mean_ms": 75.80, "steps": 84}, "dc": {"mean_ms": 31.39, "steps": 15}}
@@ -45,7 +49,7 @@ REPORT_TABLE_II = {
 }
 #: Backends flown on the ``authors`` preset, and its two plants: the NLP's own prediction (what the
 #: report measured) and the real, finer plant.
-AUTHORS_BACKENDS: tuple[str, ...] = ("ipopt",)
+AUTHORS_BACKENDS: tuple[str, ...] = ("ipopt", "baseline")
 REAL_PLANT = "real"
 AUTHORS_PLANTS = ("prediction", REAL_PLANT)
 #: (backend, method) pairs not run, with the reason. Empty since FATROP solves multiple shooting
@@ -292,7 +296,7 @@ class StudyPlan:
             hover_max_time=2.0,
             baseline_max_time=1.0,
             speedup_repeats=3,
-            speedup_steps=15,
+            speedup_steps=10,
         )
 
     @classmethod
@@ -371,7 +375,7 @@ class StudyPlan:
     def _speedup_units(self) -> list[Unit]:
         if "baseline" not in self.backends:
             return []
-        others = tuple(b for b in self.backends if b != "baseline")
+        others = (SECOND_REFERENCE, *(b for b in self.backends if b != "baseline"))
         out: list[Unit] = []
         for preset in self.presets:
             for method in METHODS:
