@@ -322,6 +322,17 @@ def test_the_reports_claims_are_regenerated_per_configuration():
     assert len(sentences) == 8  # two claims in each of four configurations
 
 
+def test_a_speed_claim_from_separate_runs_needs_a_clear_ratio():
+    rows = [r for r in _synthetic_closed_loop() if r["preset"] == "fair"]
+    for r in rows:
+        r["step_ms_median"] = {"dms": "33", "dc": "30"}[r["method"]]  # 1.1x: within what load can move
+    table = claims_table(rows)
+    assert [r[3] for r in table.rows if r[2] == "collocation is faster"] == ["not shown"]
+    assert "The report's claim that collocation is faster is not shown in the fair configuration" in " ".join(
+        claim_sentences(table)
+    )
+
+
 def test_speedups_come_from_interleaved_runs_with_their_spread():
     unit = SpeedupUnit("fair", "dms", ("ipopt", "rti"), repeats=3, max_time=1.0)
     runs = []

@@ -2,8 +2,14 @@
 
 One way through the package, each module importing only those above it in this list:
 
-* :mod:`.plan`: the experiments (open loop, closed loop), the plan that lists them, the folder layout;
+* :mod:`.plan`: the experiments (open loop, closed loop, interleaved speed-ups), the three plans
+  (quick, default, full) that list them, the folder layout;
+* :mod:`.progress`: one line per finished experiment with an ETA (off a terminal), or a bar;
+* :mod:`.interleave`: the interleaved speed-up runs (the report's method and every backend at the
+  same states, in turn);
 * :mod:`.tables`: the records flattened into CSVs, and the report tables made from them;
+* :mod:`.authors`: the ``authors`` configuration's table beside the report's figures, and the
+  report's claims per configuration;
 * :mod:`.figures`: the figures, from the CSVs;
 * :mod:`.conclusions`: the conclusions, each sentence computed from the CSV rows;
 * :mod:`.report`: the HTML and Markdown report (and a robustness sweep in ``DIR/robustness``);
@@ -20,6 +26,7 @@ from crazympc.experiments.study.plan import (
     REPORT_TABLE_II,
     ClosedLoopUnit,
     OpenLoopUnit,
+    SpeedupUnit,
     StudyPlan,
     Unit,
     trajectories_dir,
@@ -35,6 +42,7 @@ __all__ = [
     "REPORT_TABLE_II",
     "ClosedLoopUnit",
     "OpenLoopUnit",
+    "SpeedupUnit",
     "StudyOutcome",
     "StudyPlan",
     "Unit",

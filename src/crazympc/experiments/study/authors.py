@@ -142,12 +142,23 @@ def _steps_claim(dms: dict[str, str], dc: dict[str, str], key: str, what: str) -
     return "does not survive", evidence
 
 
+#: DMS and DC step times come from separate runs (not interleaved: the methods fly different states
+#: and grids), which the machine's load can move apart; a speed verdict needs a ratio beyond this.
+SEPARATE_RUNS_MARGIN = 1.25
+
+
 def _speed_claim(dms: dict[str, str], dc: dict[str, str], key: str, what: str) -> tuple[str, str] | None:
     a, b = num(dms.get(key)), num(dc.get(key))
     if not (a and b):
         return None
-    verdict = "survives" if b < a else "does not survive"
-    return verdict, f"{what}: DMS {a:.2f} ms, DC {b:.2f} ms (DMS/DC {a / b:.2f})"
+    ratio = a / b
+    if ratio >= SEPARATE_RUNS_MARGIN:
+        verdict = "survives"
+    elif ratio <= 1 / SEPARATE_RUNS_MARGIN:
+        verdict = "does not survive"
+    else:
+        verdict = "not shown"
+    return verdict, f"{what}: DMS {a:.2f} ms, DC {b:.2f} ms (DMS/DC {ratio:.2f})"
 
 
 def _claim_rows(cl_rows: Rows, label: str, preset: str, plant: str | None, backend: str) -> list[list[str]]:
@@ -180,7 +191,8 @@ def claims_table(cl_rows: Rows, backends: tuple[str, ...] = ("ipopt", "baseline"
         "converges in fewer steps' (report: 84 DMS, 15 DC) and 'collocation is faster' (report: 75.80 ms "
         "against 31.39 ms). In 'authors' the steps are counted as the authors did (solves to their 0.01 m "
         "tolerance; their stopping rule's count) and the time is their average; in 'paper' and 'fair', "
-        "steps to 0.05 m and the median step time.",
+        "steps to 0.05 m and the median step time. The two methods' times come from separate runs, which "
+        f"the machine's load can move: 'not shown' when their ratio is within {SEPARATE_RUNS_MARGIN:g}x.",
         ["configuration", "solver", "claim", "verdict", "evidence"],
     )
     for label, preset, plant in CONFIGURATIONS:
@@ -198,7 +210,16 @@ def claim_sentences(table: ReportTable) -> list[str]:
             if not rows:
                 continue
             held = sum(r[3] == "survives" for r in rows)
-            verdict = "survives" if held == len(rows) else "does not survive" if held == 0 else "survives partly"
+            failed = sum(r[3] == "does not survive" for r in rows)
+            verdict = (
+                "survives"
+                if held == len(rows)
+                else "does not survive"
+                if failed == len(rows)
+                else "is not shown"
+                if held == failed == 0
+                else "survives partly"
+            )
             evidence = "; ".join(f"{r[1]}, {r[4]}" for r in rows)
             out.append(f"The report's claim that {claim} {verdict} in the {label} configuration ({evidence}).")
     return out
