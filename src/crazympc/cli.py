@@ -254,7 +254,7 @@ def bench_cmd(
 def study_cmd(
     quick: Annotated[bool, typer.Option("--quick", help="The smallest grid (what CI runs).")] = False,
     full: Annotated[
-        bool, typer.Option("--full", help="The whole grid (docs/study.md); the default is smaller.")
+        bool, typer.Option("--full", help="The whole grid: N up to 80, eight h, five repeats (docs/study.md).")
     ] = False,
     out: OutOpt = Path("results/study"),
     resume: Annotated[
