@@ -308,9 +308,9 @@ def test_the_reports_claims_are_regenerated_per_configuration():
     verdict = {(r[0], r[1], r[2], r[4].split(":")[0]): r[3] for r in table.rows}
     few, fast = "collocation converges in fewer steps", "collocation is faster"
     # authors: DMS needs 10 solves to 0.01 m and 64 steps, DC 15 and 66; DC's average is longer
-    assert verdict[("authors, NLP's prediction as plant", "ipopt", few, "solves to 0.01 m")] == "does not survive"
-    assert verdict[("authors, real plant", "report's method", few, "their 'converged in'")] == "does not survive"
-    assert verdict[("authors, real plant", "ipopt", fast, "their average")] == "does not survive"
+    assert verdict[("authors (NLP's prediction as plant)", "ipopt", few, "solves to 0.01 m")] == "does not survive"
+    assert verdict[("authors (real plant)", "report's method", few, "their 'converged in'")] == "does not survive"
+    assert verdict[("authors (real plant)", "ipopt", fast, "their average")] == "does not survive"
     # paper: DMS never reaches 0.05 m, DC does; fair: 22 against 23 steps
     assert verdict[("paper", "ipopt", few, "steps to 0.05 m")] == "survives"
     assert verdict[("fair", "ipopt", few, "steps to 0.05 m")] == "does not survive"

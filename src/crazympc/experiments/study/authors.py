@@ -111,8 +111,8 @@ def authors_table(cl_rows: Rows) -> ReportTable:
 
 #: The configurations the claims are checked in: (label, preset, plant kind or None).
 CONFIGURATIONS = (
-    ("authors, NLP's prediction as plant", "authors", "prediction"),
-    ("authors, real plant", "authors", "real"),
+    ("authors (NLP's prediction as plant)", "authors", "prediction"),
+    ("authors (real plant)", "authors", "real"),
     ("paper", "paper", None),
     ("fair", "fair", None),
 )
