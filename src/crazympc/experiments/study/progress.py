@@ -1,7 +1,8 @@
 """The study's progress: off a terminal one line per finished experiment with an ETA, on one a bar.
 
 The ETA scales the experiments' rough cost estimates (:meth:`Unit.cost`) by how long the finished ones
-really took against their estimates, so it adapts to the machine and its load as the study goes.
+really took against their estimates (the median of those ratios, so that one experiment far off its
+estimate does not swing it), so it adapts to the machine and its load as the study goes.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 
+import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -35,16 +37,15 @@ class EtaLines:
         self.t0 = now()
         self.done = 0
         self.done_cost = 0.0
-        self.measured_cost = 0.0
-        self.measured_s = 0.0
+        self.ratios: list[float] = []  # seconds taken per estimated second, per experiment run
         self._started = self.t0
 
     def on_start(self, unit: Unit, cost: float) -> None:
         self._started = self.now()
 
     def eta(self) -> float:
-        """Seconds left: the remaining estimated cost times the measured/estimated ratio so far."""
-        rate = self.measured_s / self.measured_cost if self.measured_cost > 0 else 1.0
+        """Seconds left: the remaining estimated cost times the median measured/estimated ratio so far."""
+        rate = float(np.median(self.ratios)) if self.ratios else 1.0
         return (self.total_cost - self.done_cost) * rate
 
     def on_done(self, unit: Unit, cost: float, skipped: bool) -> None:
@@ -54,8 +55,8 @@ class EtaLines:
         if skipped:
             took = "resumed"
         else:
-            self.measured_cost += cost
-            self.measured_s += t - self._started
+            if cost > 0:
+                self.ratios.append((t - self._started) / cost)
             took = f"{t - self._started:.1f} s"
         self.write(
             f"[{self.done}/{self.n}] {unit.label}: {took} (elapsed {clock(t - self.t0)}, ETA ~{clock(self.eta())})"
