@@ -352,7 +352,10 @@ def test_speedups_come_from_interleaved_runs_with_their_spread():
     table = speedup_table([{k: str(v) for k, v in r.items()} for r in rows])
     col = {name: i for i, name in enumerate(table.header)}
     rti = next(r for r in table.rows if r[col["backend"]] == "rti")
-    assert rti[col["x report's method"]] == "80.00 (80.00-80.00)" and rti[col["x ipopt"]] == "40.00 (40.00-40.00)"
+    assert (
+        rti[col["x report's method (wall)"]] == "80.00 (80.00-80.00)" and rti[col["x ipopt"]] == "40.00 (40.00-40.00)"
+    )
+    assert rti[col["x report's method (CPU)"]] == "80.00 (80.00-80.00)"  # CPU times scaled alike here
     assert rti[col["runs"]] == "3" and rti[col["median ms"]] == "1.00"
 
 

@@ -165,17 +165,19 @@ def _open_loop(ol_rows: Rows, plan: StudyPlan) -> list[str]:
 
 
 def _real_time_iteration(cl_rows: Rows, speedups: Rows, preset: str) -> list[str]:
-    """The real-time iteration against the report's method, from the interleaved runs, per method."""
+    """The real-time iteration against the report's method, from the interleaved runs, per method: the
+    CPU-time ratio (which load does not inflate), the wall-time one beside it."""
     out = []
     for method in ("dms", "dc"):
         ratios = speedup_summary(speedups, preset, method, "rti")
+        wall = speedup_summary(speedups, preset, method, "rti", "ratio")
         rti = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="rti")
         ipo = _find(cl_rows, preset=preset, task="setpoint", method=method, backend="ipopt")
         if ratios:
             spread = f"{min(ratios):.0f}-{max(ratios):.0f}x over {len(ratios)} interleaved runs"
             out.append(
-                f"Real-time iteration, {preset} {method.upper()}: {np.median(ratios):.0f}x faster per step than "
-                f"the report's method at the same states ({spread}); steps to 0.05 m {_steps_text(rti)} "
-                f"against IPOPT's {_steps_text(ipo)}."
+                f"Real-time iteration, {preset} {method.upper()}: {np.median(ratios):.0f}x less CPU time per step "
+                f"than the report's method at the same states ({spread}; in wall time {min(wall):.0f}-"
+                f"{max(wall):.0f}x); steps to 0.05 m {_steps_text(rti)} against IPOPT's {_steps_text(ipo)}."
             )
     return out

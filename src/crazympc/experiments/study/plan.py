@@ -242,7 +242,8 @@ class StudyPlan:
         baseline_max_time: Time limit of the report method's closed-loop runs, s (None: as the
             others; it is a speed reference, its trajectory is IPOPT's).
         speedup_repeats: Interleaved runs per preset and method (the spread of every speed-up).
-        speedup_steps: Controller steps of each interleaved run.
+        speedup_steps: Controller steps of each interleaved run (the same in every plan: a ratio
+            depends on the stretch of the flight it is measured on, so the plans measure the same one).
         authors_backends: Backends flown on the ``authors`` preset's set-point task with its own
             stopping rule, once against the NLP's own prediction (as the report measured) and once
             against the real plant; empty: no ``authors`` runs.
@@ -263,7 +264,7 @@ class StudyPlan:
     hover_max_time: float | None = None
     baseline_max_time: float | None = None
     speedup_repeats: int = 5
-    speedup_steps: int = 30
+    speedup_steps: int = 10
     authors_backends: tuple[str, ...] = AUTHORS_BACKENDS
 
     def __post_init__(self) -> None:
@@ -315,7 +316,7 @@ class StudyPlan:
             hover_max_time=1.5,
             baseline_max_time=0.6,
             speedup_repeats=2,
-            speedup_steps=8,
+            speedup_steps=10,
         )
 
     def units(self) -> list[Unit]:

@@ -457,7 +457,9 @@ def speedup_table(speedups: list[dict[str, str]]) -> ReportTable:
         "interleaved runs: the report's method flies, and at every step each backend solves the same "
         "state right after it (order reversed every other step). Per run, the ratio of the median step "
         "times (after the cold first step); shown as the median over the runs with (min-max). CPU: the "
-        "same ratio of process CPU times, which waiting for a core does not inflate.",
+        "ratio of process CPU times, which waiting for a core does not inflate; wall: of wall times, which "
+        "a loaded machine inflates more for a long step than for a short one. 'x Opti form' and 'x ipopt': "
+        "wall-time ratios.",
         [
             "preset",
             "method",
@@ -465,8 +467,8 @@ def speedup_table(speedups: list[dict[str, str]]) -> ReportTable:
             "backend",
             "runs",
             "median ms",
-            "x report's method",
             "x report's method (CPU)",
+            "x report's method (wall)",
             "x Opti form",
             "x ipopt",
             "failed solves",
@@ -488,8 +490,8 @@ def speedup_table(speedups: list[dict[str, str]]) -> ReportTable:
                     b,
                     str(len(rows)),
                     _ms(str(np.median(med))) if med else "-",
-                    _spread([x for x in (num(r["ratio"]) for r in rows) if x is not None]),
                     _spread(cpu),
+                    _spread([x for x in (num(r["ratio"]) for r in rows) if x is not None]),
                     _spread(opti),
                     _spread(_cross_ratios(group, "ipopt", b)),
                     str(sum(int(r["failures"] or 0) for r in rows)),
@@ -498,12 +500,15 @@ def speedup_table(speedups: list[dict[str, str]]) -> ReportTable:
     return t
 
 
-def speedup_summary(speedups: list[dict[str, str]], preset: str, method: str, backend: str) -> list[float]:
-    """The per-run ratios (report's method over ``backend``) of one preset and method."""
+def speedup_summary(
+    speedups: list[dict[str, str]], preset: str, method: str, backend: str, column: str = "cpu_ratio"
+) -> list[float]:
+    """The per-run ratios (report's method over ``backend``; ``column``: ``cpu_ratio`` or ``ratio``,
+    the wall-time one) of one preset and method."""
     return [
         x
         for r in speedups
         if (r["preset"], r["method"], r["backend"]) == (preset, method, backend)
-        for x in [num(r["ratio"])]
+        for x in [num(r[column])]
         if x is not None
     ]
