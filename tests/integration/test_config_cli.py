@@ -16,7 +16,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from crazympc import cli
+from crazympc.cli import flight as cli_flight
 from crazympc.cli import app
 from crazympc.config import Q_SEED_DC, Q_SEED_DMS, Method, Preset, SolverSection, load_config
 from crazympc.config.load import layer
@@ -350,7 +350,7 @@ def test_fly_passes_only_the_options_given_the_command_function_owns_the_default
     assert f"settings. (default: {inspect.signature(commands.fly_command).parameters['preset'].default})" in shown
     # (cli's annotations are evaluated when a command runs: read the help before patching)
     seen = []
-    monkeypatch.setattr(cli, "_FLY", lambda uri, **kw: seen.append((uri, kw)) or 0)
+    monkeypatch.setattr(cli_flight, "_FLY", lambda uri, **kw: seen.append((uri, kw)) or 0)
     assert runner.invoke(app, ["fly", "--uri", "udp://x"]).exit_code == 0
     assert (
         runner.invoke(app, ["fly", "--uri", "udp://y", "-p", "fair", "--rate", "20", "-s", "ocp.soft=true"]).exit_code
