@@ -16,8 +16,8 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from crazympc.cli import flight as cli_flight
 from crazympc.cli import app
+from crazympc.cli import flight as cli_flight
 from crazympc.config import Q_SEED_DC, Q_SEED_DMS, Method, Preset, SolverSection, load_config
 from crazympc.config.load import layer
 from crazympc.config.schema import Part, build, keys_of, section, to_toml
