@@ -72,3 +72,14 @@ def pytest_collection_modifyitems(config, items):
         for part in item.path.parts:
             if part in _KINDS:
                 item.add_marker(getattr(pytest.mark, _KINDS[part]))
+    _longest_first(items)
+
+
+#: Modules whose tests take the longest (the quick study runs minutes): collected first, so that on
+#: several workers (pytest-xdist) they start at once and the short tests fill the other cores.
+_LONGEST_FIRST = ("test_study.py", "test_robustness.py", "test_authors.py", "test_sqp.py")
+
+
+def _longest_first(items) -> None:
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: modules stay contiguous
