@@ -50,6 +50,9 @@ REPORT_TABLE_II = {
 #: Backends flown on the ``authors`` preset, and its two plants: the NLP's own prediction (what the
 #: report measured) and the real, finer plant.
 AUTHORS_BACKENDS: tuple[str, ...] = ("ipopt", "baseline")
+#: The quick plan's backends: the reference, the report's method and the fastest path (the other
+#: backends are compared with IPOPT by their own tests, tests/integration/test_sqp.py, test_fatrop.py).
+QUICK_BACKENDS: tuple[str, ...] = ("baseline", "ipopt", "rti")
 REAL_PLANT = "real"
 AUTHORS_PLANTS = ("prediction", REAL_PLANT)
 #: (backend, method) pairs not run, with the reason. Empty since FATROP solves multiple shooting
@@ -306,6 +309,8 @@ class StudyPlan:
         return cls(
             quick=True,
             name="quick",
+            backends=QUICK_BACKENDS,
+            authors_backends=("ipopt",),
             N_grid=(5, 20),
             h_for_N=(0.01, 0.05),
             h_grid=(0.01, 0.05),
