@@ -26,6 +26,7 @@ from crazympc.experiments.study.tables import (
     speedup_rows,
     speedup_table,
 )
+from crazympc.solvers.hpipm_lib import HpipmBuild, resolve
 from tests.conftest import tiny_study_plan
 from tests.unit.test_architecture import import_graph
 
@@ -117,6 +118,16 @@ def test_report_tables_are_regenerated_from_the_csv(quick_study):
     assert int(row["steps"]) == len(steps)
     line = next(line for line in md.splitlines() if line.startswith("| fair | setpoint | dms | rti |"))
     assert f"| {float(row['step_ms_median']):.2f} |" in line
+
+
+@pytest.mark.slow
+def test_table_c_names_the_hpipm_build_the_fast_backend_ran_on(quick_study):
+    out, _ = quick_study
+    sp = read_csv(out / "data" / "speedups.csv")
+    want = resolve(HpipmBuild.AUTO).label  # what a configuration's default selects on this machine
+    assert {r["hpipm_build"] for r in sp if r["backend"] == "rti"} == {want}
+    assert {r["hpipm_build"] for r in sp if r["backend"] in ("baseline", "baseline-opti", "ipopt")} == {""}
+    assert f"| rti | {want} |" in (out / "report.md").read_text()
 
 
 @pytest.mark.slow
@@ -345,11 +356,17 @@ def test_speedups_come_from_interleaved_runs_with_their_spread():
         cpu = {k: [v / load for v in vs] for k, vs in wall.items()}
         runs.append({"steps": 5, "wall_ms": wall, "cpu_ms": cpu, "ok": {k: [True] * 5 for k in wall}})
     record = {"kind": "speedup", "spec": {"preset": "fair", "method": "dms", "reference": "baseline"}, "error": None}
-    record["result"] = {"reference": unit.reference, "grid": "N=20 h=0.05", "runs": runs, "config_hashes": {}}
+    record["result"] = {
+        "reference": unit.reference,
+        "grid": "N=20 h=0.05",
+        "runs": runs,
+        "config_hashes": {},
+        "hpipm_builds": {"baseline": None, "ipopt": None, "rti": "acados X64_INTEL_HASWELL"},
+    }
     rows = speedup_rows([record])
     assert len(rows) == 9 and set(rows[0]) == set(SPEEDUP_COLUMNS)
     assert {r["ratio"] for r in rows if r["backend"] == "rti"} == {80.0}  # the cold first step is left out
-    table = speedup_table([{k: str(v) for k, v in r.items()} for r in rows])
+    table = speedup_table([{k: "" if v is None else str(v) for k, v in r.items()} for r in rows])
     col = {name: i for i, name in enumerate(table.header)}
     rti = next(r for r in table.rows if r[col["backend"]] == "rti")
     assert (
@@ -357,6 +374,12 @@ def test_speedups_come_from_interleaved_runs_with_their_spread():
     )
     assert rti[col["x report's method (CPU)"]] == "80.00 (80.00-80.00)"  # CPU times scaled alike here
     assert rti[col["runs"]] == "3" and rti[col["median ms"]] == "1.00"
+    assert rti[col["HPIPM"]] == "acados X64_INTEL_HASWELL"
+    assert {r[col["HPIPM"]] for r in table.rows if r[col["backend"]] != "rti"} == {"-"}
+    old = [{k: v for k, v in r.items() if k != "hpipm_build"} for r in rows]  # a study from before the column
+    assert {r[col["HPIPM"]] for r in speedup_table([{k: str(v) for k, v in r.items()} for r in old]).rows} == {
+        "not recorded"
+    }
 
 
 def test_progress_lines_off_a_terminal_name_each_experiment_with_an_eta():

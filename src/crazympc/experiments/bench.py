@@ -45,6 +45,7 @@ from crazympc.config import Method, load_config
 from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.sim.closed_loop import ClosedLoopResult, LoopOptions, run_closed_loop
 from crazympc.solvers.codegen import COMPILER_CALLS
+from crazympc.solvers.hpipm_lib import build_label
 from crazympc.transcription.base import Nlp
 
 
@@ -347,7 +348,7 @@ def _builds(cfg, backend: str) -> tuple[dict[str, Any], Nlp, Any]:
         {
             "transcription": nlp.description,
             "hpipm": qp.hpipm.describe() if qp is not None else None,
-            "hpipm_build": f"{qp.hpipm.name} {qp.hpipm.target.removeprefix('TARGET_')}" if qp is not None else None,
+            "hpipm_build": build_label(ctrl),
             "build_cold_s": cold_build,
             "build_cached_s": cached_build,
             "compiler_calls_cold": cold_calls,

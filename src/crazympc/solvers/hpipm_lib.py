@@ -103,6 +103,19 @@ class HpipmLibrary:
     def describe(self) -> str:
         return f"{self.name} ({self.target.removeprefix('TARGET_')}, {self.lib_dir})"
 
+    @property
+    def label(self) -> str:
+        """The build and its BLASFEO target, e.g. ``casadi GENERIC`` (what a benchmark row records)."""
+        return f"{self.name} {self.target.removeprefix('TARGET_')}"
+
+
+def build_label(controller: object) -> str | None:
+    """The HPIPM build a controller's compiled QP is linked against (:attr:`HpipmLibrary.label`), or
+    None when it solves no QP through HPIPM (IPOPT, FATROP, the report's method)."""
+    qp = getattr(getattr(controller, "solver", None), "qp", None)
+    lib = getattr(qp, "hpipm", None)
+    return lib.label if isinstance(lib, HpipmLibrary) else None
+
 
 def installed_dir() -> Path:
     """Where :func:`install` puts the ``acados`` library (inside the compile cache folder)."""

@@ -23,6 +23,7 @@ import numpy as np
 from crazympc import runner
 from crazympc.controller import ControlStep
 from crazympc.experiments.study.plan import SpeedupUnit
+from crazympc.solvers.hpipm_lib import build_label
 
 Build = Callable[[Any, str], tuple[Any, Any]]
 
@@ -83,14 +84,14 @@ def run_speedup(unit: SpeedupUnit, cache_dir, build: Build) -> dict[str, Any]:
     then fly ``unit.repeats`` interleaved runs; per run and controller, the step times (wall, CPU) and
     successes. The first (cold) step of every run is recorded but left out of the ratios."""
     names = (unit.reference, *unit.backends)
-    controllers, hashes, build_s = {}, {}, {}
+    controllers, hashes, build_s, hpipm = {}, {}, {}, {}
     nlp = cfg = None
     for name in names:
         c = unit.backend_config(name, cache_dir)
         t0 = time.perf_counter()
         n, ctrl = build(c, name)
         build_s[name] = time.perf_counter() - t0
-        controllers[name], hashes[name] = ctrl, c.digest()
+        controllers[name], hashes[name], hpipm[name] = ctrl, c.digest(), build_label(ctrl)
         if name == unit.reference:
             nlp, cfg = n, c
     assert nlp is not None and cfg is not None
@@ -113,5 +114,6 @@ def run_speedup(unit: SpeedupUnit, cache_dir, build: Build) -> dict[str, Any]:
         "grid": f"N={nlp.N} h={nlp.h:g}",
         "config_hashes": hashes,
         "build_s": build_s,
+        "hpipm_builds": hpipm,
         "runs": runs,
     }

@@ -92,6 +92,7 @@ SPEEDUP_COLUMNS = (
     "reference_cpu_median_ms",
     "cpu_median_ms",
     "cpu_ratio",
+    "hpipm_build",
     "config_hash",
 )
 
@@ -246,6 +247,7 @@ def _ratio_rows(record: dict[str, Any]) -> list[dict[str, Any]]:
                     "reference_cpu_median_ms": float(np.median(rc)),
                     "cpu_median_ms": float(np.median(bc)),
                     "cpu_ratio": float(np.median(rc) / np.median(bc)) if np.median(bc) > 0 else None,
+                    "hpipm_build": (res.get("hpipm_builds") or {}).get(backend),
                     "config_hash": (res.get("config_hashes") or {}).get(backend),
                 }
             )
@@ -449,6 +451,14 @@ def _cross_ratios(group: list[dict[str, str]], other: str, backend: str) -> list
     return [v[other] / v[backend] for v in by_run.values() if other in v and backend in v]
 
 
+def _hpipm_build(rows: list[dict[str, str]]) -> str:
+    """The HPIPM build of a backend's runs: '-' for a backend without one, 'not recorded' for a
+    study written before the column existed."""
+    if any("hpipm_build" not in r for r in rows):
+        return "not recorded"
+    return ", ".join(sorted({r["hpipm_build"] for r in rows if r["hpipm_build"]})) or "-"
+
+
 def speedup_table(speedups: list[dict[str, str]]) -> ReportTable:
     """Table C: every backend against the report's method, from the interleaved runs (``speedups.csv``)."""
     t = ReportTable(
@@ -459,12 +469,14 @@ def speedup_table(speedups: list[dict[str, str]]) -> ReportTable:
         "times (after the cold first step); shown as the median over the runs with (min-max). CPU: the "
         "ratio of process CPU times, which waiting for a core does not inflate; wall: of wall times, which "
         "a loaded machine inflates more for a long step than for a short one. 'x Opti form' and 'x ipopt': "
-        "wall-time ratios.",
+        "wall-time ratios. HPIPM: the build the backend's QP is linked against (its BLASFEO target); the "
+        "fast backends' ratios depend on it (docs/study.md).",
         [
             "preset",
             "method",
             "grid",
             "backend",
+            "HPIPM",
             "runs",
             "median ms",
             "x report's method (CPU)",
@@ -488,6 +500,7 @@ def speedup_table(speedups: list[dict[str, str]]) -> ReportTable:
                     method,
                     rows[0]["grid"],
                     b,
+                    _hpipm_build(rows),
                     str(len(rows)),
                     _ms(str(np.median(med))) if med else "-",
                     _spread(cpu),
