@@ -188,6 +188,7 @@ def loop_options(cfg: RunConfig) -> LoopOptions:
         stop_at_tolerance=t.stop_at_tolerance,
         stop_rule=t.stop_rule,
         stop_count=t.stop_count,
+        control_period=t.control_period,
     )
 
 

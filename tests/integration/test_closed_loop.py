@@ -4,6 +4,7 @@ applied, and the seed's own configuration is run as it is."""
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import pytest
 from crazympc.config import load_config
 from crazympc.controller import ControllerOptions, InputSource, NmpcController
 from crazympc.dynamics import hover_state
+from crazympc.errors import ConfigError
 from crazympc.runner import simulate
 from crazympc.sim.closed_loop import LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant
@@ -157,3 +159,28 @@ def test_paper_dms_is_run_as_it_is_and_its_failures_reported():
             assert lp.status[k] != "Solve_Succeeded"
     # but it came close before failing
     assert min(lp.deviation) < 0.1
+
+
+def test_a_control_period_below_h_steps_the_controller_at_the_flight_rate():
+    """50 Hz on h = 0.05 s, as the flight loop flies (the default preset's): a solve every 0.02 s, the
+    plan's nodes still h apart, the estimator told the period."""
+    over = ["task.max_time=2.0", "task.stop_at_tolerance=false"]
+    every_h = simulate(load_config("dms", "setpoint", "default", overrides=[*over, "task.control_period=0.05"]))
+    fast = simulate(load_config("dms", "setpoint", "default", overrides=over))  # the default's 50 Hz
+    lp = fast.loop
+    assert lp.h == 0.02 and every_h.loop.h == 0.05
+    np.testing.assert_allclose(np.diff(lp.t), 0.02, atol=1e-12)
+    assert lp.steps == 100 == len(lp.u) and lp.failures == 0
+    assert np.asarray(lp.x_plan).shape[1] == fast.config.transcription.N + 1  # the plan still spans N h = 1 s
+    assert lp.steps_to_converge is not None and every_h.loop.steps_to_converge is not None
+    # Solving 2.5 times as often reaches the set-point no later (1.88 s against 1.95 s).
+    assert lp.steps_to_converge * 0.02 <= every_h.loop.steps_to_converge * 0.05
+
+
+@pytest.mark.parametrize(
+    ("value", "fragment"),
+    [("0.1", "task.control_period = 0.1 s must be positive and at most"), ("0", "task.control_period = 0")],
+)
+def test_a_control_period_above_h_or_not_positive_is_refused(value, fragment):
+    with pytest.raises(ConfigError, match=re.escape(fragment)):
+        load_config("dms", "setpoint", "default", overrides=[f"task.control_period={value}"])

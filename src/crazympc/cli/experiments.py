@@ -162,9 +162,18 @@ def robustness_cmd(
     ] = 30,
     out: OutOpt = Path("results/study/robustness"),
     resume: Annotated[bool, typer.Option("--resume", help="Keep the finished trials in --out, run the rest.")] = False,
+    grid: Annotated[
+        bool,
+        typer.Option("--grid", help="The grid of vehicles the shipped controller does not know (docs/robustness.md)."),
+    ] = False,
 ) -> None:
-    """Monte-Carlo robustness of every controller on randomised, realistic plants."""
+    """Monte-Carlo robustness of every controller on randomised, realistic plants (or, with --grid,
+    the shipped controller on a grid of unknown vehicles)."""
     from crazympc.experiments.robustness import CONTROLLERS, run_sweep
+
+    if grid:
+        _grid_sweep(controllers, workers, executor, scheduler, out, resume)
+        return
 
     chosen = controllers or list(CONTROLLERS)
     n_total = sum(min(trials, report_trials) if c.startswith("report-") else trials for c in chosen)
@@ -210,6 +219,45 @@ def robustness_cmd(
         )
     console.print(table)
     console.print(f"results: {Path(out) / 'robustness.html'}  {Path(out) / 'summary.csv'}")
+
+
+def _grid_sweep(controllers, workers, executor, scheduler, out, resume) -> None:
+    """``crazympc robustness --grid``: every vehicle of the grid, a progress bar, the summary."""
+    from crazympc.experiments.robustness import GRID_CONTROLLERS, grid_summary, run_grid_sweep
+
+    chosen = controllers or list(GRID_CONTROLLERS)
+    if out == Path("results/study/robustness"):
+        out = Path("results/robustness-grid")
+    done = {"n": 0}
+    try:
+        from crazympc.experiments.robustness.grid import grid_trials
+
+        with _progress() as progress:
+            bar = progress.add_task("vehicles", total=len(grid_trials(chosen)))
+
+            def tick(rec):
+                done["n"] += 1
+                progress.advance(bar)
+
+            recs = run_grid_sweep(out, chosen, workers, executor, scheduler, resume, on_trial=tick)
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        err_console.print(f"interrupted: {done['n']} trials are saved in {out}; run again with --resume")
+        raise typer.Exit(130) from None
+    table = Table(title="robustness --grid: vehicles the controller does not know")
+    for col in ("controller", "held", "held (can hover)", "worst offset mm", "worst body-rate RMS rad/s"):
+        table.add_column(col)
+    for r in grid_summary(recs):
+        table.add_row(
+            r["controller"],
+            f"{r['held']}/{r['vehicles']}",
+            f"{r['held_of_can_hover']}/{r['can_hover']}",
+            "-" if r["worst_height_offset_mm"] is None else f"{r['worst_height_offset_mm']:.2f}",
+            "-" if r["worst_body_rate_rms"] is None else f"{r['worst_body_rate_rms']:.3f}",
+        )
+    console.print(table)
+    console.print(f"results: {Path(out) / 'grid.md'}  {Path(out) / 'grid.csv'}")
 
 
 @app.command("docs")

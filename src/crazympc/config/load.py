@@ -7,6 +7,7 @@ the OCP is built (:func:`crazympc.runner.build_ocp`).
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Iterable, Mapping
 from importlib import resources
@@ -254,6 +255,12 @@ def _check_path(cfg: RunConfig) -> None:
         )
     if t.path is not PathKind.SETPOINT and t.stop_at_tolerance:
         raise ConfigError(f"task.stop_at_tolerance must be false for a path task (task.path = {t.path.value!r})")
+    period, h = t.control_period, cfg.transcription.h
+    if period is not None and not (math.isfinite(period) and 0 < period <= h + 1e-12):
+        raise ConfigError(
+            f"task.control_period = {period!r} s must be positive and at most the step transcription.h = {h:g} s "
+            f"(the controller solves again before its plan's next node)"
+        )
 
 
 def _check_authors_options(cfg: RunConfig) -> None:

@@ -182,6 +182,9 @@ class TaskSection:
     ``stop_rule``: ``tolerance`` (the seed's Algorithm 1: stop on the first reach, or after
     ``hold_time``) or ``count`` (the report's authors' loop: stop once the position deviation has been
     below ``tol`` after more than ``stop_count`` steps, not necessarily consecutive).
+
+    ``control_period``: time between two controller steps, s (unset: the transcription's h); e.g. 0.02
+    on h = 0.05 flies the simulation at the flight loop's 50 Hz.
     """
 
     start: tuple[float, ...] = (0.0, 0.0, 0.0)
@@ -202,6 +205,7 @@ class TaskSection:
     path_climb: float = 0.2
     path_yaw_deg: float = 0.0
     settle_time: float | None = None
+    control_period: float | None = None
 
     def reference(self) -> Reference | None:
         """The path to track, or ``None`` for a set-point task."""

@@ -41,6 +41,7 @@ import numpy as np
 from crazympc.controller import Controller, ControlStep, InputSource
 from crazympc.dynamics import STATE, Dynamics
 from crazympc.errors import ConfigError
+from crazympc.estimation import PredictiveController
 from crazympc.references import Reference
 from crazympc.setpoint import RpytSetpoint, SetpointOptions, ThrustMap, attitude_setpoint, plan_to_setpoint
 from crazympc.sim.onboard import OnboardFirmware
@@ -74,6 +75,10 @@ class LoopOptions:
             be consecutive; ``hold_time`` must be 0). The step count is then
             :attr:`ClosedLoopResult.converged_in`, their "converged in N steps".
         stop_count: The count of the ``count`` rule.
+        control_period: Time between two controller steps, s (``None``: the controller's own h). A
+            shorter one flies as the flight loop does (50 Hz on h = 0.05 s): every period the
+            controller solves again from the measured state, the plan's nodes still h apart; an
+            estimator (:class:`~crazympc.estimation.PredictiveController`) is told the period.
     """
 
     tol: float = 0.05
@@ -82,8 +87,13 @@ class LoopOptions:
     stop_at_tolerance: bool = True
     stop_rule: StopRule = StopRule.TOLERANCE
     stop_count: int = 50
+    control_period: float | None = None
 
     def __post_init__(self) -> None:
+        if self.control_period is not None and not (
+            isinstance(self.control_period, int | float) and math.isfinite(self.control_period) and self.control_period > 0
+        ):
+            raise ConfigError(f"task.control_period must be a positive time in s, got {self.control_period!r}")
         for name in ("tol", "max_time"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"task.{name} must be positive, got {getattr(self, name)!r}")
@@ -105,7 +115,7 @@ class ClosedLoopResult:
     """Everything measured in one closed-loop run (K controller steps).
 
     Attributes:
-        h: Controller period, s.
+        h: Controller period (the loop's control period), s.
         x_ref: Reference state (13,); with a time-varying reference, its state at t = 0.
         t: Times of the states, (K+1,) s.
         x: True plant states, (K+1, 13).
@@ -255,16 +265,18 @@ def run_closed_loop(
         ConfigError: h not a multiple of the plant step, or a non-finite initial state/reference.
     """
     opts = options or LoopOptions()
-    h = control_period(controller)
+    h_plan = control_period(controller)
+    h = h_plan if opts.control_period is None else float(opts.control_period)
     x = np.asarray(x0, dtype=float)
     if x.shape != (STATE.size,) or not np.isfinite(x).all():
         raise ConfigError(f"initial state must be 13 finite numbers, got {x.tolist()}")
     reference = x_ref if isinstance(x_ref, Reference) else None
     x_ref = np.asarray(x_ref if reference is None else reference.at(0.0), dtype=float)
-    reference_at, command_reference = _reference_functions(x_ref, reference, controller, h)
+    reference_at, command_reference = _reference_functions(x_ref, reference, controller, h, h_plan)
     if x_ref.shape != (STATE.size,) or not np.isfinite(x_ref).all():
         raise ConfigError(f"reference state must be 13 finite numbers, got {x_ref.tolist()}")
-    drive = _Prediction(plant, x) if isinstance(plant, PredictionPlant) else _Drive(plant, controller, h, x)
+    drive = _Prediction(plant, x) if isinstance(plant, PredictionPlant) else _Drive(plant, controller, h, h_plan, x)
+    told = {"dt": h} if h != h_plan and isinstance(controller, PredictiveController) else {}
     res = ClosedLoopResult(h=h, x_ref=x_ref, tol=opts.tol, reference=reference)
     _record_state(res, 0.0, x, x_ref)
     stop = _Stop(opts, h, res.deviation[0])
@@ -273,7 +285,7 @@ def run_closed_loop(
         if res.stopped:
             break
         x_est = drive.measure(x)
-        step = controller.step(x_est, command_reference(k))
+        step = controller.step(x_est, command_reference(k), **told)
         x, setpoint = drive.advance(k, x_est, step)
         _record_step(res, step, x_est, setpoint)
         _record_state(res, (k + 1) * h, x, reference_at((k + 1) * h))
@@ -341,10 +353,10 @@ class _Stop:
 class _Drive:
     """The plant side of a run on a :class:`Plant`: state estimate, command path, latency queue."""
 
-    def __init__(self, plant: Plant, controller: Controller, h: float, x0: np.ndarray):
+    def __init__(self, plant: Plant, controller: Controller, h: float, h_plan: float, x0: np.ndarray):
         self.plant, self.n = plant, steps_per_period(h, plant.config.dt)
         self.rng = np.random.default_rng(plant.realism.seed)
-        self.commands, self.run = _start_plant(plant, controller_dynamics(controller), h, x0, self.rng)
+        self.commands, self.run = _start_plant(plant, controller_dynamics(controller), h, h_plan, x0, self.rng)
         self.queue: deque[tuple[int, Any]] = deque()  # (plant step at which it arrives, command)
 
     def measure(self, x: np.ndarray) -> np.ndarray:
@@ -374,7 +386,7 @@ class _Prediction:
 
 
 def _start_plant(
-    plant: Plant, model: Dynamics, h: float, x: np.ndarray, rng: np.random.Generator
+    plant: Plant, model: Dynamics, h: float, h_plan: float, x: np.ndarray, rng: np.random.Generator
 ) -> tuple[PlanSetpoints | None, PlantRun]:
     """The ground station's setpoint conversion (None on the motors path) and the started plant run.
 
@@ -383,7 +395,7 @@ def _start_plant(
     """
     if plant.realism.command_path is not CommandPath.SETPOINTS:
         return None, plant.start(x, rng, model.hover_input())
-    commands = PlanSetpoints(model, h)
+    commands = PlanSetpoints(model, h_plan, period=h)
     onboard = OnboardFirmware(plant.nominal_dynamics, plant.config.dt)
     return commands, plant.start(x, rng, commands.hover(), onboard)
 
@@ -457,9 +469,10 @@ def reference_nodes(controller: Controller) -> int | None:
 
 
 def _reference_functions(
-    x_ref: np.ndarray, reference: Reference | None, controller: Controller, h: float
+    x_ref: np.ndarray, reference: Reference | None, controller: Controller, h: float, h_plan: float
 ) -> tuple[Callable[[float], np.ndarray], Callable[[int], np.ndarray]]:
-    """(time t -> the reference state (13,) at t, step k -> what the controller is given at t_k = k h).
+    """(time t -> the reference state (13,) at t, step k -> what the controller is given at t_k = k h;
+    h the control period, the horizon's nodes h_plan apart).
 
     A set-point (``reference is None``): ``x_ref`` at every time and step. A time-varying reference:
     ``reference.at(t)``, and per step its horizon (for a controller with an NLP) or ``at(t_k)``.
@@ -469,7 +482,7 @@ def _reference_functions(
     N = reference_nodes(controller)
     if N is None:
         return reference.at, (lambda k: reference.at(k * h))
-    return reference.at, (lambda k: reference.horizon(k * h, N, h))
+    return reference.at, (lambda k: reference.horizon(k * h, N, h_plan))
 
 
 def _deviation(x: np.ndarray, x_ref: np.ndarray) -> float:
@@ -491,8 +504,9 @@ class PlanSetpoints:
     options and the ``fw_2025_09`` thrust map (the emulated firmware's default).
     """
 
-    def __init__(self, dynamics: Dynamics, h: float):
+    def __init__(self, dynamics: Dynamics, h: float, period: float | None = None):
         self.dynamics, self.h = dynamics, h
+        self.period = h if period is None else period  # time between two setpoints, s
         self.thrust_map = ThrustMap()
         self.options = SetpointOptions()
         self._plan: tuple[np.ndarray, np.ndarray] | None = None
@@ -511,5 +525,5 @@ class PlanSetpoints:
         if step.source is InputSource.HOVER or self._plan is None:
             return self.hover()
         x_plan, u_plan = self._plan
-        t = self._age * self.h
+        t = self._age * self.period
         return plan_to_setpoint(x_plan, u_plan, self.h, self.dynamics, self.thrust_map, self.options, t=t).setpoint

@@ -13,11 +13,23 @@ import json
 import os
 from collections.abc import Callable, Iterable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
 from crazympc.errors import ConfigError
+from crazympc.experiments.robustness.grid import (
+    GRID_CONTROLLERS,
+    HELD_RULE,
+    INERTIA_SCALES,
+    MASS_SCALES,
+    MOTOR_TAUS,
+    THRUST_SCALES,
+    grid_trials,
+    run_grid_trial,
+    write_grid_report,
+)
 from crazympc.experiments.robustness.report import write_robustness_report
 from crazympc.experiments.robustness.trials import (
     CONTROLLERS,
@@ -31,7 +43,6 @@ from crazympc.experiments.robustness.trials import (
     REPORT_TRIALS,
     THRUST_SPREAD,
     TRIALS_LOG,
-    TrialSpec,
     done_ids,
     draw_trials,
     read_trials,
@@ -127,15 +138,65 @@ def _sweep_meta(
     }
 
 
+def run_grid_sweep(
+    out: str | Path,
+    controllers: Iterable[str] = tuple(GRID_CONTROLLERS),
+    workers: int = 2,
+    executor: Executor | str = Executor.LOCAL,
+    scheduler: str | None = None,
+    resume: bool = False,
+    on_trial: Callable[[dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Fly every vehicle of the grid (:mod:`crazympc.experiments.robustness.grid`) with every
+    controller into ``out`` (``trials.jsonl``, ``grid.csv``, ``grid_summary.csv``, ``grid.md``, the
+    figure), resumable as the Monte-Carlo sweep.
+
+    Raises:
+        ConfigError: bad arguments, an unwritable ``out``, results there without ``resume``.
+    """
+    out_dir = prepare_out_dir(out)
+    which = Executor(executor) if executor in tuple(Executor) else None
+    if which is None:
+        raise ConfigError(f"--executor must be one of {[e.value for e in Executor]}, got {executor!r}")
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    names = list(controllers)
+    specs = grid_trials(names)
+    done = done_ids(out_dir / TRIALS_LOG)
+    if done and not resume:
+        raise ConfigError(
+            f"{str(out_dir)!r} already holds {len(done)} trials: pass --resume to continue, or choose another --out"
+        )
+    meta = {
+        "grid": {
+            "motor_tau_s": list(MOTOR_TAUS),
+            "thrust_scale": list(THRUST_SCALES),
+            "mass_scale": list(MASS_SCALES),
+            "inertia_scale": list(INERTIA_SCALES),
+        },
+        "held": HELD_RULE,
+        "controllers": {n: jsonable(asdict(GRID_CONTROLLERS[n])) for n in names},
+        "provenance": provenance(),
+    }
+    write_atomic(out_dir / "sweep.json", json.dumps(jsonable(meta), indent=2) + "\n")
+    todo = [s for s in specs if s.id not in done]
+    _fly(todo, out_dir / TRIALS_LOG, which, workers, scheduler, on_trial, run_grid_trial)
+    trials = read_trials(out_dir)
+    write_grid_report(out_dir, trials)
+    return trials
+
+
 def _fly(
-    todo: list[TrialSpec],
+    todo: list[Any],
     log: Path,
     which: Executor,
     workers: int,
     scheduler: str | None,
     on_trial: Callable[[dict[str, Any]], None] | None,
+    fly: Callable[[Any], dict[str, Any]] = run_trial,
 ) -> None:
-    """Run ``todo`` on ``which``, appending every finished trial to ``log`` (flushed and fsynced)."""
+    """Run ``todo`` on ``which`` with ``fly`` (one trial -> its record), appending every finished
+    trial to ``log`` (flushed and fsynced)."""
     with log.open("a", encoding="utf-8") as fh:
 
         def record(rec: dict[str, Any]) -> None:
@@ -146,9 +207,9 @@ def _fly(
                 on_trial(rec)
 
         if which is Executor.LOCAL:
-            _run_local(todo, workers, record)
+            _run_local(todo, workers, record, fly)
         else:
-            _run_dask(todo, workers, scheduler, record)
+            _run_dask(todo, workers, scheduler, record, fly)
 
 
 def _refresh_study_report(study_dir: Path) -> None:
@@ -163,24 +224,24 @@ def _refresh_study_report(study_dir: Path) -> None:
         pass  # a study folder of another version: the sweep's own report stands
 
 
-def _run_local(todo: list[TrialSpec], workers: int, record: Callable[[dict[str, Any]], None]) -> None:
+def _run_local(todo: list[Any], workers: int, record: Callable[[dict[str, Any]], None], fly=run_trial) -> None:
     if workers == 1:
         for t in todo:
-            record(run_trial(t))
+            record(fly(t))
         return
     # Trials of one controller go to the same worker when possible (it builds each controller once).
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        pending = {pool.submit(run_trial, t) for t in todo[: 2 * workers]}
+        pending = {pool.submit(fly, t) for t in todo[: 2 * workers]}
         queue = list(todo[2 * workers :])
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in finished:
                 record(f.result())
                 if queue:
-                    pending.add(pool.submit(run_trial, queue.pop(0)))
+                    pending.add(pool.submit(fly, queue.pop(0)))
 
 
-def _run_dask(todo: list[TrialSpec], workers: int, scheduler: str | None, record) -> None:
+def _run_dask(todo: list[Any], workers: int, scheduler: str | None, record, fly=run_trial) -> None:
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:
@@ -195,7 +256,7 @@ def _run_dask(todo: list[TrialSpec], workers: int, scheduler: str | None, record
     except OSError as exc:
         raise ConfigError(f"cannot reach the Dask scheduler {scheduler!r}: {exc}") from None
     try:
-        futures = client.map(run_trial, todo, pure=False)
+        futures = client.map(fly, todo, pure=False)
         for fut in as_completed(futures):
             record(fut.result())
     finally:
