@@ -1,5 +1,7 @@
-"""`identify`: thrust scale and motor lag recovered from simulated flight and calibration logs of
-vehicles with known parameters; what a log cannot excite is said so; the written profile round-trips."""
+"""`identify`: thrust scale, motor lag, latency and inertia scale recovered from simulated flight and
+calibration logs of vehicles with known parameters (the virtual Crazyflie's firmware and physics in
+simulated time, and the project's plant with realism options); what a log cannot excite is said so;
+the written profile round-trips."""
 
 from __future__ import annotations
 
@@ -68,8 +70,9 @@ def test_a_hover_calibration_log_identifies_thrust_and_lag_but_not_horizontal_dr
     assert k.value == pytest.approx(1.0 / mass_factor, rel=0.03) and abs(lag.value - tau) < 0.010
     drag = res.estimates["drag_xy"]  # hovering on the vertical only: nothing moves horizontally
     assert not drag.excited and drag.value == 0.0 and math.isinf(drag.std)
-    assert res.not_excited == ("drag_xy",)
-    assert "drag_xy: not excited" in res.report() and "inertia: not identified" in res.report()
+    assert res.not_excited == ("drag_xy", "inertia_scale")  # no attitude steps: the inertia is not seen
+    assert "drag_xy: not excited" in res.report() and "inertia_scale: not excited (no attitude steps" in res.report()
+    assert math.isinf(res.estimates["inertia_scale"].std) and res.estimates["inertia_scale"].value == 1.0
     # the hover command the thrust scale implies is the one the calibration measured
     cal = find_profile(profile=tmp_path / "udp-127.0.0.1-19850.toml")
     assert cal is not None and res.hover_command == pytest.approx(cal.hover_command, rel=0.01)
@@ -110,7 +113,8 @@ def test_the_identified_profile_round_trips_and_old_profiles_still_load(tmp_path
     path = profile.save(tmp_path / "out")
     back = find_profile(profile=path)
     assert back == profile
-    assert back is not None and back.not_excited == ("drag_xy",) and math.isinf(back.drag_xy_std or 0.0)
+    assert back is not None and back.not_excited == ("drag_xy", "inertia_scale")
+    assert math.isinf(back.drag_xy_std or 0.0) and math.isinf(back.inertia_scale_std or 0.0)
     assert back.motor_time_constant == pytest.approx(0.05, abs=0.01)
     assert find_profile("udp://127.0.0.1:19850", folder=tmp_path) == old
     # fly reads it as it reads a calibration's: the calibrated map holds the heavier vehicle

@@ -89,10 +89,13 @@ def calibrate_cmd(
     thrust_steps: Annotated[
         bool, typer.Option("--thrust-steps", help="Then fly small thrust steps, for identify (the motor lag).")
     ] = False,
+    attitude_steps: Annotated[
+        bool, typer.Option("--attitude-steps", help="Then fly small roll and pitch steps, for identify (inertia).")
+    ] = False,
 ) -> None:
     """Measure the vehicle's hover thrust command and store it in its profile (read by fly)."""
     given = _given(name=name, params_set=params_set, height=height, timeout=timeout)
-    raise typer.Exit(_CALIBRATE(uri, **given, thrust_steps=thrust_steps))
+    raise typer.Exit(_CALIBRATE(uri, **given, thrust_steps=thrust_steps, attitude_steps=attitude_steps))
 
 
 @app.command("identify")
@@ -105,10 +108,11 @@ def identify_cmd(
     ] = None,
     profile_dir: Annotated[Path | None, typer.Option("--profile-dir", help="Folder of the profiles.")] = None,
     latency: Annotated[
-        float | None, typer.Option("--latency", help="Link delay each way, s (not estimated from the log).")
+        float | None, typer.Option("--latency", help="Link delay each way, s (default: estimated from the logs).")
     ] = None,
 ) -> None:
-    """Estimate thrust scale, motor lag and drag (with uncertainties) from logs; write a vehicle profile."""
+    """Estimate thrust scale, motor lag, drag, latency and inertia scale (with uncertainties) from logs;
+    write a vehicle profile."""
     given = _given(out=out, name=name, base_profile=base, profile_dir=profile_dir, latency=latency)
     raise typer.Exit(commands.identify_command(logs, **given))
 

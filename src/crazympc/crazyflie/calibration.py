@@ -2,30 +2,26 @@
 
 :func:`calibrate` takes off gently with the simple height controller (:mod:`crazympc.crazyflie.hover`,
 its integral absorbs any thrust-map or mass error), hovers at ``height``, averages the base thrust
-command (times cos(tilt)) while the vehicle is steady, lands, and writes a :class:`VehicleProfile`
-(TOML) to ``<folder>/<name>.toml`` with ``folder`` by default ``~/.config/crazympc/vehicles``
-(``$XDG_CONFIG_HOME/crazympc/vehicles`` when set) and ``name`` derived from the URI unless given.
-:func:`crazympc.crazyflie.flight.fly` given the profile selects the ``calibrated`` thrust map
-``thrust = hover_command * T_total / (m g)`` (docs/crazyflie.md: "what users expect"), m being the mass of
-the controller's model: the model's hover force maps to the vehicle's own hover command whatever the
-vehicle really weighs.
+command (times cos(tilt)) while the vehicle is steady, optionally flies identification manoeuvres
+(:class:`ThrustSteps`, then :class:`AttitudeSteps`), lands, and writes a
+:class:`~crazympc.crazyflie.profile.VehicleProfile` (TOML) to ``<folder>/<name>.toml`` with ``folder``
+by default ``~/.config/crazympc/vehicles`` (``$XDG_CONFIG_HOME/crazympc/vehicles`` when set) and
+``name`` derived from the URI unless given. :func:`crazympc.crazyflie.flight.fly` given the profile
+selects the ``calibrated`` thrust map ``thrust = hover_command * T_total / (m g)`` (docs/crazyflie.md:
+"what users expect"), m being the mass of the controller's model: the model's hover force maps to the
+vehicle's own hover command whatever the vehicle really weighs.
 
 The same supervisor guards the calibration flight as a normal one (geofence, stale or NaN state,
-battery, link loss, Ctrl-C).
+battery, link loss, Ctrl-C), the manoeuvres included.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
-import re
-import tomllib
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -40,21 +36,16 @@ from crazympc.crazyflie.link import (
     rotation,
     send_zero_setpoints,
 )
+from crazympc.crazyflie.profile import VehicleProfile, default_profile_dir, find_profile, profile_name
 from crazympc.crazyflie.supervisor import Geofence, LandMode, Observation, Phase, Supervisor
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError, CrazyMpcError, LinkError
 from crazympc.flight_options import CalibrationOptions, SupervisorConfig
 from crazympc.params import load_params
-from crazympc.setpoint import (
-    THRUST_COMMAND_MAX,
-    THRUST_COMMAND_MIN,
-    RpytSetpoint,
-    SetpointOptions,
-    ThrustMap,
-    attitude_setpoint,
-)
+from crazympc.setpoint import RpytSetpoint, SetpointOptions, ThrustMap, attitude_setpoint
 
 __all__ = [
+    "AttitudeSteps",
     "CalibrationError",
     "CalibrationOptions",
     "CalibrationResult",
@@ -67,213 +58,9 @@ __all__ = [
     "profile_name",
 ]
 
-PROFILE_VERSION = 1
-
 
 class CalibrationError(CrazyMpcError, RuntimeError):
     """The calibration flight could not measure a hover command."""
-
-
-# ---- profiles -----------------------------------------------------------------------------------------
-
-
-def default_profile_dir() -> Path:
-    """``$XDG_CONFIG_HOME/crazympc/vehicles`` or ``~/.config/crazympc/vehicles``."""
-    base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
-    return Path(base) / "crazympc" / "vehicles"
-
-
-def profile_name(uri: str) -> str:
-    """A file-name-safe profile name of a URI: ``udp://127.0.0.1:19850`` -> ``udp-127.0.0.1-19850``,
-    ``radio://0/80/2M/E7E7E7E7E7`` -> ``radio-0-80-2M-E7E7E7E7E7``."""
-    name = re.sub(r"[^A-Za-z0-9._-]+", "-", uri.strip()).strip("-.")
-    if not name:
-        raise ConfigError(f"cannot derive a vehicle name from the URI {uri!r}")
-    return name
-
-
-@dataclass(frozen=True)
-class VehicleProfile:
-    """One vehicle's calibration.
-
-    Attributes:
-        name: Profile name (the file stem).
-        uri: The URI it was calibrated at.
-        hover_command: Base thrust command that holds the vehicle in hover.
-        command_std: Standard deviation of the averaged commands.
-        samples: Number of commands averaged.
-        height: Calibration hover height, m.
-        model_set: The parameter set of the model used during calibration (for the record).
-        model_mass: Its mass, kg (for the record; the flight uses its own model's mass).
-        guess_map: The thrust map the calibration started from.
-        calibrated_utc: When.
-        thrust_scale, motor_time_constant, drag_xy, drag_z: Identified by ``crazympc identify``
-            (:mod:`crazympc.crazyflie.identify`; ``None``: not identified): the force per command over
-            the mass relative to the flight's map over the model's mass, the rotors' first-order lag (s),
-            linear drag (N/(m/s)); a parameter the logs did not excite holds its prior value and is named
-            in ``not_excited``. Each ``*_std`` is its standard deviation.
-        identified_utc, identified_from: When, and the logs' file names.
-    """
-
-    name: str
-    uri: str
-    hover_command: float
-    command_std: float = 0.0
-    samples: int = 0
-    height: float = 0.0
-    model_set: str = ""
-    model_mass: float = 0.0
-    guess_map: str = ""
-    calibrated_utc: str = ""
-    thrust_scale: float | None = None
-    thrust_scale_std: float | None = None
-    motor_time_constant: float | None = None
-    motor_time_constant_std: float | None = None
-    drag_xy: float | None = None
-    drag_xy_std: float | None = None
-    drag_z: float | None = None
-    drag_z_std: float | None = None
-    not_excited: tuple[str, ...] = ()
-    identified_utc: str = ""
-    identified_from: tuple[str, ...] = ()
-
-    def __post_init__(self) -> None:
-        hc = self.hover_command
-        if (
-            isinstance(hc, bool)
-            or not isinstance(hc, (int, float))
-            or not math.isfinite(hc)
-            or not (THRUST_COMMAND_MIN <= hc <= THRUST_COMMAND_MAX)
-        ):
-            raise ConfigError(
-                f"vehicle profile {self.name!r}: hover_command = {hc!r} must be in "
-                f"[{THRUST_COMMAND_MIN}, {THRUST_COMMAND_MAX}]"
-            )
-
-        for key in ("not_excited", "identified_from"):
-            value = getattr(self, key)
-            if isinstance(value, str) or not all(isinstance(v, str) for v in value):
-                raise ConfigError(f"vehicle profile {self.name!r}: {key} = {value!r} must be a list of names")
-            object.__setattr__(self, key, tuple(value))
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"version": PROFILE_VERSION, **dataclasses.asdict(self)}
-
-    def with_values(self, **changes: Any) -> VehicleProfile:
-        """A copy with some fields changed (validated)."""
-        try:
-            return dataclasses.replace(self, **changes)
-        except TypeError as exc:
-            raise ConfigError(f"vehicle profile {self.name!r}: {exc}") from None
-
-    def to_toml(self) -> str:
-        """TOML text; fields that are ``None`` (not identified) are left out, lists become arrays."""
-        lines = ["# crazympc vehicle profile: written by `crazympc calibrate` / `crazympc identify`", ""]
-        for key, value in self.to_dict().items():
-            if value is None:
-                continue
-            if isinstance(value, (list, tuple)):
-                lines.append(f"{key} = {json.dumps(list(value))}")
-            elif isinstance(value, str):
-                lines.append(f"{key} = {json.dumps(value)}")
-            elif isinstance(value, bool):
-                lines.append(f"{key} = {'true' if value else 'false'}")
-            else:
-                lines.append(f"{key} = {value!r}")
-        return "\n".join(lines) + "\n"
-
-    def save(self, folder: str | Path | None = None) -> Path:
-        """Write ``<folder>/<name>.toml`` atomically; returns the path.
-
-        Raises:
-            ConfigError: the folder cannot be written.
-        """
-        d = Path(folder) if folder is not None else default_profile_dir()
-        path = d / f"{self.name}.toml"
-        tmp = path.with_suffix(".toml.tmp")
-        try:
-            d.mkdir(parents=True, exist_ok=True)
-            tmp.write_text(self.to_toml(), encoding="utf-8")
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise ConfigError(f"vehicle profile {str(path)!r} cannot be written: {exc.strerror}") from None
-        return path
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any], origin: str = "<dict>") -> VehicleProfile:
-        """Validate and build a profile.
-
-        Raises:
-            ConfigError: missing or unknown keys, wrong types.
-        """
-        known = {f.name for f in dataclasses.fields(cls)}
-        body = {k: v for k, v in data.items() if k != "version"}
-        unknown = sorted(set(body) - known)
-        if unknown:
-            raise ConfigError(f"{origin}: unknown key(s) {unknown}; allowed: {sorted(known)}")
-        for key in ("name", "uri", "hover_command"):
-            if key not in body:
-                raise ConfigError(f"{origin}: missing key {key!r}")
-        try:
-            return cls(**body)
-        except TypeError as exc:
-            raise ConfigError(f"{origin}: {exc}") from None
-
-    @classmethod
-    def load(cls, path: str | Path) -> VehicleProfile:
-        """Read a profile file.
-
-        Raises:
-            ConfigError: unreadable, not TOML, or invalid.
-        """
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ConfigError(f"vehicle profile {str(p)!r} cannot be read: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"vehicle profile {str(p)!r} is not valid TOML: {exc}") from None
-        return cls.from_dict(data, str(p))
-
-
-def find_profile(
-    uri: str | None = None,
-    profile: str | Path | None = None,
-    folder: str | Path | None = None,
-    required: bool = False,
-) -> VehicleProfile | None:
-    """The vehicle profile to fly with.
-
-    Args:
-        uri: The vehicle's URI: its derived name is looked up when ``profile`` is not given.
-        profile: A profile file path (``*.toml`` or an existing file) or a profile name in ``folder``.
-        folder: The profile folder (default :func:`default_profile_dir`).
-        required: Raise instead of returning ``None`` when there is none.
-
-    Raises:
-        ConfigError: a named or required profile that does not exist, or an invalid one.
-    """
-    d = Path(folder) if folder is not None else default_profile_dir()
-    if profile is not None:
-        p = Path(profile)
-        if p.suffix == ".toml" or p.exists():
-            if not p.exists():
-                raise ConfigError(f"vehicle profile {str(p)!r} does not exist")
-            return VehicleProfile.load(p)
-        path = d / f"{profile}.toml"
-        if not path.exists():
-            raise ConfigError(f"no vehicle profile named {str(profile)!r} in {str(d)!r}")
-        return VehicleProfile.load(path)
-    if uri is None:
-        if required:
-            raise ConfigError("no vehicle profile given")
-        return None
-    path = d / f"{profile_name(uri)}.toml"
-    if path.exists():
-        return VehicleProfile.load(path)
-    if required:
-        raise ConfigError(f"no vehicle profile for {uri!r} at {str(path)!r}: run `crazympc calibrate {uri}` first")
-    return None
 
 
 # ---- the calibration flight -------------------------------------------------------------------------
@@ -306,6 +93,41 @@ class ThrustSteps:
 
 
 @dataclass(frozen=True)
+class AttitudeSteps:
+    """An identification manoeuvre flown after the hover command is averaged (and after the thrust
+    steps, if any): the height controller's roll or pitch plus a doublet pair of steps in each
+    ``period`` (+``amplitude_deg`` over its first quarter, -``amplitude_deg`` over the two middle
+    ones, + again over the last: the horizontal velocity and position it causes return to zero at the
+    end of each period, the largest excursion being about ``g tan(amplitude) (period / 4)^2``, 13 mm
+    by default), roll in the even periods and pitch in the odd ones, for ``duration`` s, so that the
+    log excites the attitude dynamics and with them the inertia
+    (:mod:`crazympc.crazyflie.identify_attitude`). The height controller keeps holding the position
+    around them; the supervisor guards them as the rest of the flight.
+
+    Raises:
+        ConfigError: an amplitude outside (0, 15] deg or a non-positive period or duration.
+    """
+
+    amplitude_deg: float = 5.0
+    period: float = 0.5
+    duration: float = 2.0
+
+    def __post_init__(self) -> None:
+        ok = all(isinstance(v, (int, float)) and math.isfinite(v) and v > 0 for v in dataclasses.astuple(self))
+        if not ok or self.amplitude_deg > 15.0:
+            raise ConfigError(f"attitude steps {self!r}: amplitude in (0, 15] deg, period and duration > 0 s")
+
+    def angles(self, t: float) -> tuple[float, float]:
+        """The (roll, pitch) step added at ``t`` s into the manoeuvre, rad (zero outside it)."""
+        if not 0.0 <= t < self.duration:
+            return (0.0, 0.0)
+        k = math.floor(t / self.period)
+        quarter = math.floor(4.0 * (t - k * self.period) / self.period)
+        step = math.radians(self.amplitude_deg) * (1.0 if quarter in (0, 3) else -1.0)
+        return (step, 0.0) if k % 2 == 0 else (0.0, step)
+
+
+@dataclass(frozen=True)
 class CalibrationResult:
     """The outcome of :func:`calibrate`.
 
@@ -335,6 +157,7 @@ def calibrate(
     save: bool = True,
     cache_dir: str | Path | None = None,
     steps: ThrustSteps | None = None,
+    attitude_steps: AttitudeSteps | None = None,
 ) -> CalibrationResult:
     """Measure the vehicle's hover command and store it in its profile.
 
@@ -349,6 +172,7 @@ def calibrate(
         save: Write the profile.
         cache_dir: cflib's TOC cache folder.
         steps: Fly these thrust steps after averaging (an identification manoeuvre; none by default).
+        attitude_steps: Then fly these attitude steps (an identification manoeuvre; none by default).
 
     Raises:
         LinkError: the connection failed or no state arrived.
@@ -363,7 +187,8 @@ def calibrate(
         link = CflibLink(uri, cache_dir=cache_dir)
     guess = ThrustMap(opts.guess_preset)
     writer = FlightLogWriter(log_path) if log_path is not None else None
-    flight = _CalibrationFlight(link, opts, params.mass, params.gravity, guess, writer, steps)
+    flight = _CalibrationFlight(link, opts, params.mass, params.gravity, guess, writer, steps, attitude_steps)
+    flight.params_set = params.name
     previous = install_sigint_counter(flight.on_sigint)
     try:
         link.connect(opts.connect_timeout)
@@ -399,7 +224,7 @@ def calibrate(
 
 def calibration_supervisor(opts: CalibrationOptions, extra_hold: float = 0.0) -> SupervisorConfig:
     """The supervisor of a calibration flight: ``opts.supervisor`` with the take-off tolerance, hold time
-    (settle + average + ``extra_hold``, the thrust steps) and task timeout of the calibration (no NMPC
+    (settle + average + ``extra_hold``, the manoeuvres) and task timeout of the calibration (no NMPC
     plans: no plan fallback)."""
     hold = opts.settle_time + opts.average_time + extra_hold
     return dataclasses.replace(
@@ -424,11 +249,16 @@ class _CalibrationFlight:
         guess: ThrustMap,
         writer: FlightLogWriter | None,
         steps: ThrustSteps | None = None,
+        attitude_steps: AttitudeSteps | None = None,
     ):
         self.link, self.opts, self.guess, self.writer, self.steps = link, opts, guess, writer, steps
+        self.attitude_steps = attitude_steps
+        self.params_set = "seed_corrected"
         self.mass, self.gravity = mass, gravity
         fence = Geofence.from_box(opts.box_min, opts.box_max, opts.supervisor.geofence_margin)
-        extra = 0.0 if steps is None else steps.duration
+        self.thrust_steps_time = 0.0 if steps is None else steps.duration
+        extra = self.thrust_steps_time + (0.0 if attitude_steps is None else attitude_steps.duration)
+        self.manoeuvres = steps is not None or attitude_steps is not None
         self.sup = Supervisor(calibration_supervisor(opts, extra), fence, opts.steady_tol)
         self.hover = HoverController(mass, gravity, opts.gains)
         self.sp_opts = SetpointOptions(max_tilt_deg=opts.gains.max_tilt_deg)
@@ -536,8 +366,11 @@ class _CalibrationFlight:
         held = t - sup.phase_since if ph is Phase.HOLD else -1.0
         averaged = opts.settle_time + opts.average_time
         step = 0.0 if self.steps is None or held < 0 else self.steps.force(held - averaged, self.mass * self.gravity)
-        sp = attitude_setpoint(cmd.roll, cmd.pitch, 0.0, cmd.total_force + step, guess, sp_opts)
-        if opts.settle_time <= held < (averaged if self.steps is not None else math.inf):
+        d_roll = d_pitch = 0.0
+        if self.attitude_steps is not None and held >= 0:
+            d_roll, d_pitch = self.attitude_steps.angles(held - averaged - self.thrust_steps_time)
+        sp = attitude_setpoint(cmd.roll + d_roll, cmd.pitch + d_pitch, 0.0, cmd.total_force + step, guess, sp_opts)
+        if opts.settle_time <= held < (averaged if self.manoeuvres else math.inf):
             v_world = rotation(x[STATE.q]) @ x[STATE.v]
             if abs(v_world[2]) < opts.steady_speed and dev < opts.steady_tol and 0 < sp.thrust < 60000:
                 self.commands.append(sp.thrust * float(rotation(x[STATE.q])[2, 2]))
@@ -557,6 +390,7 @@ class _CalibrationFlight:
                 "task": "calibrate",
                 "preset": self.guess.preset.value,
                 "rate_hz": self.opts.rate_hz,
+                "params_set": self.params_set,
                 "model_mass": self.mass,
                 "gravity": self.gravity,
                 "target": self.point,

@@ -30,9 +30,10 @@ Signatures (SI units; ``None``: the default)::
         ``overrides`` choose another; with IPOPT use a lower rate_hz (docs/flying.md).
     calibrate_command(uri, name=None, profile_dir=None, params_set=None ("seed_corrected"),
                       height=None, guess_preset=None, timeout=None, log_path=None, cache_dir=None,
-                      options=None, thrust_steps=False) -> int
+                      options=None, thrust_steps=False, attitude_steps=False) -> int
         0: profile written; 2: error (including a calibration that could not hover steadily).
-        ``thrust_steps``: fly the identification manoeuvre (``ThrustSteps()``) after averaging.
+        ``thrust_steps``, ``attitude_steps``: fly the identification manoeuvres (``ThrustSteps()``,
+        then ``AttitudeSteps()``) after averaging.
     virtual_cf_command(port=19850, host="127.0.0.1", params=None, mass=None, thrust_preset=None,
                        thrust_max=None, hover_command=None, motor_time_constant=None,
                        noise_position=None, noise_velocity=None, noise_attitude=None, noise_rate=None,
@@ -41,9 +42,10 @@ Signatures (SI units; ``None``: the default)::
     report_flight_command(log, out=None) -> int
         Writes the PNG figures next to the log (``<log stem>_report/``) or into ``out``; 0 or 2.
     identify_command(logs, out=None, name=None, base_profile=None, profile_dir=None, latency=None) -> int
-        Fits thrust scale, motor lag and drag to the logs (``crazympc.crazyflie.identify``), prints the
-        estimates (or "not excited"), and with ``out`` writes the vehicle profile (``base_profile``, a
-        name in ``profile_dir`` or a path, extended with the identified fields); 0 or 2.
+        Fits thrust scale, motor lag, drag, latency (unless ``latency`` gives it) and inertia scale to
+        the logs (``crazympc.crazyflie.identify``), prints the estimates (or "not excited"), and with
+        ``out`` writes the vehicle profile (``base_profile``, a name in ``profile_dir`` or a path,
+        extended with the identified fields); 0 or 2.
 """
 
 from __future__ import annotations
@@ -190,13 +192,15 @@ def calibrate_command(
     cache_dir: str | Path | None = None,
     options: CalibrationOptions | None = None,
     thrust_steps: bool = False,
+    attitude_steps: bool = False,
 ) -> int:
     """Measure the hover command of the vehicle at ``uri`` and write its profile (``None``: the default;
     ``options`` with the arguments given overriding their fields); ``thrust_steps``: then fly the thrust
-    steps of :class:`~crazympc.crazyflie.calibration.ThrustSteps` for ``identify``."""
+    steps of :class:`~crazympc.crazyflie.calibration.ThrustSteps` for ``identify``; ``attitude_steps``:
+    then those of :class:`~crazympc.crazyflie.calibration.AttitudeSteps`."""
     params_set = params_set or CALIBRATE_PARAMS
     try:
-        from crazympc.crazyflie.calibration import ThrustSteps, calibrate
+        from crazympc.crazyflie.calibration import AttitudeSteps, ThrustSteps, calibrate
 
         given = _given(height=height, guess_preset=guess_preset, connect_timeout=timeout)
         opts = dataclasses.replace(options if options is not None else CalibrationOptions(), **given)
@@ -210,6 +214,7 @@ def calibrate_command(
             log_path=log_path,
             cache_dir=cache_dir,
             steps=ThrustSteps() if thrust_steps else None,
+            attitude_steps=AttitudeSteps() if attitude_steps else None,
         )
         p = res.profile
         print(

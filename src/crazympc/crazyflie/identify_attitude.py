@@ -1,0 +1,278 @@
+"""Identify the inertia scale from the attitude response to the setpoints sent (attitude steps).
+
+**The model** is the emulated firmware behind the radio (:class:`crazympc.firmware.firmware.Firmware`:
+the commander, the attitude and rate PID cascade at 500 Hz with the firmware's default gains, the
+legacy mixer, the flight's thrust map and a first-order motor lag ``tau``) driving the project's rigid
+body (:mod:`crazympc.dynamics`, rotor thrusts in N) in closed loop, fed with the setpoints the flight
+sent, each taking effect ``latency`` after it was sent. The vehicle's rotor forces are the map's times
+the thrust scale ``k`` (:mod:`crazympc.crazyflie.identify`) and its inertia ``s J0``; the body rates
+obey ``J w_dot = tau_rotors - w x J w``, whose gyroscopic term does not change when J is scaled, so a
+vehicle with the inertia ``s J0`` and the forces ``k F`` turns exactly as the model's inertia ``J0``
+with the forces ``(k / s) F`` does. The attitude response therefore determines ``g = k / s``; with
+``k`` from the translational fit, ``s = k / g``.
+
+``s`` is the vehicle's ``J / m`` relative to the model's ``J0 / m0`` (``k`` being its force per
+command over its mass relative to the map over the model's mass): the inertia scale of a plant that
+keeps the model's mass and scales its thrust by ``k``, the plant :func:`crazympc.crazyflie.profile.
+plant_overrides` builds. The three axes are scaled alike; roll and pitch steps excite the roll and
+pitch axes only.
+
+**The windows**: every stretch in which a roll or pitch setpoint changes faster than
+:data:`STEP_RATE` (the attitude steps of ``calibrate --attitude-steps``: 5 deg in one 20 ms period;
+the NMPC's smooth plans mostly stay below it), from :data:`BEFORE` before to :data:`AFTER` after,
+merged, inside one airborne stretch (above ``MIN_HEIGHT``). Each window is simulated from its first
+measured state: the firmware is booted, flown for :data:`SETTLE` on the window's first setpoint
+(motor forces and PID states in their steady state), then the state is set to the measured one and the
+setpoints of the window are delivered at their times.
+
+**The residual**, per state sample in a window: the measured minus the simulated roll and pitch
+(weighted by :data:`ANGLE_WEIGHT`) and body rates x and y. ``scipy.optimize.least_squares`` fits ``g``;
+its standard deviation is ``s^2 / (J^T J)`` with the residual variance ``s^2``, plus what the
+uncertainties of the motor lag and the latency (held fixed at their estimates) move it by
+(``dg/dtheta = -(J^T J)^-1 J^T J_theta``), plus the thrust scale's relative deviation in ``s = k / g``.
+A log without such windows does not excite it: its deviation is infinite.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from crazympc.crazyflie.identify_log import LogData
+from crazympc.dynamics import STATE, Dynamics, InputModel, quat_to_euler
+from crazympc.firmware.firmware import Firmware
+from crazympc.firmware.rates import CONTROL_DT
+from crazympc.integrators import rk4
+from crazympc.params import QuadParams
+
+__all__ = ["AFTER", "ANGLE_WEIGHT", "BEFORE", "SETTLE", "STEP_RATE", "AttitudeFit", "attitude_windows", "fit_inertia"]
+
+#: A roll or pitch setpoint changing faster than this marks an attitude excitation, deg/s.
+STEP_RATE = 20.0
+#: A window starts this long before the first such change and ends this long after the last, s.
+BEFORE, AFTER = 0.3, 0.7
+#: The firmware is flown this long on a window's first setpoint before the window starts, s.
+SETTLE = 0.5
+#: Weight of the roll and pitch errors (rad) against the body-rate errors (rad/s), 1/s.
+ANGLE_WEIGHT = 10.0
+_BOUNDS = (0.1, 10.0)  # of g = k / s
+DIFF_STEP = 2e-3  # relative step of the finite differences in g
+#: Central-difference steps of the motor lag and of the latency (one firmware period: the setpoints
+#: take effect at its ticks), s.
+NUISANCE_STEP = (0.001, CONTROL_DT)
+
+
+@dataclass(frozen=True)
+class AttitudeFit:
+    """What :func:`fit_inertia` found.
+
+    Attributes:
+        value: The inertia scale ``s = k / g`` (NaN without windows).
+        std: Its standard deviation (the fit's, the nuisances', the thrust scale's; ``inf``: not seen).
+        g, g_std: The fitted torque-per-inertia scale ``k / s`` and the fit's own deviation of it.
+        windows: Windows simulated; ``samples``: state samples in them.
+        residual_rms: RMS of the weighted residual (rad/s).
+    """
+
+    value: float
+    std: float
+    g: float
+    g_std: float
+    windows: int
+    samples: int
+    residual_rms: float
+
+
+@dataclass(frozen=True)
+class _Window:
+    """One window of one log: its samples and the setpoints that fly it."""
+
+    t_samples: np.ndarray  # measurement times (n,), s
+    target: np.ndarray  # (n, 4): roll, pitch (rad), wx, wy (rad/s) measured
+    x0: np.ndarray  # the first measured state (13,)
+    t_setpoints: np.ndarray  # arrival times (m,), s
+    setpoints: np.ndarray  # (m, 4) as sent
+    first: np.ndarray  # the setpoint in effect at the window's start (4,)
+    data: LogData
+
+
+def attitude_windows(data: LogData, latency: float, min_height: float) -> list[tuple[int, int]]:
+    """Sample index ranges ``[i0, i1]`` of the attitude excitations of one log (module docstring)."""
+    t_arr = data.setpoints[:, :2]
+    rate = np.abs(np.diff(t_arr, axis=0)) / np.maximum(np.diff(data.t_sent), 1e-3)[:, None]
+    marks = data.t_sent[1:][(rate > STEP_RATE).any(axis=1)] + latency
+    s = data.t_arrived - latency
+    airborne = data.x[:, 2] > min_height
+    spans: list[tuple[float, float]] = []
+    for tm in marks:
+        if spans and tm - BEFORE <= spans[-1][1]:
+            spans[-1] = (spans[-1][0], tm + AFTER)
+        else:
+            spans.append((tm - BEFORE, tm + AFTER))
+    out = []
+    for a, b in spans:
+        idx = np.flatnonzero((s >= a) & (s <= b))
+        if len(idx) < 5:
+            continue
+        mid = idx[len(idx) // 2]
+        if not airborne[mid]:
+            continue
+        lo, hi = mid, mid  # the airborne run around the middle, inside the span
+        while lo > idx[0] and airborne[lo - 1]:
+            lo -= 1
+        while hi < idx[-1] and airborne[hi + 1]:
+            hi += 1
+        if hi - lo >= 4:
+            out.append((int(lo), int(hi)))
+    return out
+
+
+def _window(data: LogData, i0: int, i1: int, latency: float) -> _Window:
+    xs = data.x[i0 : i1 + 1]
+    target = np.array([[*quat_to_euler(x[STATE.q])[:2], x[STATE.w][0], x[STATE.w][1]] for x in xs])
+    t_sp = data.t_sent + latency
+    t0 = float(data.t_arrived[i0] - latency)
+    j = max(int(np.searchsorted(t_sp, t0, side="right")) - 1, 0)
+    return _Window(
+        data.t_arrived[i0 : i1 + 1] - latency, target, xs[0].copy(), t_sp, data.setpoints, data.setpoints[j], data
+    )
+
+
+class _Simulator:
+    """The firmware and the model's rigid body stepped together at 2 ms (one RK4 step each)."""
+
+    def __init__(self, params: QuadParams):
+        step = rk4(Dynamics(params, InputModel.MOTOR_THRUST_N).f, CONTROL_DT, name="attitude_step")
+        self._buf, self._trigger = step.buffer()
+        self._x, self._u, self._out = np.zeros(STATE.size), np.zeros(4), np.zeros(STATE.size)
+        self._buf.set_arg(0, memoryview(self._x))
+        self._buf.set_arg(1, memoryview(self._u))
+        self._buf.set_res(0, memoryview(self._out))
+
+    def _step(self, fw: Firmware, gain: float) -> None:
+        x = self._x
+        roll, pitch, yaw = quat_to_euler(x[STATE.q])
+        w = x[STATE.w]
+        forces = fw.step(
+            (math.degrees(roll), math.degrees(pitch), math.degrees(yaw)),
+            (math.degrees(w[0]), math.degrees(w[1]), math.degrees(w[2])),
+        )
+        self._u[:] = gain * forces
+        self._trigger()
+        x[:] = self._out
+        x[STATE.q] /= np.linalg.norm(x[STATE.q])
+
+    def run(self, win: _Window, gain: float, tau: float) -> np.ndarray:
+        """The simulated (roll, pitch, wx, wy) at the window's sample times (n, 4)."""
+        fw = Firmware(win.data.thrust_map, tau)
+        _deliver(fw, np.zeros(4))  # the thrust lock
+        self._x[:] = win.x0
+        self._x[STATE.v] = 0.0
+        for _ in range(500):
+            if fw.motors_allowed:
+                break
+            self._step(fw, 0.0)
+        _deliver(fw, win.first)
+        for _ in range(round(SETTLE / CONTROL_DT)):
+            self._step(fw, gain)
+        self._x[:] = win.x0
+        t, t_end = float(win.t_samples[0]), float(win.t_samples[-1])
+        j = int(np.searchsorted(win.t_setpoints, t, side="right"))
+        n = math.ceil((t_end - t) / CONTROL_DT) + 2
+        ts, out = t + CONTROL_DT * np.arange(n), np.empty((n, 4))
+        for i in range(n):
+            while j < len(win.t_setpoints) and win.t_setpoints[j] <= ts[i] + 1e-9:
+                _deliver(fw, win.setpoints[j])
+                j += 1
+            out[i, :2] = quat_to_euler(self._x[STATE.q])[:2]
+            out[i, 2:] = self._x[STATE.w][:2]
+            self._step(fw, gain)
+        return np.column_stack([np.interp(win.t_samples, ts, out[:, c]) for c in range(4)])
+
+
+def _deliver(fw: Firmware, sp: np.ndarray) -> None:
+    """A setpoint as ``send_setpoint`` puts it on the wire (cflib negates the pitch)."""
+    fw.handle_rpyt(float(sp[0]), -float(sp[1]), float(sp[2]), round(float(sp[3])))
+
+
+def _residual(g: float, tau: float, windows: Sequence[_Window], sims: dict[int, _Simulator]) -> np.ndarray:
+    out = []
+    for win in windows:
+        sim = sims.get(id(win.data))
+        if sim is None:
+            sim = sims[id(win.data)] = _Simulator(win.data.params)
+        err = win.target - sim.run(win, g, tau)
+        err[:, :2] *= ANGLE_WEIGHT
+        out.append(err[1:].ravel())
+    return np.concatenate(out)
+
+
+def fit_inertia(
+    data: Sequence[LogData],
+    thrust_scale: tuple[float, float],
+    motor_tau: tuple[float, float],
+    latency: tuple[float, float],
+    min_height: float,
+) -> AttitudeFit:
+    """Fit the inertia scale to the attitude windows of the logs (module docstring).
+
+    Args:
+        data: The logs.
+        thrust_scale, motor_tau, latency: (estimate, standard deviation) of each, held fixed in the fit.
+        min_height: The lowest height a window's samples may have, m.
+    """
+    (k, k_std), (tau, tau_std), (lat, lat_std) = thrust_scale, motor_tau, latency
+    windows = [_window(d, i0, i1, lat) for d in data for i0, i1 in attitude_windows(d, lat, min_height)]
+    if not windows:
+        return AttitudeFit(math.nan, math.inf, math.nan, math.inf, 0, 0, math.nan)
+    sims: dict[int, _Simulator] = {}
+    # the firmware's integer outputs make the residual a staircase at tiny steps: difference over 0.2 %
+    fun = lambda z: _residual(float(z[0]), tau, windows, sims)  # noqa: E731
+    sol = least_squares(fun, [k], bounds=_BOUNDS, x_scale=[0.05], diff_step=[DIFF_STEP])
+    g = float(sol.x[0])
+    r, J = sol.fun, sol.jac[:, 0]
+    s2 = float(r @ r) / max(r.size - 1, 1)
+    info = float(J @ J)
+    g_std = math.sqrt(s2 / info) if info > 0 else math.inf
+    var = g_std**2
+    for which, std, d in (("tau", tau_std, NUISANCE_STEP[0]), ("latency", lat_std, NUISANCE_STEP[1])):
+        if std == 0 or info == 0:
+            continue
+        if not math.isfinite(std):
+            var = math.inf
+            continue
+        r_pm = [_nuisance(which, sign * d, g, tau, lat, windows, sims) for sign in (1.0, -1.0)]
+        dg = -float(J @ ((r_pm[0] - r_pm[1]) / (2 * d))) / info  # dg/dtheta = -(J^T J)^-1 J^T dr/dtheta
+        var += (dg * std) ** 2
+    s = k / g
+    rel = var / g**2 + (k_std / k) ** 2 if math.isfinite(var) and math.isfinite(k_std) else math.inf
+    return AttitudeFit(
+        s,
+        abs(s) * math.sqrt(rel),
+        g,
+        g_std,
+        len(windows),
+        sum(len(w.t_samples) for w in windows),
+        float(np.sqrt(np.mean(r**2))),
+    )
+
+
+def _nuisance(
+    which: str, d: float, g: float, tau: float, lat: float, windows: Sequence[_Window], sims: dict[int, _Simulator]
+) -> np.ndarray:
+    """The residual with the motor lag (``which = "tau"``) or the latency moved by ``d`` s."""
+    if which == "tau":
+        return _residual(g, tau + d, windows, sims)
+    shifted = [_window(w.data, *_span(w, lat), lat + d) for w in windows]
+    return _residual(g, tau, shifted, sims)
+
+
+def _span(win: _Window, latency: float) -> tuple[int, int]:
+    """The sample indices of ``win`` in its log."""
+    t_arr = win.t_samples + latency
+    idx = np.searchsorted(win.data.t_arrived, t_arr[[0, -1]] - 1e-9)
+    return int(idx[0]), int(idx[1])
