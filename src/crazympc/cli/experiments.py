@@ -162,6 +162,9 @@ def robustness_cmd(
     ] = 30,
     out: OutOpt = Path("results/study/robustness"),
     resume: Annotated[bool, typer.Option("--resume", help="Keep the finished trials in --out, run the rest.")] = False,
+    vehicle: Annotated[
+        str | None, typer.Option("--vehicle", help="Vehicle profile (name or path) flown instead of drawn plants.")
+    ] = None,
 ) -> None:
     """Monte-Carlo robustness of every controller on randomised, realistic plants."""
     from crazympc.experiments.robustness import CONTROLLERS, run_sweep
@@ -188,6 +191,7 @@ def robustness_cmd(
                 resume,
                 on_trial=tick,
                 report_trials=report_trials,
+                vehicle=vehicle,
             )
     except CrazyMpcError as exc:
         _fail(str(exc))

@@ -24,7 +24,9 @@ from crazympc.cli.app import (
 )
 from crazympc.config import DEFAULT_TASK, Method, Preset, RunConfig, load_config
 from crazympc.config.schema import to_toml
-from crazympc.errors import CrazyMpcError
+from crazympc.crazyflie.profile import find_profile, plant_overrides
+from crazympc.errors import ConfigError, CrazyMpcError
+from crazympc.params import load_params
 from crazympc.records import prepare_out_dir
 from crazympc.results import write_run
 from crazympc.runner import RunResult, check, simulate
@@ -78,6 +80,35 @@ def _ms(v: float | None) -> str:
     return "-" if v is None else f"{v:.1f}"
 
 
+VehicleOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--vehicle",
+        help="Vehicle profile (name or path): the plant gets its thrust scale, motor lag, inertia scale and drag.",
+    ),
+]
+
+
+def vehicle_config(
+    method: Method, task: str, preset: Preset, config: Path | None, overrides: list[str], vehicle: str | None
+) -> RunConfig:
+    """The run's configuration; with a vehicle profile (``fly``'s ``--vehicle``: a name in the profile
+    folder or a path) its plant settings (:func:`crazympc.crazyflie.profile.plant_overrides`) come
+    before the ``--set`` overrides, which can still change them.
+
+    Raises:
+        ConfigError: an unknown or invalid profile, or a bad configuration.
+    """
+    cfg = load_config(method, task, preset, config, overrides)
+    if vehicle is None:
+        return cfg
+    profile = find_profile(profile=vehicle, required=True)
+    if profile is None:  # find_profile raises first; this keeps the type checker informed
+        raise ConfigError(f"no vehicle profile {vehicle!r}")
+    extra = plant_overrides(profile, load_params(cfg.plant.set or cfg.params.set))  # the plant's nominal vehicle
+    return load_config(method, task, preset, config, [*extra, *overrides])
+
+
 @app.command("simulate")
 def simulate_cmd(
     method: MethodOpt = RUN_METHOD,
@@ -85,11 +116,12 @@ def simulate_cmd(
     preset: PresetOpt = RUN_PRESET,
     config: ConfigOpt = None,
     set_: SetOpt = None,
+    vehicle: VehicleOpt = None,
     out: OutOpt = Path("results/simulate"),
 ) -> None:
     """Closed-loop NMPC of one method on one task; prints a summary, writes JSON + CSV."""
     try:
-        cfg = load_config(method, task, preset, config, set_ or [])
+        cfg = vehicle_config(method, task, preset, config, set_ or [], vehicle)
         check(cfg)
         out_dir = prepare_out_dir(out)
         result = _run_with_progress(cfg, f"{cfg.preset} {cfg.method.value} {task}")

@@ -17,6 +17,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+from crazympc.crazyflie.profile import find_profile, plant_overrides
 from crazympc.errors import ConfigError
 from crazympc.experiments.robustness.report import write_robustness_report
 from crazympc.experiments.robustness.trials import (
@@ -39,6 +40,7 @@ from crazympc.experiments.robustness.trials import (
 )
 from crazympc.experiments.study.plan import StudyPlan
 from crazympc.experiments.study.report import write_report
+from crazympc.params import load_params
 from crazympc.records import jsonable, prepare_out_dir, provenance, write_atomic
 from crazympc.sim.realism import CRAZYFLIE_LINEAR_DRAG as TYPICAL_DRAG
 
@@ -61,6 +63,7 @@ def run_sweep(
     resume: bool = False,
     on_trial: Callable[[dict[str, Any]], None] | None = None,
     report_trials: int | None = REPORT_TRIALS,
+    vehicle: str | Path | None = None,
 ) -> list[dict[str, Any]]:
     """Run the Monte-Carlo sweep into ``out`` (``trials.jsonl``, ``summary.csv``, figures, report).
 
@@ -76,6 +79,9 @@ def run_sweep(
         resume: Keep the trials already in ``out`` and run the rest.
         on_trial: Called with every finished trial record.
         report_trials: Plants flown by the report's configurations (None: all ``trials``).
+        vehicle: A vehicle profile (name in the profile folder or path): every trial's plant is that
+            vehicle (its thrust scale, motor lag, inertia scale and drag,
+            :func:`crazympc.crazyflie.profile.plant_overrides`) instead of a drawn one.
 
     Raises:
         ConfigError: bad arguments, an unwritable ``out``, results there without ``resume``, or
@@ -87,18 +93,36 @@ def run_sweep(
         raise ConfigError(f"--executor must be one of {[e.value for e in Executor]}, got {executor!r}")
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
-    specs = draw_trials(trials, controllers, seed, report_trials)
+    profile_plant = _vehicle_plant(vehicle)
+    specs = draw_trials(trials, controllers, seed, report_trials, profile_plant)
     done = done_ids(out_dir / TRIALS_LOG)
     if done and not resume:
         raise ConfigError(
             f"{str(out_dir)!r} already holds {len(done)} trials: pass --resume to continue, or choose another --out"
         )
     meta = _sweep_meta(trials, report_trials, controllers, seed, which, workers)
+    if vehicle is not None:
+        meta["vehicle"] = {"profile": str(vehicle), "plant": list(profile_plant)}
     write_atomic(out_dir / "sweep.json", json.dumps(jsonable(meta), indent=2) + "\n")
     _fly([s for s in specs if s.id not in done], out_dir / TRIALS_LOG, which, workers, scheduler, on_trial)
     write_robustness_report(out_dir)
     _refresh_study_report(out_dir.parent)
     return read_trials(out_dir)
+
+
+def _vehicle_plant(vehicle: str | Path | None) -> tuple[str, ...]:
+    """The plant settings of a vehicle profile for the sweep's model (the controllers' parameter set).
+
+    Raises:
+        ConfigError: no such profile, or an invalid one.
+    """
+    if vehicle is None:
+        return ()
+    profile = find_profile(profile=vehicle, required=True)
+    if profile is None:  # find_profile raises first
+        raise ConfigError(f"no vehicle profile {str(vehicle)!r}")
+    params = load_params(CONTROLLERS["nmpc-dms"].config().params.set)
+    return plant_overrides(profile, params)
 
 
 def _sweep_meta(

@@ -93,7 +93,12 @@ CONTROLLERS: dict[str, ControllerSpec] = {
 
 @dataclass(frozen=True)
 class TrialSpec:
-    """One trial: a controller and the plant drawn from ``seed``."""
+    """One trial: a controller and the plant drawn from ``seed``.
+
+    ``vehicle``: the plant settings of a vehicle profile (``crazympc robustness --vehicle``,
+    :func:`crazympc.crazyflie.profile.plant_overrides`): they replace the drawn mass, inertia and thrust
+    scales, the motor lag and the drag (the gusts, the latency and the seed stay the trial's).
+    """
 
     index: int
     controller: str
@@ -102,6 +107,7 @@ class TrialSpec:
     inertia_scale: float
     thrust_scale: float
     gust_std: tuple[float, float, float]
+    vehicle: tuple[str, ...] = ()
 
     @property
     def id(self) -> str:
@@ -110,6 +116,15 @@ class TrialSpec:
     def plant_overrides(self) -> tuple[str, ...]:
         g = ", ".join(f"{v!r}" for v in self.gust_std)
         d = ", ".join(f"{v!r}" for v in TYPICAL_DRAG)
+        if self.vehicle:
+            rest = (f"plant.latency={LATENCY!r}", f"plant.gust_std=[{g}]", f"plant.gust_tau={GUST_TAU!r}")
+            return (
+                f"plant.motor_tau={MOTOR_TAU!r}",
+                f"plant.drag=[{d}]",
+                *self.vehicle,
+                *rest,
+                f"plant.seed={self.seed}",
+            )
         return (
             f"plant.mass_scale={self.mass_scale!r}",
             f"plant.inertia_scale={self.inertia_scale!r}",
@@ -130,10 +145,15 @@ REPORT_TRIALS = 30
 
 
 def draw_trials(
-    n: int, controllers: Iterable[str], seed: int = 0, report_trials: int | None = REPORT_TRIALS
+    n: int,
+    controllers: Iterable[str],
+    seed: int = 0,
+    report_trials: int | None = REPORT_TRIALS,
+    vehicle: tuple[str, ...] = (),
 ) -> list[TrialSpec]:
     """``n`` randomised plants (the same for every controller, the report's configurations the
-    first ``report_trials`` of them; None: all), seeded by ``seed``.
+    first ``report_trials`` of them; None: all), seeded by ``seed``; ``vehicle``: a profile's plant
+    settings that replace the drawn vehicle (:class:`TrialSpec`).
 
     Raises:
         ConfigError: an unknown controller or n < 1.
@@ -161,7 +181,7 @@ def draw_trials(
     out = []
     for name in names:
         limit = report_trials if name.startswith("report-") and report_trials is not None else n
-        out += [TrialSpec(i, name, s, m, j, t, g) for (i, s, m, j, t, g) in plants[:limit]]
+        out += [TrialSpec(i, name, s, m, j, t, g, tuple(vehicle)) for (i, s, m, j, t, g) in plants[:limit]]
     return out
 
 
