@@ -298,8 +298,7 @@ class FlightLoop:
                 "target": self._target(),
             }
         )
-        if planner.estimator is not None:
-            record["disturbance"] = planner.estimator.disturbance.copy()
+        record.update(self._estimates())
         if self.path_seen is not None:
             record["path_t"], record["p_ref"] = self.path_seen
         if outcome is not None:
@@ -406,6 +405,7 @@ class FlightLoop:
                 "thrust_map": dataclasses.asdict(self.thrust_map),
                 "thrust_map_text": self.thrust_map.describe(),
                 "profile": None if self.profile is None else self.profile.to_dict(),
+                "adaptation": self._adaptation_header(),
                 "target": self.course.target,
                 "tol": cfg.task.tol,
                 "path": None if self.path is None else {**dataclasses.asdict(self.path), **self._path_points()},
@@ -416,6 +416,32 @@ class FlightLoop:
             },
             sync=True,
         )
+
+    def _estimates(self) -> dict[str, Any]:
+        """The estimator's state this period, logged with the thrust correction: the disturbance
+        acceleration (world frame, m/s^2) and the motor states (model units) it holds, when it runs."""
+        est = self.planner.estimator
+        if est is None:
+            return {}
+        out: dict[str, Any] = {"disturbance": est.disturbance.copy()}
+        if est.dynamics.motor_tau:
+            out["motors_est"] = np.asarray(est.motors, dtype=float).copy()
+        return out
+
+    def _adaptation_header(self) -> dict[str, Any]:
+        """What adapts in flight and what is held fixed (the header's ``adaptation``): the online thrust
+        correction, the offset-free disturbance estimate and the motor lag the predictions use (fixed:
+        there is no online lag estimate)."""
+        est = self.planner.estimator
+        pr = None if est is None else est.options
+        return {
+            "thrust_correction": self.opts.adaptation.enabled,
+            "offset_free": bool(pr is not None and pr.offset_free),
+            "observer_gain": None if pr is None else pr.observer_gain,
+            "motor_time_constant": self.planner.predictor.tau,
+            "model_mass": self.dynamics.params.mass,
+            "gravity": self.dynamics.params.gravity,
+        }
 
     def _path_points(self) -> dict[str, Any]:
         course = self.course
