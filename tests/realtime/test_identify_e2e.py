@@ -1,0 +1,37 @@
+"""`identify` on a calibration flown through the REAL cflib 0.1.34 client against the virtual
+Crazyflie in a child process (loopback UDP, the server's 2 ms control period, the emulated firmware's
+PID cascade and motor lag): thrust and attitude steps, the latency estimated from the log.
+
+The vehicle: 15 % heavier than the model, its inertia 1.3 times the model's, a 0.05 s motor lag. From
+the model (:mod:`crazympc.crazyflie.identify`): thrust scale ``1/1.15``, inertia scale
+``1.3 / 1.15``. The link's delay is not known here: a loopback socket and at most one server period,
+a few milliseconds at most.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from crazympc.crazyflie.calibration import AttitudeSteps, ThrustSteps, calibrate
+from crazympc.crazyflie.identify import identify
+from crazympc.crazyflie.simlink import VirtualCrazyflieProcess
+from crazympc.virtual_cf.vehicle import VehicleConfig
+from tests.integration.test_identify_attitude import scaled_inertia_set
+
+pytestmark = pytest.mark.realtime
+
+
+@pytest.mark.timeout(150)
+def test_a_calibration_through_cflib_identifies_thrust_lag_latency_and_inertia(tmp_path: Path) -> None:
+    vehicle = VehicleConfig(params=scaled_inertia_set(tmp_path, 1.3), mass=0.033 * 1.15, motor_time_constant=0.05)
+    log = tmp_path / "calibration.jsonl"
+    with VirtualCrazyflieProcess(vehicle) as vcf:
+        steps = {"steps": ThrustSteps(), "attitude_steps": AttitudeSteps()}
+        calibrate(vcf.uri, log_path=log, save=False, cache_dir=tmp_path / "cache", **steps)
+    est = identify([log]).estimates
+    assert est["thrust_scale"].value == pytest.approx(1 / 1.15, rel=0.03)
+    assert abs(est["motor_time_constant"].value - 0.05) < 0.010
+    assert est["latency"].excited and 0.0 <= est["latency"].value < 0.005
+    assert est["inertia_scale"].excited and est["inertia_scale"].value == pytest.approx(1.3 / 1.15, rel=0.03)
