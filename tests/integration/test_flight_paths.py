@@ -95,6 +95,7 @@ def test_a_path_tracked_outside_the_bound_lands_with_exit_code_1(tmp_path: Path,
     assert "over path time 8-16 s (400 cycles); within the 50 mm bound: False" in out
     paths = report_flight(res.log_path, tmp_path / "report")
     assert sorted(p.name for p in paths) == [
+        "adaptation.png",
         "deviation.png",
         "setpoints.png",
         "solve_times.png",

@@ -94,6 +94,7 @@ def test_dc_flies_the_setpoint_task_through_the_command_function(tmp_path: Path,
     _check_landed_at_rest(snap)
     assert report_flight_command(log_path, tmp_path / "report") == 0
     assert sorted(p.name for p in (tmp_path / "report").glob("*.png")) == [
+        "adaptation.png",
         "deviation.png",
         "setpoints.png",
         "solve_times.png",
