@@ -53,12 +53,20 @@ def _flight_log(tmp_path: Path, mass_factor: float, tau: float) -> Path:
 def test_identify_recovers_thrust_scale_and_motor_lag_from_a_flight_log(
     tmp_path: Path, mass_factor: float, tau: float
 ) -> None:
-    res = identify([_flight_log(tmp_path, mass_factor, tau)], latency=LATENCY)
+    log = _flight_log(tmp_path, mass_factor, tau)
+    res = identify([log], latency=LATENCY)
     k, lag = res.estimates["thrust_scale"], res.estimates["motor_time_constant"]
     assert k.excited and lag.excited
     assert k.value == pytest.approx(1.0 / mass_factor, rel=0.03)  # the map's force per command over 1.15 m
     assert abs(lag.value - tau) < 0.010
     assert 0 < k.std < 0.01 and 0 < lag.std < 0.01
+    # the latency estimated instead: the link's 5 ms; the NMPC's plans move the attitude enough for the
+    # inertia scale (J/m over J0/m0 = 1/1.15 for the heavier vehicle)
+    est = identify([log]).estimates
+    assert est["latency"].excited and abs(est["latency"].value - LATENCY) < 0.0015
+    assert est["thrust_scale"].value == pytest.approx(1.0 / mass_factor, rel=0.03)
+    assert abs(est["motor_time_constant"].value - tau) < 0.010
+    assert est["inertia_scale"].excited and est["inertia_scale"].value == pytest.approx(1.0 / mass_factor, rel=0.03)
 
 
 @pytest.mark.parametrize(("mass_factor", "tau"), VEHICLES, ids=IDS)
