@@ -166,6 +166,9 @@ def robustness_cmd(
         bool,
         typer.Option("--grid", help="The grid of vehicles the shipped controller does not know (docs/robustness.md)."),
     ] = False,
+    vehicle: Annotated[
+        str | None, typer.Option("--vehicle", help="Vehicle profile (name or path) flown instead of drawn plants.")
+    ] = None,
 ) -> None:
     """Monte-Carlo robustness of every controller on randomised, realistic plants (or, with --grid,
     the shipped controller on a grid of unknown vehicles)."""
@@ -197,6 +200,7 @@ def robustness_cmd(
                 resume,
                 on_trial=tick,
                 report_trials=report_trials,
+                vehicle=vehicle,
             )
     except CrazyMpcError as exc:
         _fail(str(exc))

@@ -90,9 +90,8 @@ class LoopOptions:
     control_period: float | None = None
 
     def __post_init__(self) -> None:
-        if self.control_period is not None and not (
-            isinstance(self.control_period, int | float) and math.isfinite(self.control_period) and self.control_period > 0
-        ):
+        period = self.control_period
+        if period is not None and not (isinstance(period, int | float) and math.isfinite(period) and period > 0):
             raise ConfigError(f"task.control_period must be a positive time in s, got {self.control_period!r}")
         for name in ("tol", "max_time"):
             if not getattr(self, name) > 0:
