@@ -281,7 +281,7 @@ def test_offset_free_lag_aware_prediction_flies_a_weaker_vehicle_without_height_
     50 Hz on h = 0.05 s) finds d_z = g - g / 0.85, and the vehicle reaches, holds and lands."""
     offsets, logs, results = {}, {}, {}
     for name, overrides in (
-        ("plain", []),
+        ("plain", ["prediction.offset_free=false", "prediction.motor_tau=none"]),
         ("prediction", ["prediction.offset_free=true", "prediction.motor_tau=0.07"]),
     ):
         cfg = load_config("dms", "setpoint", "default", overrides=overrides)
