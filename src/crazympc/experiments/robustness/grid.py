@@ -323,17 +323,8 @@ GRID_SUMMARY_COLUMNS = (
 )
 GRID_FIGURE = "grid_criteria.png"
 #: Columns of ``grid_not_held.csv`` (and the report's list): the vehicles a controller did not hold.
-NOT_HELD_COLUMNS = (
-    "controller",
-    "motor_tau",
-    "thrust_scale",
-    "mass_scale",
-    "inertia_scale",
-    "thrust_to_weight",
-    "thrust_clamped_s",
-    "failed_checks",
-    "height_offset_mm",
-    "body_rate_rms",
+NOT_HELD_COLUMNS = tuple(
+    c for c in GRID_COLUMNS if c not in ("held", "max_error_mm", "time_to_reach_s", "failures", "error")
 )
 
 

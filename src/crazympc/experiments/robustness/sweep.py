@@ -98,19 +98,10 @@ def run_sweep(
         ConfigError: bad arguments, an unwritable ``out``, results there without ``resume``, or
             the ``dask`` executor without dask installed.
     """
-    out_dir = prepare_out_dir(out)
-    which = Executor(executor) if executor in tuple(Executor) else None
-    if which is None:
-        raise ConfigError(f"--executor must be one of {[e.value for e in Executor]}, got {executor!r}")
-    if workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    out_dir, which = _open(out, executor, workers)
     profile_plant = _vehicle_plant(vehicle)
     specs = draw_trials(trials, controllers, seed, report_trials, profile_plant)
-    done = done_ids(out_dir / TRIALS_LOG)
-    if done and not resume:
-        raise ConfigError(
-            f"{str(out_dir)!r} already holds {len(done)} trials: pass --resume to continue, or choose another --out"
-        )
+    done = _finished(out_dir, resume)
     meta = _sweep_meta(trials, report_trials, controllers, seed, which, workers)
     if vehicle is not None:
         meta["vehicle"] = {"profile": str(vehicle), "plant": list(profile_plant)}
@@ -134,6 +125,27 @@ def _vehicle_plant(vehicle: str | Path | None) -> tuple[str, ...]:
         raise ConfigError(f"no vehicle profile {str(vehicle)!r}")
     params = load_params(CONTROLLERS["nmpc-dms"].config().params.set)
     return plant_overrides(profile, params)
+
+
+def _open(out: str | Path, executor: Executor | str, workers: int) -> tuple[Path, Executor]:
+    """A sweep's output folder (made) and executor, the arguments checked."""
+    out_dir = prepare_out_dir(out)
+    which = Executor(executor) if executor in tuple(Executor) else None
+    if which is None:
+        raise ConfigError(f"--executor must be one of {[e.value for e in Executor]}, got {executor!r}")
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    return out_dir, which
+
+
+def _finished(out_dir: Path, resume: bool) -> set[str]:
+    """The ids of the trials already in ``out_dir`` (an error unless resuming)."""
+    done = done_ids(out_dir / TRIALS_LOG)
+    if done and not resume:
+        raise ConfigError(
+            f"{str(out_dir)!r} already holds {len(done)} trials: pass --resume to continue, or choose another --out"
+        )
+    return done
 
 
 def _sweep_meta(
@@ -178,19 +190,10 @@ def run_grid_sweep(
     Raises:
         ConfigError: bad arguments, an unwritable ``out``, results there without ``resume``.
     """
-    out_dir = prepare_out_dir(out)
-    which = Executor(executor) if executor in tuple(Executor) else None
-    if which is None:
-        raise ConfigError(f"--executor must be one of {[e.value for e in Executor]}, got {executor!r}")
-    if workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    out_dir, which = _open(out, executor, workers)
     names = list(controllers)
     specs = grid_trials(names)
-    done = done_ids(out_dir / TRIALS_LOG)
-    if done and not resume:
-        raise ConfigError(
-            f"{str(out_dir)!r} already holds {len(done)} trials: pass --resume to continue, or choose another --out"
-        )
+    done = _finished(out_dir, resume)
     meta = {
         "grid": {
             "motor_tau_s": list(MOTOR_TAUS),
