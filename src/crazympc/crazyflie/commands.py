@@ -101,7 +101,8 @@ def fly_command(
 
     The vehicle profile is ``vehicle_profile`` (a name in ``profile_dir`` or a path), else the profile
     derived from the URI if one exists; with a profile the ``calibrated`` thrust map is used unless
-    ``thrust_preset`` names a firmware preset. ``options`` (e.g. a configuration's ``[flight]``
+    ``thrust_preset`` names a firmware preset, and an identified motor lag becomes the prediction's
+    (:func:`profile_prediction`; a ``prediction.motor_tau`` in ``overrides`` wins over it). ``options`` (e.g. a configuration's ``[flight]``
     section) are flown with the arguments given overriding their fields; without ``options`` the
     configuration's ``[flight]`` section is flown. ``None`` for any option: its default.
     """
@@ -113,8 +114,9 @@ def fly_command(
         from crazympc.crazyflie.flightlog import report_flight
 
         flight_defaults = ["solver.backend=rti"] + (["transcription.condensed=true"] if method == "dc" else [])
-        cfg = load_config(method, task, preset, config, [*flight_defaults, *(overrides or ())])
         profile = find_profile(uri, vehicle_profile, profile_dir)
+        flight_defaults += profile_prediction(profile)
+        cfg = load_config(method, task, preset, config, [*flight_defaults, *(overrides or ())])
         opts = _flight_options(options or cfg.flight, rate_hz, hold_time, timeout, takeoff_height, thrust_preset)
         log_path = default_log_path(cfg, FLY_LOG_DIR if log_dir is None else log_dir)
         ref = cfg.task.reference()
@@ -132,6 +134,13 @@ def fly_command(
         return res.exit_code
     except CrazyMpcError as exc:
         return _error(exc)
+
+
+def profile_prediction(profile) -> list[str]:
+    """The configuration keys a vehicle profile sets for ``fly`` before the user's: its identified
+    motor time constant as ``prediction.motor_tau`` (none without one)."""
+    tau = getattr(profile, "motor_time_constant", None)
+    return [] if tau is None or not tau > 0 else [f"prediction.motor_tau={float(tau)!r}"]
 
 
 def _flight_options(
