@@ -104,7 +104,8 @@ def fly_command(
     ``thrust_preset`` names a firmware preset, and an identified motor lag becomes the prediction's
     (:func:`profile_prediction`; a ``prediction.motor_tau`` in ``overrides`` wins over it).
     ``options`` (e.g. a configuration's ``[flight]`` section) are flown with the arguments given
-    overriding their fields; without ``options`` the configuration's ``[flight]`` section is flown. ``None`` for any option: its default.
+    overriding their fields; without ``options`` the configuration's ``[flight]`` section is flown.
+    ``None`` for any option: its default.
     """
     method, task, preset = method or FLY_METHOD, task or FLY_TASK, preset or FLY_PRESET
     try:
