@@ -119,3 +119,15 @@ def test_every_grid_vehicle_is_a_distinct_plant():
     assert len(set(keys)) == len(keys)
     corners = set(itertools.product((0.005, 0.15), (0.75, 1.25), (0.85, 1.15), (0.7, 1.3)))
     assert corners <= {(v.motor_tau, v.thrust_scale, v.mass_scale, v.inertia_scale) for v in vg.vehicles()}
+
+
+@pytest.mark.slow
+def test_an_identified_profile_flies_the_vehicle_with_its_measured_lag():
+    """``identified-dms``: calibrate with thrust steps, identify, then fly with what ``fly`` takes from
+    the profile (its motor lag as the prediction's)."""
+    vehicle = vg.Vehicle(0.15, 0.75, 0.85, 0.7)
+    rec = vg.run_grid_trial(vg.GridTrial(0, "identified-dms", vehicle))
+    ident = rec["identified"]
+    assert ident["motor_tau"] == pytest.approx(vehicle.motor_tau, abs=0.01)
+    assert ident["thrust_scale"] == pytest.approx(vehicle.thrust_scale / vehicle.mass_scale, rel=0.03)
+    assert rec["error"] is None and rec["held"], rec["failed_checks"]
