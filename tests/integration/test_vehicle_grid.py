@@ -131,3 +131,10 @@ def test_an_identified_profile_flies_the_vehicle_with_its_measured_lag():
     assert ident["motor_tau"] == pytest.approx(vehicle.motor_tau, abs=0.01)
     assert ident["thrust_scale"] == pytest.approx(vehicle.thrust_scale / vehicle.mass_scale, rel=0.03)
     assert rec["error"] is None and rec["held"], rec["failed_checks"]
+
+
+def test_a_predicted_lag_rk4_cannot_integrate_is_refused_by_name():
+    with pytest.raises(ConfigError, match=r"prediction.motor_tau = 0.005 s is below 0.0180 s, the shortest lag RK4"):
+        load_config("dms", "setpoint", "default", overrides=["prediction.motor_tau=0.005"])
+    load_config("dms", "setpoint", "default", overrides=["prediction.motor_tau=0.005", "transcription.substeps=4"])
+    load_config("dc", "setpoint", "default", overrides=["prediction.motor_tau=0.005"])  # collocation: A-stable

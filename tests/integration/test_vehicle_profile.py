@@ -9,6 +9,7 @@ from it (:func:`crazympc.crazyflie.profile.plant_overrides`), which must be the 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -138,9 +139,14 @@ def test_fly_predicts_with_the_identified_motor_lag(profile_path: Path, tmp_path
     from crazympc.crazyflie import commands
 
     profile = find_profile(profile=profile_path)
-    assert commands.profile_prediction(profile) == [f"prediction.motor_tau={profile.motor_time_constant!r}"]
+    cfg = load_config("dms", "setpoint", "default")
+    assert commands.profile_prediction(profile, cfg) == [f"prediction.motor_tau={profile.motor_time_constant!r}"]
     assert profile.motor_time_constant == pytest.approx(TRUTH.motor_tau, abs=0.01)
-    assert commands.profile_prediction(VehicleProfile(name="cf", uri="u", hover_command=44000.0)) == []
+    assert commands.profile_prediction(VehicleProfile(name="cf", uri="u", hover_command=44000.0), cfg) == []
+    # Motors faster than the 50 ms plan's RK4 integrates stably (h / 2.785 = 17.95 ms): that lag instead.
+    fast = dataclasses.replace(profile, motor_time_constant=0.005)
+    assert commands.profile_prediction(fast, cfg) == ["prediction.motor_tau=0.018"]
+    assert commands.profile_prediction(fast, load_config("dc", "setpoint", "default")) == ["prediction.motor_tau=0.005"]
     flown = {}
 
     def fake_fly(uri, cfg, opts, **kw):  # the configuration fly_command builds, not a flight

@@ -204,6 +204,30 @@ def _check(cfg: RunConfig) -> None:
     _check_box(cfg)
     _check_path(cfg)
     _check_authors_options(cfg)
+    _check_prediction_lag(cfg)
+
+
+#: RK4's stability limit on the negative real axis, |h lambda| <= 2.785 (the root of
+#: 1 + z + z^2/2 + z^3/6 + z^4/24 = 1 at z = -2.785).
+RK4_STABILITY = 2.785
+
+
+def shortest_stable_lag(method: Method, h: float, substeps: int) -> float:
+    """The shortest motor time constant the prediction model can carry on this grid, s: on the
+    multiple-shooting grid RK4 with ``substeps`` steps of h/substeps each diverges on a faster lag
+    (0 for collocation, whose Gauss-Legendre scheme is A-stable)."""
+    return h / (RK4_STABILITY * substeps) if method is Method.DMS else 0.0
+
+
+def _check_prediction_lag(cfg: RunConfig) -> None:
+    tau, t = cfg.prediction.motor_tau, cfg.transcription
+    shortest = shortest_stable_lag(cfg.method, t.h, t.substeps)
+    if tau is not None and tau > 0 and tau < shortest:
+        raise ConfigError(
+            f"prediction.motor_tau = {tau!r} s is below {shortest:.4f} s, the shortest lag RK4 integrates "
+            f"stably with transcription.h = {t.h:g} s and substeps = {t.substeps}: raise substeps, or leave "
+            f"the lag at {shortest:.4f} s"
+        )
 
 
 def _check_lengths(cfg: RunConfig) -> None:

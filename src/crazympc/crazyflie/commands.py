@@ -116,8 +116,10 @@ def fly_command(
 
         flight_defaults = ["solver.backend=rti"] + (["transcription.condensed=true"] if method == "dc" else [])
         profile = find_profile(uri, vehicle_profile, profile_dir)
-        flight_defaults += profile_prediction(profile)
         cfg = load_config(method, task, preset, config, [*flight_defaults, *(overrides or ())])
+        from_profile = profile_prediction(profile, cfg)
+        if from_profile:
+            cfg = load_config(method, task, preset, config, [*flight_defaults, *from_profile, *(overrides or ())])
         opts = _flight_options(options or cfg.flight, rate_hz, hold_time, timeout, takeoff_height, thrust_preset)
         log_path = default_log_path(cfg, FLY_LOG_DIR if log_dir is None else log_dir)
         ref = cfg.task.reference()
@@ -137,11 +139,19 @@ def fly_command(
         return _error(exc)
 
 
-def profile_prediction(profile) -> list[str]:
+def profile_prediction(profile, cfg) -> list[str]:
     """The configuration keys a vehicle profile sets for ``fly`` before the user's: its identified
-    motor time constant as ``prediction.motor_tau`` (none without one)."""
+    motor time constant as ``prediction.motor_tau`` (none without one), raised to the shortest lag
+    the configuration's grid integrates stably (:func:`crazympc.config.load.shortest_stable_lag`:
+    motors faster than that are faster than the plan resolves)."""
+    from crazympc.config.load import shortest_stable_lag
+
     tau = getattr(profile, "motor_time_constant", None)
-    return [] if tau is None or not tau > 0 else [f"prediction.motor_tau={float(tau)!r}"]
+    if tau is None or not tau > 0:
+        return []
+    t = cfg.transcription
+    shortest = shortest_stable_lag(cfg.method, t.h, t.substeps)
+    return [f"prediction.motor_tau={max(float(tau), round(shortest + 5e-5, 4))!r}"]
 
 
 def _flight_options(

@@ -175,7 +175,7 @@ def _controller(key: Any, cfg: RunConfig):
     return cached
 
 
-def identify_vehicle(vehicle: Vehicle, folder: Path) -> dict[str, Any]:
+def identify_vehicle(vehicle: Vehicle, folder: Path, cfg: RunConfig) -> dict[str, Any]:
     """What a user without the vehicle's numbers does: ``calibrate --thrust-steps`` on it (the
     project's plant with the vehicle's realism behind the emulated firmware, :mod:`crazympc.crazyflie.plantlink`,
     over a link of :data:`LATENCY`), ``identify`` on the log, and the keys ``fly`` takes from the
@@ -207,7 +207,7 @@ def identify_vehicle(vehicle: Vehicle, folder: Path) -> dict[str, Any]:
         "motor_tau": p.motor_time_constant,
         "thrust_scale": p.thrust_scale,
         "latency": p.latency,
-        "overrides": profile_prediction(p),
+        "overrides": profile_prediction(p, cfg),
     }
 
 
@@ -239,7 +239,7 @@ def run_grid_trial(trial: GridTrial) -> dict[str, Any]:
         key: Any = spec.name
         if spec.identified:
             with tempfile.TemporaryDirectory() as tmp:
-                ident = identify_vehicle(trial.vehicle, Path(tmp))
+                ident = identify_vehicle(trial.vehicle, Path(tmp), spec.config(trial.vehicle.plant_overrides()))
             out["identified"] = {k: v for k, v in ident.items() if k != "overrides"}
             extra, key = tuple(ident["overrides"]), (spec.name, *ident["overrides"])
         cfg = spec.config((*trial.vehicle.plant_overrides(), *extra))
