@@ -4,6 +4,11 @@ Each step solves the NLP with the measured state as x0, warm-started from the pr
 shifted by one stage (primal and dual). A failed solve is retried once from a cold guess; a solve
 that still fails is reported and never applied: the controller falls back to the next input of the
 last successful plan, and to the hover input once that plan is used up.
+
+With the ``rti`` backend's C core (``solver.rti_core``, the default) a warm step is one call into
+compiled code, which does the shift and the next preparation itself
+(:class:`~crazympc.solvers.rti_core.RtiCore`); the controller keeps the cold start, the fallbacks and
+the statuses, which are the same on both paths.
 """
 
 from __future__ import annotations
@@ -95,6 +100,9 @@ class NmpcController:
         self.solver = solver
         self.options = options or ControllerOptions()
         self._u_hover = nlp.ocp.dynamics.hover_input()
+        #: The rti backend's C core (:class:`~crazympc.solvers.rti_core.RtiCore`), when the solver
+        #: has one: it holds the warm start itself, and prepares the next step inside its call.
+        self._core = getattr(solver, "core", None)
         self.reset()
 
     @property
@@ -107,6 +115,9 @@ class NmpcController:
         self._guess: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._plan: np.ndarray | None = None
         self._plan_age = 0
+        self._start_core = False  # a converged solve the C core is to start from
+        if self._core is not None:
+            self._core.reset()
 
     def solve(self, x0: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray | None = None) -> NlpSolution:
         """Solve the NLP once for ``x0`` and the references, warm-started when possible.
@@ -114,7 +125,11 @@ class NmpcController:
         Raises:
             ConfigError: a non-finite or wrongly shaped state or reference.
         """
-        return self._solve(self.nlp.parameters(x0, x_ref, u_ref), np.asarray(x0, dtype=float))[0]
+        p = self.nlp.parameters(x0, x_ref, u_ref)
+        sol = self._solve(p, np.asarray(x0, dtype=float))[0]
+        if self._core is not None:  # the C core starts from a converged solve at once
+            self._prepare(p)
+        return sol
 
     def step(self, x: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray | None = None) -> ControlStep:
         """One NMPC step for the measured state ``x``: the input to apply now.
@@ -124,10 +139,19 @@ class NmpcController:
         """
         t0 = time.perf_counter()
         p = self.nlp.parameters(x, x_ref, u_ref)
-        sol, solves, t_solver = self._solve(p, np.asarray(x, dtype=float))
+        sol, solves, t_solver, t_prepared = self._solve(p, np.asarray(x, dtype=float))
         if sol.success and not np.isfinite(sol.u).all():  # a solver that "succeeded" with NaN or inf
             sol = dataclasses.replace(sol, success=False, status=f"{sol.status} (non-finite input: not applied)")
-            self._guess = None
+            self._guess, self._start_core = None, False
+        u, source = self._input(sol)
+        # the latency: a C-core step prepared the next QP inside its call, after writing the input
+        t_wall = time.perf_counter() - t0 - t_prepared
+        t_prepare = t_prepared + self._prepare(p)
+        return ControlStep(u, source, sol, solves, t_solver, t_wall, t_prepare)
+
+    def _input(self, sol: NlpSolution) -> tuple[np.ndarray, InputSource]:
+        """The input to apply for a step's solution: its first input when it succeeded, else the
+        last successful plan's next input, else hover."""
         if sol.success:
             self._plan, self._plan_age = sol.u, 0
             u, source = sol.u[0].copy(), InputSource.SOLUTION
@@ -137,32 +161,54 @@ class NmpcController:
                 u, source = self._plan[self._plan_age].copy(), InputSource.PREVIOUS_PLAN
             else:
                 u, source = self._u_hover.copy(), InputSource.HOVER
-        t_wall = time.perf_counter() - t0
-        t_prepare = 0.0
-        prepare = getattr(self.solver, "prepare", None)
-        if prepare is not None and self.options.warm_start and self._guess is not None:
-            t_prepare = prepare(self._guess[0], p, lam_g=self._guess[2])
-        return ControlStep(u, source, sol, solves, t_solver, t_wall, t_prepare)
+        return u, source
 
-    def _solve(self, p: np.ndarray, x0: np.ndarray) -> tuple[NlpSolution, int, float]:
-        nlp = self.nlp
-        if self.options.warm_start and self._guess is not None:
+    def _prepare(self, p: np.ndarray) -> float:
+        """After the input is known: the real-time iteration's preparation for the next step, at
+        the shifted solution (the C core: started from a converged solve). Returns its time, s."""
+        if not self.options.warm_start:
+            return 0.0
+        if self._core is not None:
+            if not self._start_core:
+                return 0.0
+            self._start_core = False
+            return self._core.start(p)
+        prepare = getattr(self.solver, "prepare", None)
+        if prepare is None or self._guess is None:
+            return 0.0
+        return prepare(self._guess[0], p, lam_g=self._guess[2])
+
+    def _solve(self, p: np.ndarray, x0: np.ndarray) -> tuple[NlpSolution, int, float, float]:
+        """The step's solve(s): (solution, solver calls, solver time, s, and the time of a
+        preparation for the next step done inside the solve, s: the C core's)."""
+        nlp, core = self.nlp, self._core
+        if core is not None and self.options.warm_start and core.prepared:
+            sol = core.step(p)  # feedback, input, shift and the next preparation in one C call
+            if sol.success or not self.options.retry_cold:
+                return sol, 1, sol.t_solver, core.t_prepare
+            solves, t_solver = 1, sol.t_solver
+        elif core is None and self.options.warm_start and self._guess is not None:
             w0, lam_w0, lam_g0 = self._guess
             w0[nlp.w_layout.index("x")[0]] = x0  # the shifted guess starts at the measured state
             sol = self.solver.solve(p, w0, lam_w0, lam_g0)
             solves, t_solver = 1, sol.t_solver
             if sol.success or not self.options.retry_cold:
                 self._remember(sol)
-                return sol, solves, t_solver
+                return sol, solves, t_solver, 0.0
         else:
             solves, t_solver = 0, 0.0
         sol = self.solver.solve(p, nlp.initial_guess(x0))
         self._remember(sol)
-        return sol, solves + 1, t_solver + sol.t_solver
+        return sol, solves + 1, t_solver + sol.t_solver, 0.0
 
     def _remember(self, sol: NlpSolution) -> None:
+        """Keep a successful solution as the next step's warm start (shifted by one stage; the C
+        core shifts it itself, when started from it)."""
         if not sol.success:
-            self._guess = None
+            self._guess, self._start_core = None, False
+            return
+        if self._core is not None:
+            self._start_core = True
             return
         lay = self.nlp
         self._guess = (lay.w_layout.shift(sol.w), lay.w_layout.shift(sol.lam_w), lay.g_layout.shift(sol.lam_g))

@@ -25,7 +25,14 @@ from crazympc.experiments.bench import (
     pair_ratios,
     select,
 )
-from crazympc.experiments.bench_report import RATIO_METHOD, SCHEMA, bench_markdown, load_bench, speedup
+from crazympc.experiments.bench_report import (
+    RATIO_METHOD,
+    SCHEMA,
+    bench_markdown,
+    horizon_table,
+    load_bench,
+    speedup,
+)
 
 RUNNER = CliRunner()
 
@@ -36,12 +43,15 @@ def test_filters_select_exactly_the_requested_cases_and_backends():
     assert backends == ("rti", "baseline")
     assert select() == (CASES, BACKENDS)  # nothing named: every case, the standard backends
     assert "baseline-inline" in ALL_BACKENDS and "baseline-inline" not in BACKENDS
+    assert {"rti-python", "rti-N80", "rti@casadi-N80"} <= set(BACKENDS)  # the C core's reference, the horizon
+    assert "rti-cond10" in ALL_BACKENDS and "rti-cond10" not in BACKENDS  # the HPIPM settings: on request
     assert BACKENDS[:2] == (REFERENCE, OPTI_REFERENCE) == ("baseline", "baseline-opti")
     with pytest.raises(ConfigError, match=r"unknown bench case 'dms'; allowed: dms-paper, dms-fair, dc-gl2$"):
         select(["dms"])
     with pytest.raises(
         ConfigError,
-        match=r"unknown bench backend 'acados'; allowed: baseline, baseline-opti, ipopt, .*baseline-inline$",
+        match=r"unknown bench backend 'acados'; allowed: baseline, baseline-opti, ipopt, .*baseline-inline, "
+        r"rti-speed_abs, .*rti-N80-cond20$",
     ):
         select([], ["acados"])
 
@@ -104,12 +114,13 @@ def test_markdown_of_a_file_that_is_not_a_bench_file_is_a_one_line_error(tmp_pat
 
 @pytest.fixture(scope="module")
 def measured(tmp_path_factory):
-    """One quick run through the command line: the report's method (both forms) and RTI on the fair
-    grid, two interleaved repeats."""
+    """One quick run through the command line: the report's method (both forms), RTI (its C core)
+    and RTI at N = 80 on the fair grid, two interleaved repeats."""
     tmp = tmp_path_factory.mktemp("bench")
     out = tmp / "bench.json"
     args = ["bench", "--quick", "--repeats", "2", "--loops", "2", "--case", "dms-fair", "--backend", "baseline"]
-    args += ["--backend", "rti", "--backend", "baseline-opti", "--set", "solver.hpipm='casadi'", "--out", str(out)]
+    args += ["--backend", "rti", "--backend", "baseline-opti", "--backend", "rti-N80"]
+    args += ["--set", "solver.hpipm='casadi'", "--out", str(out)]
     result = RUNNER.invoke(app, args)
     assert result.exit_code == 0, result.output
     return out, result.output
@@ -121,10 +132,10 @@ def test_bench_measures_baseline_and_backends_in_one_run(measured):
     assert data["schema"] == SCHEMA and data["date"].endswith("Z")
     assert data["provenance"]["cpu"] and data["provenance"]["cores"] >= 1
     assert data["provenance"]["versions"]["casadi"]
-    assert data["cases"] == ["dms-fair"] and data["backends"] == ["baseline", "rti", "baseline-opti"]
-    assert [r["backend"] for r in data["rows"]] == ["baseline", "rti", "baseline-opti"]
+    assert data["cases"] == ["dms-fair"] and data["backends"] == ["baseline", "rti", "baseline-opti", "rti-N80"]
+    assert [r["backend"] for r in data["rows"]] == ["baseline", "rti", "baseline-opti", "rti-N80"]
     assert {r["case_name"] for r in data["rows"]} == {"dms-fair"}
-    base, rti, opti = data["rows"]
+    base, rti, opti, _ = data["rows"]
     assert base["steps"] == rti["steps"]
     assert base["steps_per_loop"] == rti["steps_per_loop"] == [rti["steps"]] * 2  # the repeated runs are the same run
     assert base["failures"] == rti["failures"] == 0
@@ -216,3 +227,31 @@ def test_the_markdown_rendered_from_the_json_holds_its_rows_and_provenance(measu
     med = data["rows"][1]["split_ms"]
     assert f"| {med['qp_iterations']:.0f} | {med['us_per_qp_iteration']:.1f} |" in text
     assert bench_markdown(data).strip() in printed  # what the measuring run printed
+
+
+@pytest.mark.slow
+def test_the_cost_in_the_horizon_pairs_each_n80_repeat_with_the_same_repeat_at_n20(measured):
+    data = load_bench(measured[0])
+    rows = {r["backend"]: r for r in data["rows"]}
+    short, long = rows["rti"], rows["rti-N80"]
+    assert (short["N"], long["N"]) == (20, 80) and long["failures"] == 0
+    assert long["split_ms"]["qp_iterations"] >= 1  # the QP iterations beside the times
+    ratios = [
+        y / x for x, y in zip(short["per_repeat"]["step_total_ms"], long["per_repeat"]["step_total_ms"], strict=True)
+    ]
+    table = horizon_table(data["rows"])
+    (line,) = [x for x in table.splitlines() if x.startswith("| dms N=20 h=0.05 (fair) | rti |")]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[3] == "20" and cells[6] == "80"
+    expected = {"median": float(np.median(ratios)), "min": min(ratios), "max": max(ratios)}
+    assert cells[-1] == speedup(expected)
+    assert table in measured[1]  # printed by the measuring run
+
+
+def test_the_horizon_table_needs_both_rows_of_a_pair():
+    row = {"case": "c", "backend": "rti", "N": 20, "step_total_ms": {"median": 1.0}, "per_repeat": {}}
+    assert horizon_table([row]) == ""  # no rti-N80 row: no table
+    long = {**row, "backend": "rti-N80", "N": 80, "per_repeat": {"step_total_ms": [3.0, 4.0]}}
+    short = {**row, "per_repeat": {"step_total_ms": [1.0, 1.0]}}
+    (line,) = horizon_table([short, long]).splitlines()[2:]
+    assert line.endswith("| 3.5x (3.0-4.0) |")

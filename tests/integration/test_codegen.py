@@ -37,7 +37,7 @@ def test_second_build_is_served_from_the_cache_without_compiling(tmp_path):
 
 
 def test_the_cache_key_covers_every_glue_source(tmp_path, seed_dynamics):
-    # The glue is three C files appended to the generated code: the key hashes the whole source, so
+    # The glue is four C files appended to the generated code: the key hashes the whole source, so
     # a change in any one of them is a new entry.
     from importlib import resources
 
@@ -46,7 +46,7 @@ def test_the_cache_key_covers_every_glue_source(tmp_path, seed_dynamics):
     from crazympc.transcription import MultipleShooting
     from tests.conftest import seed_ocp
 
-    assert GLUE_SOURCES == ("ocp_sqp.h", "ocp_irk.c", "ocp_sqp.c")
+    assert GLUE_SOURCES == ("ocp_sqp.h", "ocp_irk.c", "ocp_sqp.c", "ocp_rti.c")
     qp = HpipmOcpQp(
         MultipleShooting(N=5, h=0.05).transcribe(seed_ocp(seed_dynamics)),
         SqpOptions(compile=CompileOptions(cache_dir=tmp_path)),

@@ -16,7 +16,11 @@ For each case (a transcription and grid of the set-point task) and each backend,
 * the split of every later step of the compiled backends (``sqp``, ``rti`` and their variants):
   the time inside the glue's linearisation calls, HPIPM's solves (timed by the glue) and their
   iterations, the rest of the glue's feedback calls, and Python (the step's time minus every call
-  into the glue, each timed around the ctypes call): :class:`StepSplit`.
+  into the glue, each timed around the ctypes call; for the ``rti`` C core, whose one call per step
+  times its own parts with the glue's clock, the step minus the call's own time: the call's
+  overhead): :class:`StepSplit`;
+* the cost in the horizon: ``rti-N80`` and ``rti@casadi-N80`` fly the same run at N = 80 beside
+  the N = 20 rows, interleaved with them.
 
 Every case and backend is built from the same layered configuration as ``crazympc simulate``
 (``config_file`` and ``overrides``, then the backend's own overrides). The backends of a case run
@@ -90,25 +94,59 @@ class Variant:
     inline: bool = False
 
 
+#: The longer horizon of the cost-in-the-horizon rows (``*-N80``), against the cases' N = 20.
+LONG_N = 80
+
 #: Benchmarked variants of the backends beside the backends themselves (``sqp`` and ``rti`` take
 #: the configuration's defaults: Gauss-Newton, one thread, ``solver.hpipm = auto``, i.e. acados'
-#: vectorised HPIPM when ``crazympc hpipm fetch`` installed it, else CasADi's).
+#: vectorised HPIPM when ``crazympc hpipm fetch`` installed it, else CasADi's; ``rti`` runs its C
+#: core, one call per step).
 VARIANTS = {
     "sqp-exact": Variant("sqp", ("solver.hessian='exact'",)),  # multiple shooting and condensed collocation
     "rti@casadi": Variant("rti", ("solver.hpipm='casadi'",)),  # the portable HPIPM build
     "rti-2threads": Variant("rti", ("solver.prepare_threads=2",)),  # the stage evaluations on two threads
+    "rti-python": Variant("rti", ("solver.rti_core=false",)),  # the Python-driven step (the C core's reference)
+    "rti-N80": Variant("rti", (f"transcription.N={LONG_N}",)),  # the cost in the horizon
+    "rti@casadi-N80": Variant("rti", ("solver.hpipm='casadi'", f"transcription.N={LONG_N}")),
     "sqp-casadi-lin": Variant("sqp", casadi_linearisation=True),  # Gauss-Newton, CasADi's linearisation
     "baseline-opti": Variant("baseline", report_form=ReportForm.OPTI),  # the report's method on Opti/MX
     "baseline-inline": Variant("baseline", report_form=ReportForm.OPTI, inline=True),  # ... dynamics inline MX
 }
+#: The RTI's HPIPM settings one at a time, run on request (``--backend``; the HPIPM build by ``--set
+#: solver.hpipm=...``): the measurement behind the defaults in docs/solvers.md.
+HPIPM_VARIANTS = {
+    **{
+        f"rti-{mode}": Variant("rti", (f"solver.qp_mode='{mode}'",))
+        for mode in ("speed_abs", "speed", "balance", "robust")
+    },
+    **{f"rti-tol{tol}": Variant("rti", (f"solver.rti_qp_tol={tol}",)) for tol in ("1e-8", "1e-6", "1e-5", "1e-4")},
+    **{f"rti-mu0={mu}": Variant("rti", (f"solver.qp_mu0={mu}",)) for mu in ("1", "1e2")},
+    **{f"rti-warm{w}": Variant("rti", (f"solver.qp_warm_start={w}",)) for w in (1, 2)},
+    **{f"rti-cond{n}": Variant("rti", (f"solver.qp_cond_horizon={n}",)) for n in (10, 5, 0)},
+    f"rti-N{LONG_N}-cond20": Variant("rti", (f"transcription.N={LONG_N}", "solver.qp_cond_horizon=20")),
+}
+VARIANTS.update(HPIPM_VARIANTS)
 #: What every speed-up is against: the report's method as its authors ran it.
 REFERENCE = "baseline"
 #: The second, labelled reference of the ``*_vs_opti`` speed-ups: the report's method on Opti/MX.
 OPTI_REFERENCE = "baseline-opti"
 #: The backends of a default run, in table order.
-BACKENDS = ("baseline", "baseline-opti", "ipopt", "fatrop", "sqp", "sqp-exact", "rti", "rti@casadi", "rti-2threads")
+BACKENDS = (
+    "baseline",
+    "baseline-opti",
+    "ipopt",
+    "fatrop",
+    "sqp",
+    "sqp-exact",
+    "rti",
+    "rti@casadi",
+    "rti-2threads",
+    "rti-python",
+    "rti-N80",
+    "rti@casadi-N80",
+)
 #: Every backend ``--backend`` can select: the default ones, then the variants run only on request.
-ALL_BACKENDS = (*BACKENDS, "sqp-casadi-lin", "baseline-inline")
+ALL_BACKENDS = (*BACKENDS, "sqp-casadi-lin", "baseline-inline", *HPIPM_VARIANTS)
 #: (backend, method) pairs whose closed loop is skipped (open-loop solves still measured). Empty
 #: since FATROP solves multiple shooting in the lifted form (solvers/fatrop.py).
 SKIP_CLOSED_LOOP: set[tuple[str, Method]] = set()
@@ -347,6 +385,7 @@ def _builds(cfg, backend: str) -> tuple[dict[str, Any], Nlp, Any]:
     return (
         {
             "transcription": nlp.description,
+            "N": nlp.N,
             "hpipm": qp.hpipm.describe() if qp is not None else None,
             "hpipm_build": build_label(ctrl),
             "build_cold_s": cold_build,
@@ -369,8 +408,9 @@ class StepSplit:
     """Per control step after the first of each closed-loop run: the step's time (latency plus the
     preparation for the next step) and its parts, s. ``linearisation``: inside the glue's
     ``cmpc_prepare`` calls; ``qp``: HPIPM's solves, timed by the glue; ``glue_other``: the rest of
-    the glue's feedback calls (step, bound check and correction); ``python``: the step's time minus
-    every call into the glue. The four add up to ``step``."""
+    the glue's feedback calls (step, bound check and correction; the C core: also the shift);
+    ``python``: the step's time minus every call into the glue (the C core: minus its one call's
+    own time, i.e. Python, ctypes and the solution object). The four add up to ``step``."""
 
     step: list[float] = field(default_factory=list)
     linearisation: list[float] = field(default_factory=list)
@@ -484,12 +524,15 @@ def _ratios(rows: list[BenchRow]) -> None:
                 r.results[f"speedup_{key}{suffix}"] = pair_ratios(ref, r.results, f"{key}_ms")
 
 
-def pair_ratios(reference: dict[str, Any] | None, row: dict[str, Any], key: str) -> dict[str, Any] | None:
-    """``reference``'s repeat i over ``row``'s repeat i of ``per_repeat[key]``, for every repeat both
-    measured; their min, median and max. ``None`` when no pair exists."""
+def pair_ratios(
+    reference: dict[str, Any] | None, row: dict[str, Any], key: str, inverse: bool = False
+) -> dict[str, Any] | None:
+    """``reference``'s repeat i over ``row``'s repeat i of ``per_repeat[key]`` (``inverse``: the
+    row's over the reference's), for every repeat both measured; their min, median and max.
+    ``None`` when no pair exists."""
     a = ((reference or {}).get("per_repeat") or {}).get(key) or []
     b = (row.get("per_repeat") or {}).get(key) or []
-    pairs = [float(x / y) for x, y in zip(a, b, strict=False) if x and y]
+    pairs = [float(y / x if inverse else x / y) for x, y in zip(a, b, strict=False) if x and y]
     if not pairs:
         return None
     return {"per_pair": pairs, "min": min(pairs), "median": float(np.median(pairs)), "max": max(pairs)}

@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 from crazympc.errors import ConfigError
-from crazympc.experiments.bench import BenchRow
+from crazympc.experiments.bench import BenchRow, pair_ratios
 from crazympc.records import jsonable, provenance, write_atomic
 
 SCHEMA = "crazympc-bench/2"
@@ -119,9 +119,10 @@ def heading(data: dict[str, Any]) -> str:
 
 
 def bench_markdown(data: dict[str, Any]) -> str:
-    """The heading, both tables (per-step results; the split of the compiled backends' steps, when
-    the run has any) and how the speed-ups were formed."""
-    parts = [heading(data), results_table(data["rows"]), split_table(data["rows"]), ratio_note(data)]
+    """The heading, the tables (per-step results; the split of the compiled backends' steps and the
+    cost in the horizon, when the run has any) and how the speed-ups were formed."""
+    rows = data["rows"]
+    parts = [heading(data), results_table(rows), split_table(rows), horizon_table(rows), ratio_note(data)]
     return "\n\n".join(p for p in parts if p) + "\n"
 
 
@@ -216,7 +217,7 @@ _SPLIT = (
     "QP iterations",
     "µs per QP iteration",
     "other glue ms",
-    "Python ms",
+    "Python and call ms",
 )
 
 
@@ -243,3 +244,48 @@ def split_table(rows: list[dict[str, Any]]) -> str:
             ]
         )
     return _table(_SPLIT, lines) if lines else ""
+
+
+_HORIZON = (
+    "case",
+    "backend",
+    "HPIPM",
+    "N",
+    "step ms",
+    "QP iterations",
+    "N long",
+    "step ms long",
+    "QP iterations long",
+    "ratio long / short",
+)
+
+#: The suffix of a row that runs its backend on the longer horizon (``rti-N80`` beside ``rti``).
+LONG_SUFFIX = "-N80"
+
+
+def horizon_table(rows: list[dict[str, Any]]) -> str:
+    """The cost in the horizon: each ``<backend>-N80`` row beside its ``<backend>`` row of the same
+    case, median step times and QP iterations, and the ratio of the two steps per pair of
+    interleaved closed-loop repeats, ``median (min-max)``; empty when no row has a partner."""
+    lines = []
+    by_key = {(x["case"], x["backend"]): x for x in rows if "error" not in x}
+    for (case, backend), long in by_key.items():
+        short = by_key.get((case, backend.removesuffix(LONG_SUFFIX))) if backend.endswith(LONG_SUFFIX) else None
+        if short is None:
+            continue
+        ratio = pair_ratios(short, long, "step_total_ms", inverse=True)
+        lines.append(
+            [
+                case,
+                short["backend"],
+                short.get("hpipm_build") or "-",
+                _num(short.get("N")),
+                _ms(short.get("step_total_ms")),
+                _num((short.get("split_ms") or {}).get("qp_iterations"), "{:.0f}"),
+                _num(long.get("N")),
+                _ms(long.get("step_total_ms")),
+                _num((long.get("split_ms") or {}).get("qp_iterations"), "{:.0f}"),
+                speedup(ratio),
+            ]
+        )
+    return _table(_HORIZON, lines) if lines else ""

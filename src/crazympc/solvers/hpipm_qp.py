@@ -1,4 +1,5 @@
-"""The ctypes binding of the compiled QP glue (``c/ocp_sqp.h``, ``c/ocp_irk.c``, ``c/ocp_sqp.c``).
+"""The ctypes binding of the compiled QP glue (``c/ocp_sqp.h``, ``c/ocp_irk.c``, ``c/ocp_sqp.c``,
+``c/ocp_rti.c``; the whole real-time iteration step is bound by :mod:`crazympc.solvers.rti_core`).
 
 :class:`HpipmOcpQp` generates the stage functions of a shooting NLP, compiles them together with the
 glue against one HPIPM/BLASFEO build (:mod:`crazympc.solvers.codegen` caches the library, keyed on the
@@ -23,15 +24,18 @@ from crazympc.errors import ConfigError, SolverError
 from crazympc.solvers.codegen import CompiledLibrary, build
 from crazympc.solvers.hpipm_lib import HpipmLibrary
 from crazympc.solvers.hpipm_lib import resolve as resolve_hpipm
+from crazympc.solvers.rti_shift import rti_defines
 from crazympc.solvers.sqp_options import Hessian, HpipmMode, SqpOptions
 from crazympc.solvers.stage_functions import library_name, stage_functions, uses_implicit
 from crazympc.transcription.base import Nlp, ShootingStructure
 
 #: Status of a feedback on a failed linearisation (HPIPM's own statuses are 0-3).
 LINEARISATION_FAILED = 4
+#: Status of a C-core step without a prepared QP (``c/ocp_rti.c``; the controller never asks for one).
+NOT_PREPARED = 5
 
 #: The glue's C files, in the order they are appended to the generated code.
-GLUE_SOURCES = ("ocp_sqp.h", "ocp_irk.c", "ocp_sqp.c")
+GLUE_SOURCES = ("ocp_sqp.h", "ocp_irk.c", "ocp_sqp.c", "ocp_rti.c")
 
 _MODE_ID = {HpipmMode.SPEED_ABS: 0, HpipmMode.SPEED: 1, HpipmMode.BALANCE: 2, HpipmMode.ROBUST: 3}
 _STATS = 13
@@ -104,6 +108,8 @@ class HpipmOcpQp:
             options.qp_warm_start,
             options.prepare_threads,
             _MODE_ID[options.qp_endgame or HpipmMode.ROBUST],  # the second preset: endgame and retries
+            options.qp_mu0 or 0.0,
+            options.qp_cond_horizon or 0,
         )
         if not self._handle:
             raise SolverError("HPIPM workspace could not be allocated")
@@ -152,6 +158,12 @@ class HpipmOcpQp:
         names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "NU_C", "LAM_C", "stats")
         self._p = {k: getattr(self, k).ctypes.data_as(dp) for k in names}
 
+    @property
+    def native(self) -> tuple[ctypes.CDLL, int]:
+        """The loaded glue (its signatures declared) and this QP's handle, for the C core of the
+        real-time iteration (:class:`~crazympc.solvers.rti_core.RtiCore`), which shares the handle."""
+        return self._lib, self._handle
+
     def __del__(self) -> None:
         handle = getattr(self, "_handle", None)
         if handle:
@@ -180,6 +192,10 @@ class HpipmOcpQp:
         self.times.calls += 1
         self._linearised = status == 0
         return self._linearised
+
+    def set_tolerance(self, tol: float) -> None:
+        """HPIPM's tolerances of the following ``qp_mode`` solves (the second preset keeps ``qp_tol``)."""
+        self._lib.cmpc_set_tol(self._handle, tol)
 
     def use_endgame(self, on: bool) -> None:
         """Solve the next QPs with ``SqpOptions.qp_endgame`` (``on``) or ``qp_mode``."""
@@ -253,6 +269,7 @@ class HpipmOcpQp:
             f"#define CMPC_SOFT_L1 {0.0 if soft is None else soft.l1!r}",
             f"#define CMPC_SOFT_L2 {0.0 if soft is None else soft.l2!r}",
             f"#define CMPC_HPIPM_SPLIT_SOFT {int(self.hpipm.split_soft_dims)}",
+            f"#define CMPC_HPIPM_EXPAND_WITH_QP {int(_expand_takes_the_condensed_qp(self.hpipm))}",
             f"#define CMPC_EXACT_HESSIAN {int(hessian == Hessian.EXACT)}",
             *_irk_defines(st, hessian),
             f"#define CMPC_PATH_MULTIPLIERS {int(hessian == Hessian.EXACT and self.nc > 0)}",
@@ -263,6 +280,7 @@ class HpipmOcpQp:
             f"static const double CMPC_UMAX[] = {_c_array(ocp.u_max)};",
             f"static const double CMPC_CMIN[] = {_c_array(cmin)};",
             f"static const double CMPC_CMAX[] = {_c_array(cmax)};",
+            *rti_defines(self.nlp, self.nc),
         ]
 
 
@@ -270,8 +288,9 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     """Declare the glue's C signatures on the loaded library."""
     dp = ctypes.POINTER(ctypes.c_double)
     lib.cmpc_create.restype = ctypes.c_void_p
-    lib.cmpc_create.argtypes = [ctypes.c_double, *[ctypes.c_int] * 5]
+    lib.cmpc_create.argtypes = [ctypes.c_double, *[ctypes.c_int] * 5, ctypes.c_double, ctypes.c_int]
     lib.cmpc_use_endgame.argtypes = [ctypes.c_void_p, ctypes.c_int]
+    lib.cmpc_set_tol.argtypes = [ctypes.c_void_p, ctypes.c_double]
     lib.cmpc_prepare.restype = ctypes.c_int
     lib.cmpc_prepare.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp, dp]
     lib.cmpc_feedback.restype = ctypes.c_int
@@ -281,7 +300,23 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.cmpc_violation.argtypes = [ctypes.c_void_p, dp, dp]
     lib.cmpc_step.restype = ctypes.c_int
     lib.cmpc_step.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp, ctypes.c_double, dp]
+    lib.cmpc_rti_bind.argtypes = [ctypes.c_void_p, ctypes.c_double, dp, dp, dp, dp, dp, dp]
+    lib.cmpc_rti_reset.argtypes = [ctypes.c_void_p]
+    lib.cmpc_rti_start.restype = ctypes.c_int
+    lib.cmpc_rti_start.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
+    lib.cmpc_rti_step.restype = ctypes.c_int
+    lib.cmpc_rti_step.argtypes = [ctypes.c_void_p, dp]
     return lib
+
+
+def _expand_takes_the_condensed_qp(lib: HpipmLibrary) -> bool:
+    """Whether this HPIPM's ``d_part_cond_qp_expand_sol`` takes the condensed QP as its second
+    argument (acados' older HPIPM does; CasADi's does not), read from its header."""
+    header = next((d / "hpipm_d_part_cond.h" for d in lib.include_dirs if (d / "hpipm_d_part_cond.h").is_file()), None)
+    if header is None:
+        return False
+    text = " ".join(header.read_text().split())
+    return "d_part_cond_qp_expand_sol(struct d_ocp_qp *ocp_qp, struct d_ocp_qp *part_dense_qp" in text
 
 
 def _irk_defines(st: ShootingStructure, hessian: Hessian) -> list[str]:

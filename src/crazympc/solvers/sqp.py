@@ -28,8 +28,10 @@ import time
 import numpy as np
 
 from crazympc.solvers.base import NlpSolution
-from crazympc.solvers.hpipm_qp import LINEARISATION_FAILED, GlueTimes, HpipmOcpQp
+from crazympc.solvers.hpipm_qp import LINEARISATION_FAILED, NOT_PREPARED, GlueTimes, HpipmOcpQp
 from crazympc.solvers.ipopt import IpoptSolver
+from crazympc.solvers.rti_core import RtiCore
+from crazympc.solvers.rti_shift import path_rows
 from crazympc.solvers.sqp_options import ColdStart, Hessian, HpipmMode, SqpOptions
 from crazympc.transcription.base import Nlp
 
@@ -41,10 +43,23 @@ __all__ = [
     "Hessian",
     "HpipmMode",
     "HpipmOcpQp",
+    "RtiCore",
     "RtiSolver",
     "SqpOptions",
     "SqpSolver",
 ]
+
+
+#: The solution's status text of each status of the glue (HPIPM's 0-3, and the SQP's own).
+_STATUS = {
+    0: "Solve_Succeeded",
+    -1: "Maximum_Iterations_Exceeded",
+    1: "QP_Max_Iterations",
+    2: "QP_Min_Step",
+    3: "QP_NaN",
+    LINEARISATION_FAILED: "Linearisation_Failed",
+    NOT_PREPARED: "Not_Prepared",
+}
 
 
 class SqpSolver:
@@ -172,35 +187,39 @@ class SqpSolver:
             if endgame:
                 qp.use_endgame(False)
 
-    def _solution(self, status: int, iters: int, qp_iters: int, t: float, with_gaps: bool = True) -> NlpSolution:
+    def _solution(
+        self,
+        status: int,
+        iters: int,
+        qp_iters: int,
+        t: float,
+        with_gaps: bool = True,
+        point: tuple[np.ndarray, ...] | None = None,
+    ) -> NlpSolution:
         """The NLP solution of the current iterate (X, U and the multipliers after the last
-        :meth:`HpipmOcpQp.step`). ``max_violation``: the iterate's bound violation (hard state bounds;
-        input bounds are always hard: ``stats[9]``) and, with ``with_gaps``, the largest gap at the last
+        :meth:`HpipmOcpQp.step`; ``point``: ``(X, U, LAM, LAM_C, stats)`` from elsewhere, the C
+        core's). ``max_violation``: the iterate's bound violation (hard state bounds; input bounds
+        are always hard: ``stats[9]``) and, with ``with_gaps``, the largest gap at the last
         linearisation point (for a converged SQP, the solution); RTI closes the gaps only to first
         order and reports them as ``defect``."""
         nlp, qp = self.nlp, self.qp
+        X, U, LAM, LAM_C, stats = point or (qp.X, qp.U, qp.LAM, qp.LAM_C, qp.stats)
         ix, iu, islack, slack_stages, igap = self._indices
         w = np.zeros(nlp.w_layout.size)
-        w[ix] = qp.X
-        w[iu] = qp.U
+        w[ix] = X
+        w[iu] = U
         if islack is not None:
-            xs = qp.X[slack_stages][:, nlp.ocp.bounded_states]
+            xs = X[slack_stages][:, nlp.ocp.bounded_states]
             w[islack] = np.maximum(0.0, np.maximum(self._lo - xs, xs - self._hi))
         lam_g = np.zeros(nlp.g_layout.size)
-        lam_g[igap] = -qp.LAM  # the multipliers of the iterate (the last QP's after a step)
-        nu = qp.LAM_C.reshape(-1)
+        lam_g[igap] = -LAM  # the multipliers of the iterate (the last QP's after a step)
+        nu = LAM_C.reshape(-1)
         for rows, pos, side in self._path:  # a soft bound's multiplier on the side it acts
             lam_g[rows] = nu[pos] if side == 0 else (np.maximum(nu[pos], 0.0) if side > 0 else np.minimum(nu[pos], 0.0))
-        finite = bool(np.isfinite(w).all())
+        # (the C core has checked a solved step's X and U: ``stats[19]``)
+        finite = bool(point is not None and stats[19]) or bool(np.isfinite(w).all())
         ok = status == 0 and finite
-        text = {
-            0: "Solve_Succeeded",
-            -1: "Maximum_Iterations_Exceeded",
-            1: "QP_Max_Iterations",
-            2: "QP_Min_Step",
-            3: "QP_NaN",
-            LINEARISATION_FAILED: "Linearisation_Failed",
-        }.get(status, f"QP_Status_{status}")
+        text = _STATUS.get(status, f"QP_Status_{status}")
         return NlpSolution(
             nlp=nlp,
             w=w,
@@ -212,9 +231,9 @@ class SqpSolver:
             iterations=iters,
             t_solver=t,
             t_wall=t,
-            max_violation=max(qp.stats[9], qp.stats[6] if with_gaps else 0.0) if finite else float("inf"),
+            max_violation=max(stats[9], stats[6] if with_gaps else 0.0) if finite else float("inf"),
             qp_iterations=qp_iters,
-            defect=float(qp.stats[6]),
+            defect=float(stats[6]),
         )
 
 
@@ -231,6 +250,9 @@ class RtiSolver(SqpSolver):
         #: Every entry of the parameter vector but x0: the references a preparation is made for.
         self._ref_index = np.setdiff1d(np.arange(nlp.p_layout.size), nlp.p_layout.index("x0"))
         self._correction = (self.options.rti_correction or 0.0) if self._hard else 0.0
+        #: The whole step in one C call (``solver.rti_core``), or None: the Python-driven path
+        #: (:meth:`prepare` and :meth:`solve`, driven by the controller), kept as the reference.
+        self.core = RtiCore(self, self._correction) if self.options.rti_core else None
 
     def prepare(self, w_guess: np.ndarray, p: np.ndarray, lam_g: np.ndarray | None = None) -> float:
         """Preparation phase: linearise at ``w_guess`` (the shifted solution; ``lam_g`` its shifted
@@ -255,23 +277,11 @@ class RtiSolver(SqpSolver):
         qp = self.qp
         if lam_g0 is None:  # cold start: a converged solve
             self._prepared = False
-            if self._cold is not None:
-                # IPOPT's converged solution is the starting point of the iterations. (Gauss-Newton
-                # SQP iterated from it need not converge where the multipliers are large, e.g. the
-                # report's h = 0.01 s grid with the rate bound active; RTI takes one step a period.)
-                first = self._cold.solve(p, w0)
-                if first.success:
-                    qp.set_parameters(p)
-                    self._load(first.w, first.lam_g)
-                    # IPOPT's point, not linearised here: its own violation, no QP gap.
-                    return dataclasses.replace(
-                        self._solution(0, first.iterations, 0, time.perf_counter() - t0),
-                        status=f"{first.status} (IPOPT cold start)",
-                        max_violation=first.max_violation,
-                        defect=float("nan"),
-                    )
-            status, iters, qp_iters = self._cold_solve(p, w0)
-            return self._solution(status, iters, qp_iters, time.perf_counter() - t0)
+            try:
+                qp.set_tolerance(self.options.qp_tol)
+                return self._converged(p, w0, t0)
+            finally:  # the real-time iterations' own tolerance from here on
+                qp.set_tolerance(self.options.rti_qp_tol or self.options.qp_tol)
         if not self._prepared:
             self.prepare(w0, p, lam_g0)
         elif not np.array_equal(self._references(p), self._prepared_references):
@@ -292,36 +302,26 @@ class RtiSolver(SqpSolver):
         status = self._step(self._correction)
         return self._solution(status, 1, int(qp.stats[1]), time.perf_counter() - t0, with_gaps=False)
 
+    def _converged(self, p: np.ndarray, w0: np.ndarray, t0: float) -> NlpSolution:
+        """The cold start: a converged solve from ``w0`` (IPOPT's when configured, else SQP's)."""
+        if self._cold is not None:
+            # IPOPT's converged solution is the starting point of the iterations. (Gauss-Newton
+            # SQP iterated from it need not converge where the multipliers are large, e.g. the
+            # report's h = 0.01 s grid with the rate bound active; RTI takes one step a period.)
+            first = self._cold.solve(p, w0)
+            if first.success:
+                self.qp.set_parameters(p)
+                self._load(first.w, first.lam_g)
+                # IPOPT's point, not linearised here: its own violation, no QP gap.
+                return dataclasses.replace(
+                    self._solution(0, first.iterations, 0, time.perf_counter() - t0),
+                    status=f"{first.status} (IPOPT cold start)",
+                    max_violation=first.max_violation,
+                    defect=float("nan"),
+                )
+        status, iters, qp_iters = self._cold_solve(p, w0)
+        return self._solution(status, iters, qp_iters, time.perf_counter() - t0)
+
     def _references(self, p: np.ndarray) -> np.ndarray:
         """The state and input references of a parameter vector (everything in it but x0), flat."""
         return p[self._ref_index]
-
-
-def path_rows(nlp: Nlp, nc: int) -> list[tuple[np.ndarray, np.ndarray, int]]:
-    """Where the path constraints' multipliers ``nu`` (:attr:`HpipmOcpQp.NU_C`, flat) sit in the
-    NLP's ``lam_g``: groups ``(rows of lam_g, positions in nu, side)``. Hard bounds: the ``path``
-    rows, side 0 (``nu = lam_g``). Soft bounds (condensed collocation's ``soft_upper`` /
-    ``soft_lower`` rows of its collocation points, which the transcription lists first at each
-    stage, point by point): side +1 / -1, ``nu = lam_g[upper] + lam_g[lower]`` (the lower rows'
-    multipliers are <= 0), and a solution's ``nu`` goes back to the side its sign belongs to."""
-    if nc == 0:
-        return []
-    lay = nlp.g_layout
-    if "path" in lay.names():
-        return [(lay.index("path").ravel(), np.arange(nlp.N * nc), 0)]
-    ocp = nlp.ocp
-    idx = ocp.bounded_states
-    nbx, groups = len(idx), []
-    for name, side, bound in (("soft_upper", 1, ocp.x_max), ("soft_lower", -1, ocp.x_min)):
-        if name not in lay.names():  # no finite bound on this side
-            continue
-        sel = np.flatnonzero(np.isfinite(bound[idx]))
-        rows, pos = [], []
-        for blk in lay.of(name):
-            if blk.stage >= nlp.N:
-                continue
-            for j in range(nc // nbx):  # the collocation points, first in each stage's block
-                rows.append(blk.start + j * len(sel) + np.arange(len(sel)))
-                pos.append(blk.stage * nc + j * nbx + sel)
-        groups.append((np.concatenate(rows), np.concatenate(pos), side))
-    return groups

@@ -66,6 +66,10 @@ class SqpOptions:
         max_iter: SQP iterations of a converged solve (and of the first RTI solve).
         tol: Converged when the largest step and the largest constraint violation are below it.
         qp_tol: HPIPM's tolerances (stationarity, equality, inequality, complementarity).
+        rti_qp_tol: RTI only: HPIPM's tolerances of the one QP per step after the converged first
+            solve (``None``: ``qp_tol``; the first solve's QPs, and a QP solved again with the
+            second preset, keep ``qp_tol``). 1e-5 takes 2-4 fewer interior-point iterations than
+            1e-8 on the benchmark's grids, with the same closed loop (docs/solvers.md).
         qp_iter_max: HPIPM iteration limit (of the second preset, ``qp_endgame``: max(2 qp_iter_max, 50)).
         qp_mode: HPIPM preset (see :class:`HpipmMode`; ``auto`` is resolved here, into this and
             ``qp_endgame``).
@@ -75,6 +79,9 @@ class SqpOptions:
             ``None``: ``robust`` for the retries only.
         endgame_step: See ``qp_endgame``.
         qp_warm_start: HPIPM warm start from its previous solution: 0 none, 1 primal, 2 primal-dual.
+        qp_mu0: HPIPM's initial barrier parameter (of ``qp_mode``'s solves; ``None``: the preset's).
+        qp_cond_horizon: HPIPM's partial condensing: the QP condensed to this many stages before the
+            interior point solves it (blocks of about N / qp_cond_horizon stages); 0 or N: none.
         hessian: ``gauss-newton`` (``2 J^T W J`` of the cost residuals: no multipliers, always
             positive semi-definite) or ``exact`` (plus the curvature of the dynamics weighted by the
             gap multipliers; for condensed collocation also that of the cost residuals and path
@@ -101,22 +108,30 @@ class SqpOptions:
             report's h = 0.01 s grid) or ``sqp`` (SQP iterations from the cold guess).
         hpipm: The HPIPM/BLASFEO build to link: ``auto``, ``casadi`` or ``acados`` (see
             :mod:`crazympc.solvers.hpipm_lib`).
+        rti_core: RTI only: every step after the converged first solve is one C call
+            (``c/ocp_rti.c``: references, feedback, input, shift, the next preparation); False: the
+            Python-driven path (the controller shifts, the solver prepares and feeds back), the
+            reference the C core is tested against. The same numbers either way.
         compile: Code generation settings.
     """
 
     max_iter: int = 50
     tol: float = 1e-7
     qp_tol: float = 1e-8
+    rti_qp_tol: float | None = 1e-5
     qp_iter_max: int = 100
     qp_mode: HpipmMode = HpipmMode.BALANCE
     qp_endgame: HpipmMode | None = None
     endgame_step: float = 1e-3
     qp_warm_start: int = 0
+    qp_mu0: float | None = None
+    qp_cond_horizon: int = 0
     hessian: Hessian = Hessian.GAUSS_NEWTON
     rti_correction: float | None = 1e-8
     prepare_threads: int = 1
     cold_start: ColdStart = ColdStart.IPOPT
     hpipm: HpipmBuild = HpipmBuild.AUTO
+    rti_core: bool = True
     compile: CompileOptions = field(default_factory=CompileOptions)
 
     def __post_init__(self) -> None:
@@ -139,6 +154,12 @@ class SqpOptions:
             raise ConfigError(f"solver.rti_correction must be >= 0 (0: off), got {self.rti_correction!r}")
         if not 1 <= self.prepare_threads <= 8:
             raise ConfigError(f"solver.prepare_threads must be 1 to 8, got {self.prepare_threads!r}")
+        if self.rti_qp_tol is not None and not self.rti_qp_tol > 0:
+            raise ConfigError(f"solver.rti_qp_tol must be > 0 (or unset: qp_tol), got {self.rti_qp_tol!r}")
+        if self.qp_mu0 is not None and not self.qp_mu0 > 0:
+            raise ConfigError(f"solver.qp_mu0 must be > 0 (or unset: the preset's), got {self.qp_mu0!r}")
+        if self.qp_cond_horizon < 0:
+            raise ConfigError(f"solver.qp_cond_horizon must be >= 0 (0: no condensing), got {self.qp_cond_horizon!r}")
         if self.qp_warm_start not in (0, 1, 2):
             raise ConfigError(f"solver.qp_warm_start must be 0, 1 or 2, got {self.qp_warm_start!r}")
         if self.max_iter < 1 or self.qp_iter_max < 1 or not self.tol > 0 or not self.qp_tol > 0:

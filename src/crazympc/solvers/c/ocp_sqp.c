@@ -34,16 +34,61 @@ static void cmpc_create_qp(cmpc_t *m) {
   d_ocp_qp_sol_create(&m->dim, &m->sol, m->mem_sol);
 }
 
+/* HPIPM's partial condensing to n2 stages (0 < n2 < CMPC_N; otherwise none): the condensed QP's
+ * dimensions, QP, solution and the condensing's settings and workspace. */
+static void cmpc_create_cond(cmpc_t *m, int n2) {
+  m->n2 = n2 > 0 && n2 < CMPC_N ? n2 : 0;
+  m->ipm_dim = &m->dim;
+  if (!m->n2) return;
+  d_part_cond_qp_compute_block_size(CMPC_N, m->n2, m->block);
+  m->mem_pdim = malloc(d_ocp_qp_dim_memsize(m->n2));
+  d_ocp_qp_dim_create(m->n2, &m->pdim, m->mem_pdim);
+  d_part_cond_qp_compute_dim(&m->dim, m->block, &m->pdim);
+  m->mem_pc_arg = malloc(d_part_cond_qp_arg_memsize(m->n2));
+  d_part_cond_qp_arg_create(m->n2, &m->pc_arg, m->mem_pc_arg);
+  d_part_cond_qp_arg_set_default(&m->pc_arg);
+  d_part_cond_qp_arg_set_ric_alg(CMPC_EXACT_HESSIAN ? 0 : 1, &m->pc_arg); /* as the IPM's (below) */
+  d_part_cond_qp_arg_set_comp_dual_sol_eq(1, &m->pc_arg);
+  d_part_cond_qp_arg_set_comp_dual_sol_ineq(1, &m->pc_arg);
+  m->mem_pc_ws = malloc(d_part_cond_qp_ws_memsize(&m->dim, m->block, &m->pdim, &m->pc_arg));
+  d_part_cond_qp_ws_create(&m->dim, m->block, &m->pdim, &m->pc_arg, &m->pc_ws, m->mem_pc_ws);
+  m->mem_pqp = malloc(d_ocp_qp_memsize(&m->pdim));
+  d_ocp_qp_create(&m->pdim, &m->pqp, m->mem_pqp);
+  m->mem_psol = malloc(d_ocp_qp_sol_memsize(&m->pdim));
+  d_ocp_qp_sol_create(&m->pdim, &m->psol, m->mem_psol);
+  m->ipm_dim = &m->pdim;
+  m->cond_stale = 1;
+}
+
+/* Solve the loaded QP into m->sol with the interior-point settings in use (through the condensed
+ * QP when partially condensing: its matrices condensed again only after they changed). */
+static void cmpc_qp_solve(cmpc_t *m) {
+  if (!m->n2) {
+    d_ocp_qp_ipm_solve(&m->qp, &m->sol, m->arg, m->ws);
+    return;
+  }
+  if (m->cond_stale) d_part_cond_qp_cond(&m->qp, &m->pqp, &m->pc_arg, &m->pc_ws);
+  else d_part_cond_qp_cond_rhs(&m->qp, &m->pqp, &m->pc_arg, &m->pc_ws);
+  m->cond_stale = 0;
+  d_ocp_qp_ipm_solve(&m->pqp, &m->psol, m->arg, m->ws);
+#if CMPC_HPIPM_EXPAND_WITH_QP /* the older HPIPM (acados') also takes the condensed QP */
+  d_part_cond_qp_expand_sol(&m->qp, &m->pqp, &m->psol, &m->sol, &m->pc_arg, &m->pc_ws);
+#else
+  d_part_cond_qp_expand_sol(&m->qp, &m->psol, &m->sol, &m->pc_arg, &m->pc_ws);
+#endif
+}
+
 /* The two interior-point settings and workspaces: [0] the configured preset, [1] the second one. */
-static void cmpc_create_ipm(cmpc_t *m, double qp_tol, int qp_iter_max, int mode, int warm_start, int endgame_mode) {
+static void cmpc_create_ipm(cmpc_t *m, double qp_tol, int qp_iter_max, int mode, int warm_start, int endgame_mode,
+                            double mu0) {
   int modes[2] = {mode, endgame_mode};
   /* The second preset (the SQP endgame, and the retry of a QP the first does not solve) gets a larger
      iteration budget: max(2 qp_iter_max, 50). */
   int iter_max[2] = {qp_iter_max, 2 * qp_iter_max > 50 ? 2 * qp_iter_max : 50};
   for (int i = 0; i < 2; ++i) {
     struct d_ocp_qp_ipm_arg *arg = &m->args[i];
-    m->mem_arg[i] = malloc(d_ocp_qp_ipm_arg_memsize(&m->dim));
-    d_ocp_qp_ipm_arg_create(&m->dim, arg, m->mem_arg[i]);
+    m->mem_arg[i] = malloc(d_ocp_qp_ipm_arg_memsize(m->ipm_dim));
+    d_ocp_qp_ipm_arg_create(m->ipm_dim, arg, m->mem_arg[i]);
     d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)modes[i], arg);
     d_ocp_qp_ipm_arg_set_iter_max(&iter_max[i], arg);
     d_ocp_qp_ipm_arg_set_tol_stat(&qp_tol, arg);
@@ -51,6 +96,7 @@ static void cmpc_create_ipm(cmpc_t *m, double qp_tol, int qp_iter_max, int mode,
     d_ocp_qp_ipm_arg_set_tol_ineq(&qp_tol, arg);
     d_ocp_qp_ipm_arg_set_tol_comp(&qp_tol, arg);
     d_ocp_qp_ipm_arg_set_warm_start(&warm_start, arg);
+    if (mu0 > 0.0 && i == 0) d_ocp_qp_ipm_arg_set_mu0(&mu0, arg); /* the configured preset's only */
     int one = 1; /* the gap multipliers pi in every mode (speed_abs skips them by default): the exact
                    Hessian and the reported duals need them */
     d_ocp_qp_ipm_arg_set_comp_dual_sol_eq(&one, arg);
@@ -63,8 +109,8 @@ static void cmpc_create_ipm(cmpc_t *m, double qp_tol, int qp_iter_max, int mode,
       d_ocp_qp_ipm_arg_set_ric_alg(&classical, arg);
     }
 #endif
-    m->mem_ws[i] = malloc(d_ocp_qp_ipm_ws_memsize(&m->dim, arg));
-    d_ocp_qp_ipm_ws_create(&m->dim, arg, &m->wss[i], m->mem_ws[i]);
+    m->mem_ws[i] = malloc(d_ocp_qp_ipm_ws_memsize(m->ipm_dim, arg));
+    d_ocp_qp_ipm_ws_create(m->ipm_dim, arg, &m->wss[i], m->mem_ws[i]);
   }
   m->arg = &m->args[0];
   m->ws = &m->wss[0];
@@ -131,11 +177,13 @@ static void cmpc_set_constants(cmpc_t *m) {
   }
 }
 
-void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int threads, int endgame_mode) {
+void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int threads, int endgame_mode, double mu0,
+                  int n2) {
   cmpc_t *m = (cmpc_t *)calloc(1, sizeof(cmpc_t));
   if (!m) return NULL;
   cmpc_create_qp(m);
-  cmpc_create_ipm(m, qp_tol, qp_iter_max, mode, warm_start, endgame_mode);
+  cmpc_create_cond(m, n2);
+  cmpc_create_ipm(m, qp_tol, qp_iter_max, mode, warm_start, endgame_mode, mu0);
   cmpc_create_work(m, threads);
   m->theta = 1.0;
 #if CMPC_IRK
@@ -152,6 +200,7 @@ void cmpc_free(void *handle) {
   cmpc_t *m = (cmpc_t *)handle;
   if (!m) return;
   free(m->mem_dim); free(m->mem_qp); free(m->mem_sol);
+  free(m->mem_pdim); free(m->mem_pqp); free(m->mem_psol); free(m->mem_pc_arg); free(m->mem_pc_ws);
   for (int i = 0; i < 2; ++i) { free(m->mem_arg[i]); free(m->mem_ws[i]); }
   free(m->sarg); free(m->sres); free(m->iw); free(m->w);
   for (int t = 1; t < m->threads; ++t) { free(m->targ[t]); free(m->tres[t]); free(m->tiw[t]); free(m->tw[t]); }
@@ -227,6 +276,7 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
   cmpc_t *m = (cmpc_t *)handle;
   memcpy(m->xbar0, X, sizeof(double) * CMPC_NX);
   m->gapmax = 0.0;
+  m->cond_stale = 1;
   /* The stage linearisations are independent: evaluated on m->threads threads (OpenMP, when the
      glue is compiled with it), then loaded into HPIPM in order. */
   int fail = 0;
@@ -344,6 +394,7 @@ static double cmpc_project_first(cmpc_t *m, const double *x0, double *u0, double
 void cmpc_set_theta(void *handle, double theta) {
   cmpc_t *m = (cmpc_t *)handle;
   m->theta = theta;
+  m->cond_stale = 1;
   for (int k = 0; k < CMPC_N; ++k) cmpc_load_hessian(m, k);
 }
 
@@ -359,7 +410,7 @@ int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double
   d_ocp_qp_set_lbx(0, m->lo, &m->qp);
   d_ocp_qp_set_ubx(0, m->lo, &m->qp);
   double t0 = cmpc_now();
-  d_ocp_qp_ipm_solve(&m->qp, &m->sol, m->arg, m->ws);
+  cmpc_qp_solve(m);
   stats[12] = cmpc_now() - t0;
   int status, iter;
   d_ocp_qp_ipm_get_status(m->ws, &status);
@@ -405,6 +456,15 @@ static double cmpc_iterate_violation(const double *X, const double *U) {
       if (hi > v) v = hi;
     }
   return v;
+}
+
+/* The tolerances of the configured preset's solves (the second preset keeps its own). */
+void cmpc_set_tol(void *handle, double tol) {
+  struct d_ocp_qp_ipm_arg *arg = &((cmpc_t *)handle)->args[0];
+  d_ocp_qp_ipm_arg_set_tol_stat(&tol, arg);
+  d_ocp_qp_ipm_arg_set_tol_eq(&tol, arg);
+  d_ocp_qp_ipm_arg_set_tol_ineq(&tol, arg);
+  d_ocp_qp_ipm_arg_set_tol_comp(&tol, arg);
 }
 
 /* Solve the following QPs with the second preset (on != 0: the SQP endgame) or the configured one. */

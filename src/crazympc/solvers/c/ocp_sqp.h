@@ -10,8 +10,9 @@
  *   project_step(B[CMPC_NX*CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU]) -> du[CMPC_NU]
  *       (the least du, frozen inputs held, with B[rows] du = r[rows]: a regularised normal-equation solve)
  * and is preceded by #defines of the dimensions and bound data (see crazympc/solvers/hpipm_qp.py).
- * The glue is three files, concatenated in this order after the generated code: ocp_sqp.h (this
- * header: the types), ocp_irk.c (the implicit interval of condensed collocation), ocp_sqp.c (the QP).
+ * The glue is four files, concatenated in this order after the generated code: ocp_sqp.h (this
+ * header: the types), ocp_irk.c (the implicit interval of condensed collocation), ocp_sqp.c (the QP),
+ * ocp_rti.c (the whole real-time iteration step in one call).
  * Builds with CMPC_IRK (condensed collocation) define instead of stage_qp and first_check the
  * pieces of an implicit interval, z = the CMPC_NZC collocation unknowns:
  *   irk_guess(x, u) -> z0;  irk_newton(x, z, u) -> G[CMPC_NZC], Gz[CMPC_NZC*CMPC_NZC];  irk_sens(x, z, u) -> Gw[CMPC_NZC*CMPC_NZ]
@@ -21,7 +22,9 @@
  * and the glue solves G(x, z, u) = 0 by Newton's method and S = -Gz^-1 Gw with BLASFEO's LU.
  * It linearises the OCP around (X, U) (preparation), then solves the QP in deviations with
  * HPIPM's Riccati-based interior point method once the initial state is known (feedback);
- * cmpc_step does the feedback, the full step and the RTI bound correction in one call.
+ * cmpc_step does the feedback, the full step and the RTI bound correction in one call;
+ * cmpc_rti_step (ocp_rti.c) one whole real-time iteration step: references, feedback, input, shift
+ * and the next preparation.
  */
 #include <stdlib.h>
 #include <string.h>
@@ -30,6 +33,7 @@
 #include <hpipm_d_ocp_qp.h>
 #include <hpipm_d_ocp_qp_sol.h>
 #include <hpipm_d_ocp_qp_ipm.h>
+#include <hpipm_d_part_cond.h>
 
 #define CMPC_NZ (CMPC_NX + CMPC_NU)
 #define CMPC_MAX_THREADS 8
@@ -61,6 +65,19 @@ typedef struct {
 #endif
 } cmpc_stage_t;
 
+/* The real-time iteration's own state (ocp_rti.c): the point the next QP is linearised at, its
+   references, and where a step writes the solution, the input and its statistics (bound once). */
+#define CMPC_NLAMC (CMPC_N * CMPC_NC + 1)
+#define CMPC_RTI_STATS 20
+typedef struct {
+  double X[(CMPC_N + 1) * CMPC_NX], U[CMPC_N * CMPC_NU], LAM[CMPC_N * CMPC_NX], LAMC[CMPC_NLAMC];
+  double P[CMPC_N * CMPC_NP], PN[CMPC_NX], Pnew[CMPC_N * CMPC_NP], PNnew[CMPC_NX], x0[CMPC_NX];
+  int prepared;   /* a linearisation point is loaded (cmpc_rti_start, or the last step succeeded) */
+  int linearised; /* ... and its preparation succeeded */
+  double tol;     /* the bound correction's threshold (0: off) */
+  double *Xs, *Us, *LAMs, *LAMCs, *u, *stats; /* the caller's buffers (cmpc_rti_bind) */
+} cmpc_rti_t;
+
 typedef struct {
   struct d_ocp_qp_dim dim;
   struct d_ocp_qp qp;
@@ -73,6 +90,17 @@ typedef struct {
   struct d_ocp_qp_ipm_ws *ws;
   int endgame;
   void *mem_dim, *mem_qp, *mem_sol, *mem_arg[2], *mem_ws[2];
+  /* HPIPM's partial condensing (n2 > 0: the IPM solves the QP condensed to n2 stages, pqp, whose
+     solution is expanded into sol); cond_stale: the matrices changed since the last condensing. */
+  int n2, cond_stale;
+  int block[CMPC_N + 1];
+  struct d_ocp_qp_dim pdim;
+  struct d_ocp_qp pqp;
+  struct d_ocp_qp_sol psol;
+  struct d_part_cond_qp_arg pc_arg;
+  struct d_part_cond_qp_ws pc_ws;
+  void *mem_pdim, *mem_pqp, *mem_psol, *mem_pc_arg, *mem_pc_ws;
+  struct d_ocp_qp_dim *ipm_dim; /* the dimensions the IPM works on: dim, or pdim */
   const casadi_real **sarg;
   casadi_real **sres;
   casadi_int *iw;
@@ -97,6 +125,7 @@ typedef struct {
 #if CMPC_IRK
   cmpc_irk_t irk[CMPC_MAX_THREADS];
 #endif
+  cmpc_rti_t rti;
 } cmpc_t;
 
 static int cmpc_nbx(int k) { return k == 0 ? CMPC_NX : CMPC_NBX; }
