@@ -56,7 +56,9 @@ class ControlStep:
         solution: The last solve of the step (possibly failed).
         solves: Number of solver calls made (2 after a cold retry).
         t_solver: Solver-internal time of all calls, s.
-        t_wall: Wall time of the step in Python until the input was known (the latency), s.
+        t_wall: Wall time of the step in Python until the input was known (the latency), s. (The
+            ``rti`` C core returns the input and prepares the next step in one call: its
+            ``t_wall`` is the step's wall time minus that preparation, timed inside the call.)
         t_prepare: Time of the preparation for the next step done after the input was known
             (real-time iteration's linearisation at the shifted solution), s; 0 for other backends.
     """

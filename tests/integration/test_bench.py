@@ -222,8 +222,8 @@ def test_the_markdown_rendered_from_the_json_holds_its_rows_and_provenance(measu
         ]
     assert "against `baseline-opti`" in text and "per pair of interleaved repeats" in text
     assert (
-        sum(line.startswith("| dms N=20 h=0.05 (fair) | rti | casadi GENERIC |") for line in lines) == 2
-    )  # both tables
+        sum(line.startswith("| dms N=20 h=0.05 (fair) | rti | casadi GENERIC |") for line in lines) == 3
+    )  # the results, the split and the cost in the horizon
     med = data["rows"][1]["split_ms"]
     assert f"| {med['qp_iterations']:.0f} | {med['us_per_qp_iteration']:.1f} |" in text
     assert bench_markdown(data).strip() in printed  # what the measuring run printed
@@ -244,7 +244,10 @@ def test_the_cost_in_the_horizon_pairs_each_n80_repeat_with_the_same_repeat_at_n
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells[3] == "20" and cells[6] == "80"
     expected = {"median": float(np.median(ratios)), "min": min(ratios), "max": max(ratios)}
-    assert cells[-1] == speedup(expected)
+    assert cells[-2] == speedup(expected)
+    cpu = [y / x for x, y in zip(short["per_repeat"]["step_cpu_ms"], long["per_repeat"]["step_cpu_ms"], strict=True)]
+    assert cells[-1] == speedup({"median": float(np.median(cpu)), "min": min(cpu), "max": max(cpu)})
+    assert 0 < short["step_cpu_ms"]["median"]  # the stepping thread's CPU time, beside the wall time
     assert table in measured[1]  # printed by the measuring run
 
 
@@ -254,4 +257,4 @@ def test_the_horizon_table_needs_both_rows_of_a_pair():
     long = {**row, "backend": "rti-N80", "N": 80, "per_repeat": {"step_total_ms": [3.0, 4.0]}}
     short = {**row, "per_repeat": {"step_total_ms": [1.0, 1.0]}}
     (line,) = horizon_table([short, long]).splitlines()[2:]
-    assert line.endswith("| 3.5x (3.0-4.0) |")
+    assert line.endswith("| 3.5x (3.0-4.0) | - |")  # no CPU times recorded: no CPU ratio

@@ -172,3 +172,24 @@ def test_the_c_core_reaches_the_setpoint_in_as_many_steps_as_ipopt(tmp_path, met
     run = simulate(load_config(method, "setpoint", "fair", overrides=over)).summary()
     assert run["failures"] == 0 and run["held"]
     assert run["steps_to_converge"] == ref["steps_to_converge"]
+
+
+@pytest.mark.parametrize("h", [0.01, 0.05])
+def test_the_rti_qp_tolerance_moves_the_input_by_little(seed_dynamics, cache, h, tmp_path):
+    # rti_qp_tol (default 1e-5) against QPs solved to 1e-8 on the same recorded states: the same
+    # statuses and iterations, inputs within 0.05 krpm (the MCU's agreement target, issue 14).
+    nlp = MultipleShooting(N=20, h=h).transcribe(seed_ocp(seed_dynamics))
+    assert SqpOptions().rti_qp_tol == 1e-5
+    tight = NmpcController(nlp, RtiSolver(nlp, SqpOptions(compile=cache, rti_qp_tol=1e-8)))
+    loose = NmpcController(nlp, RtiSolver(nlp, SqpOptions(compile=cache)))
+    plant = build_plant(load_config("dms", "setpoint", "fair", overrides=[f"solver.cache_dir='{tmp_path}'"]))
+    x, du, iterations = X0.copy(), [], [0, 0]
+    for _ in range(round(1.0 / h)):
+        a, b = tight.step(x, TARGETS[0]), loose.step(x, TARGETS[0])
+        assert a.success and b.success and a.solves == b.solves == 1
+        du.append(np.abs(a.u - b.u).max())
+        iterations[0] += a.solution.qp_iterations
+        iterations[1] += b.solution.qp_iterations
+        x = plant.simulate(x, a.u, h)
+    assert max(du) < 0.05 and max(du) > 0  # a real difference, and a small one
+    assert iterations[1] < iterations[0]  # fewer interior-point iterations in all

@@ -40,8 +40,9 @@ def bench_cmd(
         typer.Option(
             "--backend",
             help="Backend or variant to run (repeatable): baseline (the report's method as its authors ran it), "
-            "baseline-opti (its Opti/MX form), ipopt, fatrop, sqp, sqp-exact, rti, rti@casadi, rti-2threads (the "
-            "default set), sqp-casadi-lin, baseline-inline.",
+            "baseline-opti (its Opti/MX form), ipopt, fatrop, sqp, sqp-exact, rti, rti@casadi, rti-2threads, "
+            "rti-python, rti-N80, rti@casadi-N80 (the default set), sqp-casadi-lin, baseline-inline, and the RTI's "
+            "HPIPM settings rti-speed, rti-tol1e-6, rti-cond10, ... (docs/solvers.md).",
         ),
     ] = None,
     out: Annotated[

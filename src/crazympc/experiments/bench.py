@@ -20,7 +20,8 @@ For each case (a transcription and grid of the set-point task) and each backend,
   times its own parts with the glue's clock, the step minus the call's own time: the call's
   overhead): :class:`StepSplit`;
 * the cost in the horizon: ``rti-N80`` and ``rti@casadi-N80`` fly the same run at N = 80 beside
-  the N = 20 rows, interleaved with them.
+  the N = 20 rows, interleaved with them; every closed-loop step's CPU time (of the thread that
+  steps, which a load on the machine does not inflate as it does wall time) is recorded too.
 
 Every case and backend is built from the same layered configuration as ``crazympc simulate``
 (``config_file`` and ``overrides``, then the backend's own overrides). The backends of a case run
@@ -279,6 +280,24 @@ class _Live:
     runs: list[ClosedLoopResult] = field(default_factory=list)
     split: StepSplit = field(default_factory=lambda: StepSplit())
     authors_times: list[float] = field(default_factory=list)
+    cpu: list[list[float]] = field(default_factory=list)  # per run: each step's CPU time after the first, s
+
+
+class _CpuTimed:
+    """A controller whose steps' CPU time (of the calling thread: what a load on the machine does not
+    add, unlike wall time) is recorded in ``cpu``; everything else is the controller's."""
+
+    def __init__(self, inner: Any):
+        self.inner, self.cpu = inner, []
+
+    def step(self, *args: Any, **kw: Any) -> Any:
+        t = time.thread_time()
+        out = self.inner.step(*args, **kw)
+        self.cpu.append(time.thread_time() - t)
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
 
 
 def _measure_case(
@@ -341,7 +360,9 @@ def _open_loop_once(run: _Live) -> float:
 
 def _closed_loop_once(run: _Live, max_time: float) -> None:
     run.ctrl.reset()
-    run.runs.append(_closed_loop(run.cfg, run.nlp, run.ctrl, run.x0, run.x_ref, max_time, run.split))
+    timed = _CpuTimed(run.ctrl)
+    run.runs.append(_closed_loop(run.cfg, run.nlp, timed, run.x0, run.x_ref, max_time, run.split))
+    run.cpu.append(timed.cpu[1:])
     run.authors_times.extend(getattr(run.ctrl, "authors_times", [])[1:])  # the report's timing, cold step apart
 
 
@@ -355,6 +376,8 @@ def _results(run: _Live, skip_key: tuple[str, Method]) -> dict[str, Any]:
     else:
         out.update(_loop_results(run.runs, run.nlp, run.ctrl))
         per_repeat["step_total_ms"] = [_run_step_median(r) for r in run.runs]
+        out["step_cpu_ms"] = _stats([t for c in run.cpu for t in c])
+        per_repeat["step_cpu_ms"] = [float(1e3 * np.median(c)) if c else None for c in run.cpu]
         qp = _qp_of(run.ctrl)
         out["split"] = run.split.as_dict() if qp is not None else None
         out["split_ms"] = run.split.medians() if qp is not None else None

@@ -17,10 +17,13 @@ A run is written as one JSON file (:func:`bench_data`, :func:`write_bench`):
     backends ``split`` holds per step (after the first of each run) ``step_ms``,
     ``linearisation_ms``, ``qp_ms``, ``glue_other_ms``, ``python_ms`` (the four add up to
     ``step_ms``), ``qp_iterations`` and ``solves``; ``split_ms`` their medians and
-    ``us_per_qp_iteration``. A row that failed has ``error``.
+    ``us_per_qp_iteration``. ``step_cpu_ms``: the closed-loop steps' CPU time of the stepping thread
+    (median / p95 / max; a load on the machine does not inflate it as it inflates wall time), and
+    ``N`` the horizon. A row that failed has ``error``.
 
     ``per_repeat``: the row's value of each interleaved repeat, ``open_loop_ms`` (one cold solve
-    each) and ``step_total_ms`` (the median step of each closed-loop repeat, after its first step).
+    each), ``step_total_ms`` and ``step_cpu_ms`` (the median step of each closed-loop repeat, after
+    its first step, in wall and in CPU time).
     ``speedup_step_total`` and ``speedup_open_loop``: against the ``baseline`` row of the case (the
     report's method as its authors ran it), ``{"per_pair", "min", "median", "max"}``, where
     ``per_pair[i]`` is the baseline's ``per_repeat`` value i over the row's (the two ran back to
@@ -153,6 +156,7 @@ _RESULTS = (
     "step ms median",
     "p95",
     "max",
+    "step CPU ms median",
     "latency ms median",
     "prepare ms median",
     "iterations",
@@ -190,6 +194,7 @@ def results_table(rows: list[dict[str, Any]]) -> str:
                 _ms(x.get("step_total_ms")),
                 _ms(x.get("step_total_ms"), "p95"),
                 _ms(x.get("step_total_ms"), "max"),
+                _ms(x.get("step_cpu_ms")),
                 _ms(x.get("latency_ms")),
                 _ms(x.get("prepare_ms")),
                 _num(x.get("iterations_median"), "{:.0f}"),
@@ -256,7 +261,8 @@ _HORIZON = (
     "N long",
     "step ms long",
     "QP iterations long",
-    "ratio long / short",
+    "ratio long / short (wall)",
+    "ratio long / short (CPU)",
 )
 
 #: The suffix of a row that runs its backend on the longer horizon (``rti-N80`` beside ``rti``).
@@ -266,7 +272,8 @@ LONG_SUFFIX = "-N80"
 def horizon_table(rows: list[dict[str, Any]]) -> str:
     """The cost in the horizon: each ``<backend>-N80`` row beside its ``<backend>`` row of the same
     case, median step times and QP iterations, and the ratio of the two steps per pair of
-    interleaved closed-loop repeats, ``median (min-max)``; empty when no row has a partner."""
+    interleaved closed-loop repeats, ``median (min-max)``, in wall time and in CPU time (of the
+    stepping thread: what a load on the machine does not inflate); empty when no row has a partner."""
     lines = []
     by_key = {(x["case"], x["backend"]): x for x in rows if "error" not in x}
     for (case, backend), long in by_key.items():
@@ -274,6 +281,7 @@ def horizon_table(rows: list[dict[str, Any]]) -> str:
         if short is None:
             continue
         ratio = pair_ratios(short, long, "step_total_ms", inverse=True)
+        cpu = pair_ratios(short, long, "step_cpu_ms", inverse=True)
         lines.append(
             [
                 case,
@@ -286,6 +294,7 @@ def horizon_table(rows: list[dict[str, Any]]) -> str:
                 _ms(long.get("step_total_ms")),
                 _num((long.get("split_ms") or {}).get("qp_iterations"), "{:.0f}"),
                 speedup(ratio),
+                speedup(cpu),
             ]
         )
     return _table(_HORIZON, lines) if lines else ""

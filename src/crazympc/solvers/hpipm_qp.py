@@ -158,6 +158,10 @@ class HpipmOcpQp:
         names = ("X", "U", "P", "PN", "x0", "dX", "dU", "PI", "LAM", "NU_C", "LAM_C", "stats")
         self._p = {k: getattr(self, k).ctypes.data_as(dp) for k in names}
 
+    def pointers(self, *names: str) -> tuple:
+        """The ctypes pointers of the named bound arrays (``"X"``, ``"U"``, ``"LAM"``, ``"LAM_C"``, ...)."""
+        return tuple(self._p[k] for k in names)
+
     @property
     def native(self) -> tuple[ctypes.CDLL, int]:
         """The loaded glue (its signatures declared) and this QP's handle, for the C core of the

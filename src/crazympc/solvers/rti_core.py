@@ -60,7 +60,7 @@ class RtiCore:
         self._handle = ctypes.c_void_p(handle)
         lib.cmpc_rti_bind(self._handle, correction, *(ptr[k] for k in ("X", "U", "LAM", "_lamc", "u", "stats")))
         self._lib, self._pp = lib, ptr["_p"]
-        self._qp_ptrs = tuple(qp._p[k] for k in ("X", "U", "LAM", "LAM_C"))
+        self._qp_ptrs = qp.pointers("X", "U", "LAM", "LAM_C")
         #: A QP is prepared for the next step (after :meth:`start`, and after every solved step).
         self.prepared = False
         #: The preparation after the last step's input (or of :meth:`start`), s (the glue's clock).

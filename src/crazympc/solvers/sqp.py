@@ -18,6 +18,9 @@ L1 + L2 slack penalties (the same penalty as the NLP's slack variables).
   iterated to convergence; afterwards one QP per control step, linearised in a preparation phase at
   the shifted previous solution (:meth:`RtiSolver.prepare`, run between steps) and solved in the
   feedback phase once the state is known. A QP that HPIPM does not solve is reported, never applied.
+  With ``rti_core`` (the default) every step after the first is one C call that also shifts and
+  prepares (:attr:`RtiSolver.core`, :mod:`~crazympc.solvers.rti_core`); :meth:`RtiSolver.prepare`
+  and :meth:`RtiSolver.solve` driven by the controller are the reference it is tested against.
 """
 
 from __future__ import annotations
