@@ -16,7 +16,12 @@ For each case (a transcription and grid of the set-point task) and each backend,
 * the split of every later step of the compiled backends (``sqp``, ``rti`` and their variants):
   the time inside the glue's linearisation calls, HPIPM's solves (timed by the glue) and their
   iterations, the rest of the glue's feedback calls, and Python (the step's time minus every call
-  into the glue, each timed around the ctypes call): :class:`StepSplit`.
+  into the glue, each timed around the ctypes call; for the ``rti`` C core, whose one call per step
+  times its own parts with the glue's clock, the step minus the call's own time: the call's
+  overhead): :class:`StepSplit`;
+* the cost in the horizon: ``rti-N80`` and ``rti@casadi-N80`` fly the same run at N = 80 beside
+  the N = 20 rows, interleaved with them; every closed-loop step's CPU time (of the thread that
+  steps, which a load on the machine does not inflate as it does wall time) is recorded too.
 
 Every case and backend is built from the same layered configuration as ``crazympc simulate``
 (``config_file`` and ``overrides``, then the backend's own overrides). The backends of a case run
@@ -90,25 +95,59 @@ class Variant:
     inline: bool = False
 
 
+#: The longer horizon of the cost-in-the-horizon rows (``*-N80``), against the cases' N = 20.
+LONG_N = 80
+
 #: Benchmarked variants of the backends beside the backends themselves (``sqp`` and ``rti`` take
 #: the configuration's defaults: Gauss-Newton, one thread, ``solver.hpipm = auto``, i.e. acados'
-#: vectorised HPIPM when ``crazympc hpipm fetch`` installed it, else CasADi's).
+#: vectorised HPIPM when ``crazympc hpipm fetch`` installed it, else CasADi's; ``rti`` runs its C
+#: core, one call per step).
 VARIANTS = {
     "sqp-exact": Variant("sqp", ("solver.hessian='exact'",)),  # multiple shooting and condensed collocation
     "rti@casadi": Variant("rti", ("solver.hpipm='casadi'",)),  # the portable HPIPM build
     "rti-2threads": Variant("rti", ("solver.prepare_threads=2",)),  # the stage evaluations on two threads
+    "rti-python": Variant("rti", ("solver.rti_core=false",)),  # the Python-driven step (the C core's reference)
+    "rti-N80": Variant("rti", (f"transcription.N={LONG_N}",)),  # the cost in the horizon
+    "rti@casadi-N80": Variant("rti", ("solver.hpipm='casadi'", f"transcription.N={LONG_N}")),
     "sqp-casadi-lin": Variant("sqp", casadi_linearisation=True),  # Gauss-Newton, CasADi's linearisation
     "baseline-opti": Variant("baseline", report_form=ReportForm.OPTI),  # the report's method on Opti/MX
     "baseline-inline": Variant("baseline", report_form=ReportForm.OPTI, inline=True),  # ... dynamics inline MX
 }
+#: The RTI's HPIPM settings one at a time, run on request (``--backend``; the HPIPM build by ``--set
+#: solver.hpipm=...``): the measurement behind the defaults in docs/solvers.md.
+HPIPM_VARIANTS = {
+    **{
+        f"rti-{mode}": Variant("rti", (f"solver.qp_mode='{mode}'",))
+        for mode in ("speed_abs", "speed", "balance", "robust")
+    },
+    **{f"rti-tol{tol}": Variant("rti", (f"solver.rti_qp_tol={tol}",)) for tol in ("1e-8", "1e-6", "1e-5", "1e-4")},
+    **{f"rti-mu0={mu}": Variant("rti", (f"solver.qp_mu0={mu}",)) for mu in ("1", "1e2")},
+    **{f"rti-warm{w}": Variant("rti", (f"solver.qp_warm_start={w}",)) for w in (1, 2)},
+    **{f"rti-cond{n}": Variant("rti", (f"solver.qp_cond_horizon={n}",)) for n in (10, 5, 0)},
+    f"rti-N{LONG_N}-cond20": Variant("rti", (f"transcription.N={LONG_N}", "solver.qp_cond_horizon=20")),
+}
+VARIANTS.update(HPIPM_VARIANTS)
 #: What every speed-up is against: the report's method as its authors ran it.
 REFERENCE = "baseline"
 #: The second, labelled reference of the ``*_vs_opti`` speed-ups: the report's method on Opti/MX.
 OPTI_REFERENCE = "baseline-opti"
 #: The backends of a default run, in table order.
-BACKENDS = ("baseline", "baseline-opti", "ipopt", "fatrop", "sqp", "sqp-exact", "rti", "rti@casadi", "rti-2threads")
+BACKENDS = (
+    "baseline",
+    "baseline-opti",
+    "ipopt",
+    "fatrop",
+    "sqp",
+    "sqp-exact",
+    "rti",
+    "rti@casadi",
+    "rti-2threads",
+    "rti-python",
+    "rti-N80",
+    "rti@casadi-N80",
+)
 #: Every backend ``--backend`` can select: the default ones, then the variants run only on request.
-ALL_BACKENDS = (*BACKENDS, "sqp-casadi-lin", "baseline-inline")
+ALL_BACKENDS = (*BACKENDS, "sqp-casadi-lin", "baseline-inline", *HPIPM_VARIANTS)
 #: (backend, method) pairs whose closed loop is skipped (open-loop solves still measured). Empty
 #: since FATROP solves multiple shooting in the lifted form (solvers/fatrop.py).
 SKIP_CLOSED_LOOP: set[tuple[str, Method]] = set()
@@ -241,6 +280,24 @@ class _Live:
     runs: list[ClosedLoopResult] = field(default_factory=list)
     split: StepSplit = field(default_factory=lambda: StepSplit())
     authors_times: list[float] = field(default_factory=list)
+    cpu: list[list[float]] = field(default_factory=list)  # per run: each step's CPU time after the first, s
+
+
+class _CpuTimed:
+    """A controller whose steps' CPU time (of the calling thread: what a load on the machine does not
+    add, unlike wall time) is recorded in ``cpu``; everything else is the controller's."""
+
+    def __init__(self, inner: Any):
+        self.inner, self.cpu = inner, []
+
+    def step(self, *args: Any, **kw: Any) -> Any:
+        t = time.thread_time()
+        out = self.inner.step(*args, **kw)
+        self.cpu.append(time.thread_time() - t)
+        return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
 
 
 def _measure_case(
@@ -303,7 +360,9 @@ def _open_loop_once(run: _Live) -> float:
 
 def _closed_loop_once(run: _Live, max_time: float) -> None:
     run.ctrl.reset()
-    run.runs.append(_closed_loop(run.cfg, run.nlp, run.ctrl, run.x0, run.x_ref, max_time, run.split))
+    timed = _CpuTimed(run.ctrl)
+    run.runs.append(_closed_loop(run.cfg, run.nlp, timed, run.x0, run.x_ref, max_time, run.split))
+    run.cpu.append(timed.cpu[1:])
     run.authors_times.extend(getattr(run.ctrl, "authors_times", [])[1:])  # the report's timing, cold step apart
 
 
@@ -317,6 +376,8 @@ def _results(run: _Live, skip_key: tuple[str, Method]) -> dict[str, Any]:
     else:
         out.update(_loop_results(run.runs, run.nlp, run.ctrl))
         per_repeat["step_total_ms"] = [_run_step_median(r) for r in run.runs]
+        out["step_cpu_ms"] = _stats([t for c in run.cpu for t in c])
+        per_repeat["step_cpu_ms"] = [float(1e3 * np.median(c)) if c else None for c in run.cpu]
         qp = _qp_of(run.ctrl)
         out["split"] = run.split.as_dict() if qp is not None else None
         out["split_ms"] = run.split.medians() if qp is not None else None
@@ -347,6 +408,7 @@ def _builds(cfg, backend: str) -> tuple[dict[str, Any], Nlp, Any]:
     return (
         {
             "transcription": nlp.description,
+            "N": nlp.N,
             "hpipm": qp.hpipm.describe() if qp is not None else None,
             "hpipm_build": build_label(ctrl),
             "build_cold_s": cold_build,
@@ -369,8 +431,9 @@ class StepSplit:
     """Per control step after the first of each closed-loop run: the step's time (latency plus the
     preparation for the next step) and its parts, s. ``linearisation``: inside the glue's
     ``cmpc_prepare`` calls; ``qp``: HPIPM's solves, timed by the glue; ``glue_other``: the rest of
-    the glue's feedback calls (step, bound check and correction); ``python``: the step's time minus
-    every call into the glue. The four add up to ``step``."""
+    the glue's feedback calls (step, bound check and correction; the C core: also the shift);
+    ``python``: the step's time minus every call into the glue (the C core: minus its one call's
+    own time, i.e. Python, ctypes and the solution object). The four add up to ``step``."""
 
     step: list[float] = field(default_factory=list)
     linearisation: list[float] = field(default_factory=list)
@@ -484,12 +547,15 @@ def _ratios(rows: list[BenchRow]) -> None:
                 r.results[f"speedup_{key}{suffix}"] = pair_ratios(ref, r.results, f"{key}_ms")
 
 
-def pair_ratios(reference: dict[str, Any] | None, row: dict[str, Any], key: str) -> dict[str, Any] | None:
-    """``reference``'s repeat i over ``row``'s repeat i of ``per_repeat[key]``, for every repeat both
-    measured; their min, median and max. ``None`` when no pair exists."""
+def pair_ratios(
+    reference: dict[str, Any] | None, row: dict[str, Any], key: str, inverse: bool = False
+) -> dict[str, Any] | None:
+    """``reference``'s repeat i over ``row``'s repeat i of ``per_repeat[key]`` (``inverse``: the
+    row's over the reference's), for every repeat both measured; their min, median and max.
+    ``None`` when no pair exists."""
     a = ((reference or {}).get("per_repeat") or {}).get(key) or []
     b = (row.get("per_repeat") or {}).get(key) or []
-    pairs = [float(x / y) for x, y in zip(a, b, strict=False) if x and y]
+    pairs = [float(y / x if inverse else x / y) for x, y in zip(a, b, strict=False) if x and y]
     if not pairs:
         return None
     return {"per_pair": pairs, "min": min(pairs), "median": float(np.median(pairs)), "max": max(pairs)}
