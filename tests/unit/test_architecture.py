@@ -30,7 +30,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("crazympc.virtual_cf",),
     ("crazympc.config",),
     ("crazympc.runner", "crazympc.results", "crazympc.baselines.run"),
-    ("crazympc.crazyflie",),
+    ("crazympc.crazyflie", "crazympc.mcu"),
     ("crazympc.experiments",),
     ("crazympc.cli", "crazympc.__main__"),
 )

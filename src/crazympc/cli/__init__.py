@@ -10,7 +10,7 @@ import sys
 
 # isort: off
 # Each module registers its commands on import; the help lists them in this order.
-from crazympc.cli import run, experiments, flight, tools  # noqa: F401
+from crazympc.cli import run, experiments, flight, tools, mcu  # noqa: F401
 
 # isort: on
 from crazympc.cli.app import app, err_console

@@ -1,0 +1,118 @@
+"""What ``crazympc mcu build`` builds: the grid, the precision and the run configuration.
+
+The controller is the project's real-time iteration on multiple shooting, for a set-point task, with
+the configuration of a preset (``default``: soft state bounds) and ``--set`` overrides like every
+other command; ``N`` and ``h`` are the transcription's. The recorded sequence is a closed-loop run
+of that configuration with the ``rti`` backend, ``steps`` controller steps long.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+from crazympc.config import Method, Preset, RunConfig, load_config
+from crazympc.errors import ConfigError
+
+
+class Precision(StrEnum):
+    """The C code's floating-point type (``cmpc_real``): the Cortex-M4F's FPU is single precision;
+    double runs in software there."""
+
+    FLOAT32 = "float32"
+    FLOAT64 = "float64"
+
+    @property
+    def c_type(self) -> str:
+        return "float" if self is Precision.FLOAT32 else "double"
+
+    @property
+    def nbytes(self) -> int:
+        return 4 if self is Precision.FLOAT32 else 8
+
+
+#: The compiler optimisation levels allowed for the firmware (``-O3``, the default, takes the fewest
+#: instructions: docs/mcu.md).
+OPT_LEVELS = ("-O3", "-O2", "-Os")
+
+#: The horizon lengths accepted (the dense condensed QP grows as N^2 in RAM).
+N_RANGE = (1, 60)
+
+
+@dataclass(frozen=True)
+class McuOptions:
+    """One MCU build.
+
+    Attributes:
+        N: Horizon length (nodes 0..N).
+        h: Interval length, s.
+        precision: ``float32`` or ``float64``.
+        preset: The configuration preset.
+        overrides: ``section.key=value`` overrides (as ``--set``).
+        steps: Controller steps of the recorded closed-loop run.
+        opt: Compiler optimisation flag of the firmware.
+        stack_bytes: The firmware's stack region (its peak use is measured).
+    """
+
+    N: int = 10
+    h: float = 0.05
+    precision: Precision = Precision.FLOAT32
+    preset: Preset = Preset.DEFAULT
+    overrides: tuple[str, ...] = ()
+    steps: int = 100
+    opt: str = "-O3"
+    stack_bytes: int = 16384
+
+    def __post_init__(self) -> None:
+        if isinstance(self.N, bool) or not isinstance(self.N, int) or not N_RANGE[0] <= self.N <= N_RANGE[1]:
+            raise ConfigError(f"mcu N must be an integer from {N_RANGE[0]} to {N_RANGE[1]}, got {self.N!r}")
+        if (
+            isinstance(self.h, bool)
+            or not isinstance(self.h, (int, float))
+            or not (math.isfinite(self.h) and self.h > 0)
+        ):
+            raise ConfigError(f"mcu h must be a positive number of seconds, got {self.h!r}")
+        try:
+            object.__setattr__(self, "precision", Precision(self.precision))
+        except ValueError:
+            allowed = [p.value for p in Precision]
+            raise ConfigError(f"mcu precision must be one of {allowed}, got {self.precision!r}") from None
+        try:
+            object.__setattr__(self, "preset", Preset(self.preset))
+        except ValueError:
+            allowed = [p.value for p in Preset]
+            raise ConfigError(f"mcu preset must be one of {allowed}, got {self.preset!r}") from None
+        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or not 3 <= self.steps <= 2000:
+            raise ConfigError(f"mcu steps must be an integer from 3 to 2000, got {self.steps!r}")
+        if self.opt not in OPT_LEVELS:
+            raise ConfigError(f"mcu opt must be one of {list(OPT_LEVELS)}, got {self.opt!r}")
+        object.__setattr__(self, "overrides", tuple(self.overrides))
+
+    def config(self) -> RunConfig:
+        """The run configuration: the preset, the overrides, then this grid, the ``rti`` backend and a
+        closed loop that runs ``steps`` steps (no stop at the tolerance).
+
+        Raises:
+            ConfigError: a bad override, a path task, or a prediction model with extra states.
+        """
+        fixed = [
+            f"transcription.N={self.N}",
+            f"transcription.h={float(self.h)!r}",
+            'solver.backend="rti"',
+            "task.stop_at_tolerance=false",
+            f"task.max_time={self.steps * float(self.h)!r}",
+        ]
+        cfg = load_config(Method.DMS, "setpoint", self.preset, None, [*self.overrides, *fixed])
+        if cfg.task.reference() is not None:
+            raise ConfigError(f"crazympc mcu flies set-point tasks only; task.path = {cfg.task.path.value!r}")
+        if cfg.prediction.active:
+            raise ConfigError(
+                "crazympc mcu runs the plain 13-state model: the [prediction] section must be inactive "
+                "(no motor states, disturbance estimate or delay compensation)"
+            )
+        return cfg
+
+    def label(self) -> str:
+        """A short name: ``N10-h0.05-float32-default``."""
+        return f"N{self.N}-h{self.h:g}-{self.precision.value}-{self.preset.value}"
