@@ -65,6 +65,10 @@ def build_cmd(
     set_: SetOpt = None,
     steps: Annotated[int, typer.Option("--steps", help="Steps of the recorded closed loop.")] = 100,
     opt: Annotated[str, typer.Option("--opt", help="Optimisation flag of the firmware: -O3, -O2 or -Os.")] = "-O3",
+    fly_N: Annotated[
+        int | None,
+        typer.Option("--fly-N", help="Horizon of the controller that flies the recorded run (default: the preset's)."),
+    ] = None,
 ) -> None:
     """Record the closed loop, generate the C, build firmware.elf and the host's float64 step; mcu.json."""
     from crazympc.mcu.build import build
@@ -90,6 +94,18 @@ def run_cmd(out: McuOut = Path("results/mcu")) -> None:
     except CrazyMpcError as exc:
         _fail(str(exc))
     _show(record, out / "mcu.json")
+
+
+@mcu_app.command("cycles")
+def cycles_cmd(out: McuOut = Path("results/mcu")) -> None:
+    """Estimate the cycles of a run build from the instruction mix of a traced 4-step build; mcu.json."""
+    from crazympc.mcu.cycles import cycles
+
+    try:
+        est = cycles(out, progress=lambda m: console.print(m, highlight=False))
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+    console.print(json.dumps(est, indent=1, default=str), markup=False, highlight=False)
 
 
 @mcu_app.command("sweep")

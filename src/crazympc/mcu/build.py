@@ -56,12 +56,13 @@ def build(options: McuOptions, out: Path, tools: Tools | None = None, progress=p
     tools = tools or find_tools()
     tools.need_cross()
     cfg = options.config()
-    out = prepare_out_dir(out)
+    fly = options.fly_config()
+    out = prepare_out_dir(out).resolve()
     daqp = daqp_dir()
     t0 = time.perf_counter()
     progress(f"recording {options.steps} closed-loop steps ({options.label()})")
     nlp = build_transcription(cfg).transcribe(build_ocp(cfg, build_dynamics(cfg)))
-    seq = record(cfg, options.steps)
+    seq = record(fly, cfg, options.steps)
     save_sequence(seq, out / "sequence.npz")
     t_record = time.perf_counter() - t0
     correction = cfg.solver.sqp().rti_correction
@@ -103,6 +104,7 @@ def build(options: McuOptions, out: Path, tools: Tools | None = None, progress=p
         "nlp": nlp.description,
         "soft_bounds": nlp.ocp.soft is not None,
         "steps": seq.steps,
+        "flown_with_N": fly.transcription.N,
         "compile": _compile_record(tools, options, consts[options.precision]),
         "daqp": {"version": DAQP_VERSION, "sdist_sha256": DAQP_SDIST_SHA256},
         **sizes,
@@ -211,11 +213,11 @@ def _compile_record(tools: Tools, options: McuOptions, consts: SolverConstants) 
     return {
         "cross_compiler": version(tools.cc),
         "host_compiler": version(tools.host_cc),
+        "opt": options.opt,
         "flags": [*TARGET_FLAGS, options.opt, *(_c_flags(options.precision))],
         "stack_bytes": options.stack_bytes,
         "qp_iter_max": consts.qp_iter_max,
         "qp_primal_tol": consts.qp_primal_tol,
-        "cold_tol": consts.cold_tol,
     }
 
 

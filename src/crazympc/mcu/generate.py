@@ -49,17 +49,12 @@ class SolverConstants:
 
     Attributes:
         qp_iter_max: DAQP's iteration limit.
-        qp_primal_tol: DAQP's primal feasibility tolerance (float32 builds; float64 builds keep DAQP's
-            own defaults but this one, see :func:`solver_constants`).
-        cold_iter_max: QPs of a cold start at most.
-        cold_tol: A cold start has converged when its largest step is below this.
+        qp_primal_tol: DAQP's primal feasibility tolerance (see :func:`solver_constants`).
         rti_correction: The RTI correction's tolerance (hard bounds; 0: off).
     """
 
     qp_iter_max: int
     qp_primal_tol: float
-    cold_iter_max: int
-    cold_tol: float
     rti_correction: float
 
 
@@ -72,8 +67,6 @@ def solver_constants(precision: Precision, rti_correction: float | None) -> Solv
     return SolverConstants(
         qp_iter_max=1000,
         qp_primal_tol=1e-5 if f32 else 1e-14,
-        cold_iter_max=50,
-        cold_tol=1e-3 if f32 else 1e-8,
         rti_correction=float(rti_correction or 0.0),
     )
 
@@ -87,7 +80,8 @@ def write_sources(
     funcs = stage_functions(nlp)
     (folder / "cmpc_stage.c").write_text(_generated_c(funcs, precision))
     h0 = constant_hessian(funcs[0])
-    (folder / "cmpc_problem.h").write_text(problem_header(nlp, funcs, precision, consts, h0 is not None))
+    h_diag = None if h0 is None else bool(np.count_nonzero(h0 - np.diag(np.diag(h0))) == 0)
+    (folder / "cmpc_problem.h").write_text(problem_header(nlp, funcs, precision, consts, h_diag))
     (folder / "cmpc_problem.c").write_text(problem_source(nlp, h0))
     (folder / "cmpc_sequence.c").write_text(sequence_source(sequence))
     glue = resources.files("crazympc") / "mcu" / "c"
@@ -132,9 +126,11 @@ def _work_sizes(funcs: list[ca.Function]) -> tuple[int, int, int, int]:
 
 
 def problem_header(
-    nlp: Nlp, funcs: list[ca.Function], precision: Precision, consts: SolverConstants, h_const: bool
+    nlp: Nlp, funcs: list[ca.Function], precision: Precision, consts: SolverConstants, h_diag: bool | None
 ) -> str:
-    """``cmpc_problem.h``: dimensions, settings and the generated functions' prototypes.
+    """``cmpc_problem.h``: dimensions, settings and the generated functions' prototypes. ``h_diag``:
+    ``None`` when the stage Hessian is not constant, else whether the constant one is diagonal
+    (``CMPC_H_DIAG``: the condensing skips its zeros).
 
     Raises:
         ConfigError: the NLP is not a 13-state, 4-input multiple-shooting NLP without path constraints.
@@ -158,21 +154,20 @@ def problem_header(
         f"#define CMPC_NBX {len(ocp.bounded_states)}",
         f"#define CMPC_NP {2 * ocp.nx + ocp.nu}",
         f"#define CMPC_SOFT {0 if soft is None else 1}",
-        f"#define CMPC_H_CONST {int(h_const)}",
+        f"#define CMPC_H_CONST {int(h_diag is not None)}",
+        f"#define CMPC_H_DIAG {int(bool(h_diag))}",
         f"#define CMPC_SOFT_L1 {0.0 if soft is None else float(soft.l1)!r}",
         f"#define CMPC_SOFT_L2 {1.0 if soft is None else float(soft.l2)!r}",
         f"#define CMPC_RTI_CORRECTION {consts.rti_correction!r}",
         f"#define CMPC_QP_ITER_MAX {consts.qp_iter_max}",
         f"#define CMPC_QP_PRIMAL_TOL {consts.qp_primal_tol!r}",
-        f"#define CMPC_COLD_ITER_MAX {consts.cold_iter_max}",
-        f"#define CMPC_COLD_TOL {consts.cold_tol!r}",
         f"#define CMPC_SZ_ARG {arg}",
         f"#define CMPC_SZ_RES {res}",
         f"#define CMPC_SZ_IW {iw}",
         f"#define CMPC_SZ_W {w}",
         "extern const int CMPC_IDXBX[];",
         "extern const cmpc_real CMPC_XMIN[], CMPC_XMAX[], CMPC_UMIN[], CMPC_UMAX[], CMPC_U_REF[], CMPC_U_HOVER[];",
-        "extern const cmpc_real CMPC_H0[]; /* with CMPC_H_CONST: every stage's Hessian (column-major) */",
+        "extern cmpc_real CMPC_H0[]; /* with CMPC_H_CONST: every stage's Hessian (column-major; in RAM) */",
         *(proto.format(f.name()) for f in funcs),
         "#endif",
         "",
@@ -195,7 +190,11 @@ def problem_source(nlp: Nlp, h0: np.ndarray | None = None) -> str:
         "CMPC_H0": np.zeros(1) if h0 is None else h0.T,  # column-major
     }
     lines = ['#include "cmpc_problem.h"', f"const int CMPC_IDXBX[] = {{{', '.join(str(int(i)) for i in idx)}}};"]
-    lines += [f"const cmpc_real {name}[] = {c_array(values)};" for name, values in arrays.items()]
+    # The constant Hessian is read throughout the condensing: in RAM (.data), not behind flash wait states.
+    lines += [
+        f"{'' if name == 'CMPC_H0' else 'const '}cmpc_real {name}[] = {c_array(values)};"
+        for name, values in arrays.items()
+    ]
     return "\n".join(lines) + "\n"
 
 

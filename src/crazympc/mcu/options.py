@@ -3,7 +3,9 @@
 The controller is the project's real-time iteration on multiple shooting, for a set-point task, with
 the configuration of a preset (``default``: soft state bounds) and ``--set`` overrides like every
 other command; ``N`` and ``h`` are the transcription's. The recorded sequence is a closed-loop run
-of that configuration with the ``rti`` backend, ``steps`` controller steps long.
+of the ``rti`` backend, ``steps`` controller steps long, flown with the horizon ``fly_N`` (default:
+the preset's own, N = 20 for ``default``), so that every N of a table is fed the same states (a
+short horizon alone can leave the box: N = 5 does at step 30).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ class McuOptions:
         steps: Controller steps of the recorded closed-loop run.
         opt: Compiler optimisation flag of the firmware.
         stack_bytes: The firmware's stack region (its peak use is measured).
+        fly_N: Horizon of the controller that flies the recorded run (``None``: the preset's).
     """
 
     N: int = 10
@@ -63,6 +66,7 @@ class McuOptions:
     steps: int = 100
     opt: str = "-O3"
     stack_bytes: int = 16384
+    fly_N: int | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.N, bool) or not isinstance(self.N, int) or not N_RANGE[0] <= self.N <= N_RANGE[1]:
@@ -87,17 +91,21 @@ class McuOptions:
             raise ConfigError(f"mcu steps must be an integer from 3 to 2000, got {self.steps!r}")
         if self.opt not in OPT_LEVELS:
             raise ConfigError(f"mcu opt must be one of {list(OPT_LEVELS)}, got {self.opt!r}")
+        if self.fly_N is not None and (not isinstance(self.fly_N, int) or not N_RANGE[0] <= self.fly_N <= N_RANGE[1]):
+            raise ConfigError(f"mcu fly_N must be an integer from {N_RANGE[0]} to {N_RANGE[1]}, got {self.fly_N!r}")
         object.__setattr__(self, "overrides", tuple(self.overrides))
 
-    def config(self) -> RunConfig:
-        """The run configuration: the preset, the overrides, then this grid, the ``rti`` backend and a
-        closed loop that runs ``steps`` steps (no stop at the tolerance).
+    def config(self, N: int | None = None) -> RunConfig:
+        """The run configuration: the preset, the overrides, then this grid (``N``: another horizon;
+        0: the preset's own), the ``rti`` backend and a closed loop that runs ``steps`` steps (no stop
+        at the tolerance).
 
         Raises:
             ConfigError: a bad override, a path task, or a prediction model with extra states.
         """
+        N = self.N if N is None else N
         fixed = [
-            f"transcription.N={self.N}",
+            *([f"transcription.N={N}"] if N else []),
             f"transcription.h={float(self.h)!r}",
             'solver.backend="rti"',
             "task.stop_at_tolerance=false",
@@ -113,6 +121,11 @@ class McuOptions:
             )
         return cfg
 
+    def fly_config(self) -> RunConfig:
+        """The configuration that flies the recorded run: :meth:`config` with the horizon ``fly_N``."""
+        return self.config(self.fly_N if self.fly_N is not None else 0)
+
     def label(self) -> str:
-        """A short name: ``N10-h0.05-float32-default``."""
-        return f"N{self.N}-h{self.h:g}-{self.precision.value}-{self.preset.value}"
+        """A short name: ``N10-h0.05-float32-default`` (and the flag when not ``-O3``: ``...-O2``)."""
+        opt = "" if self.opt == "-O3" else self.opt
+        return f"N{self.N}-h{self.h:g}-{self.precision.value}-{self.preset.value}{opt}"

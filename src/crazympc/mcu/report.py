@@ -1,14 +1,10 @@
 """``mcu.json``: what a build and its run measured, with the provenance, written atomically.
 
-Instructions are QEMU's (``-icount shift=0``: the harness's TIM2 counts one per instruction). A
-cycle figure on the chip is estimated as instructions x CPI (:data:`CPI_RANGE`): the Cortex-M4
-(ARM DDI 0439B, "Cortex-M4 instruction set") issues most integer and single-precision FPU
-instructions in 1 cycle, loads and stores in 2 (1 when pipelined), VMLA/VFMA and VMUL-then-add pairs
-in 3, VDIV/VSQRT in 14, a taken branch in 2-4; at 168 MHz the flash has 5 wait states, hidden by
-the ART accelerator's prefetch and its 64-line instruction cache on straight-line code and short
-loops, not on a miss. Dense, FPU- and load-bound code like this runs at roughly 1.2-1.8 cycles per
-instruction; the budgets below take the issue's margin (<= 1.0 M instructions per step at 100 Hz:
-1.68 M cycles are available, so a CPI up to 1.68 fits) and the same margin at 500 Hz (0.2 M).
+Instructions are QEMU's (``-icount shift=0``: the harness's TIM2 counts one per instruction); cycles on
+the chip are estimated from them by ``crazympc mcu cycles`` (:mod:`crazympc.mcu.cycles`: the dynamic
+instruction mix priced with the Cortex-M4's timing, a lower and an upper bound). The budgets are the
+issue's: <= 1.0 M instructions per step at 100 Hz (168 MHz gives 1.68 M cycles per period, so a CPI
+up to 1.68 fits), the same margin at 500 Hz (0.2 M), and 64 KB of RAM left to the controller.
 """
 
 from __future__ import annotations
@@ -23,9 +19,6 @@ from crazympc.mcu.options import McuOptions
 from crazympc.mcu.sequence import Sequence
 from crazympc.records import jsonable, provenance, write_atomic
 
-#: Cycles per instruction assumed for a cycle estimate on the chip (see the module docstring).
-CPI_RANGE = (1.2, 1.8)
-CLOCK_HZ = 168e6
 #: Instructions per step that fit a rate with the issue's margin.
 BUDGET = {"100Hz": 1.0e6, "500Hz": 0.2e6}
 #: The RAM the firmware leaves the controller (the issue's budget), bytes.
@@ -62,6 +55,8 @@ def mcu_summary(mcu: HarnessRun, host: HarnessRun, record: dict) -> dict:
     """The run's figures: instructions per step, the comparison with the host's float64 step, memory."""
     total = mcu.total
     med, mx = float(np.median(total)), float(np.max(total))
+    both = (mcu.planned_status == 0) & (host.planned_status == 0)  # steps both solved
+    both_chained = (mcu.status == 0) & (host.status == 0)
     ram_total = record["ram_bytes"] + mcu.stack_peak
     return {
         "instructions_per_step_median": med,
@@ -73,8 +68,10 @@ def mcu_summary(mcu: HarnessRun, host: HarnessRun, record: dict) -> dict:
         "qp_iterations_median": float(np.median(mcu.qp_iterations)),
         "qp_iterations_max": int(np.max(mcu.qp_iterations)),
         "statuses": sorted({int(s) for s in mcu.status} | {int(s) for s in mcu.planned_status}),
-        "max_abs_du_krpm": float(np.max(np.abs(mcu.u_planned - host.u_planned))),
-        "max_abs_du_chained_krpm": float(np.max(np.abs(mcu.u - host.u))),
+        "max_abs_du_krpm": float(np.max(np.abs(mcu.u_planned - host.u_planned)[both], initial=0.0)),
+        "max_abs_du_chained_krpm": float(np.max(np.abs(mcu.u - host.u)[both_chained], initial=0.0)),
+        "failed_steps": int(np.sum(mcu.planned_status != 0)),
+        "failed_steps_chained": int(np.sum(mcu.status != 0)),
         "chained_du_by_step_krpm": np.abs(mcu.u - host.u).max(axis=1),
         "instruction_clock_check": {"counted": mcu.clock_check[0], "instructions": mcu.clock_check[1]},
         "cold_start": {
@@ -89,8 +86,6 @@ def mcu_summary(mcu: HarnessRun, host: HarnessRun, record: dict) -> dict:
         "qp_arena_bytes_used": mcu.arena_used,
         "allocations_after_init": mcu.late_allocations,
         "qp_resolves": mcu.qp_resolves,
-        "cycles_per_step_estimate": [med * CPI_RANGE[0], mx * CPI_RANGE[1]],
-        "ms_per_step_estimate": [1e3 * med * CPI_RANGE[0] / CLOCK_HZ, 1e3 * mx * CPI_RANGE[1] / CLOCK_HZ],
         "fits_100Hz": mx <= BUDGET["100Hz"],
         "fits_500Hz": mx <= BUDGET["500Hz"],
         "fits_ram_64KB": ram_total <= RAM_BUDGET,

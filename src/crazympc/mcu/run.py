@@ -51,7 +51,7 @@ def run(out: Path, tools: Tools | None = None, progress=print) -> dict:
     """
     tools = tools or find_tools()
     tools.need_qemu()
-    out = Path(out)
+    out = Path(out).resolve()
     if not ((out / "mcu.json").is_file() and (out / "host_float64.txt").is_file()):
         raise ConfigError(f"{str(out)!r} holds no MCU build: run `crazympc mcu build --out {out}` first")
     record = read_record(out)
@@ -60,7 +60,8 @@ def run(out: Path, tools: Tools | None = None, progress=print) -> dict:
         raise ConfigError(f"{str(out)!r} holds no {record['firmware']}: run `crazympc mcu build --out {out}` again")
     options = McuOptions(
         N=record["N"], h=record["h"], precision=Precision(record["precision"]), preset=record["preset"],
-        overrides=tuple(record["overrides"]), steps=record["steps"],
+        overrides=tuple(record["overrides"]), steps=record["steps"], opt=record["compile"]["opt"],
+        fly_N=record["flown_with_N"],
     )  # fmt: skip
     progress(f"running {elf} on QEMU's {record['board']} ({options.label()})")
     t0 = time.perf_counter()

@@ -2,8 +2,10 @@
 
 :func:`record` flies the project's plant with the host controller (``RtiSolver`` on HPIPM, in an
 ``NmpcController``) from the task's start towards its set-point for a fixed number of steps, and
-keeps per step the state the controller saw, the reference, the input it chose and the plan it had
-prepared for that step (the nodes and inputs it linearised at; step 0 is the converged cold start).
+keeps per step the state the controller saw and the reference; then, for the configuration built,
+the input its Python RTI chose and the plan it had prepared for that step (the nodes and inputs it
+linearised at; step 0 is the converged cold start), on those states: the flight's own controller,
+or another horizon's fed the recorded states step by step (:func:`replay`).
 The C step is run on the sequence twice: chained (its own plan from step 1 on, as a controller
 runs) and from each step's recorded plan (one step's error, apart from how the plans diverge). HPIPM's
 tolerance is tightened for this run (:data:`TIGHT_QP`): an interior point stops at its tolerance,
@@ -20,6 +22,7 @@ import numpy as np
 from crazympc.config import RunConfig
 from crazympc.controller import NmpcController
 from crazympc.errors import SolverError
+from crazympc.ocp import Ocp
 from crazympc.runner import build_dynamics, build_loop_plant, build_ocp, build_transcription, run_task
 from crazympc.sim.closed_loop import ClosedLoopResult
 from crazympc.solvers.sqp import HpipmMode, RtiSolver
@@ -56,30 +59,63 @@ class Sequence:
         return len(self.x)
 
 
-def record(cfg: RunConfig, steps: int) -> Sequence:
-    """Fly ``cfg`` for ``steps`` steps with the Python RTI (:data:`TIGHT_QP`).
+def _tight_controller(cfg: RunConfig) -> tuple[NmpcController, RtiSolver, Ocp]:
+    ocp = build_ocp(cfg, build_dynamics(cfg))
+    nlp = build_transcription(cfg).transcribe(ocp)
+    solver = RtiSolver(nlp, dataclasses.replace(cfg.solver.sqp(), **TIGHT_QP))
+    return NmpcController(nlp, solver, cfg.solver.controller()), solver, ocp
+
+
+def record(fly_cfg: RunConfig, cfg: RunConfig, steps: int) -> Sequence:
+    """Fly ``fly_cfg`` for ``steps`` steps with the Python RTI (:data:`TIGHT_QP`), and take the inputs
+    and plans of ``cfg``'s Python RTI on the recorded states: the flight's own when ``cfg`` is
+    ``fly_cfg``, else ``cfg``'s controller fed the states step by step (open loop).
 
     Raises:
         SolverError: the closed loop ended early (it left the state box), or a step after the first
             was not one solved RTI QP (a failed QP, or the controller's cold retry).
     """
-    ocp = build_ocp(cfg, build_dynamics(cfg))
-    nlp = build_transcription(cfg).transcribe(ocp)
-    solver = RtiSolver(nlp, dataclasses.replace(cfg.solver.sqp(), **TIGHT_QP))
-    controller = NmpcController(nlp, solver, cfg.solver.controller())
+    controller, solver, ocp = _tight_controller(fly_cfg)
     plans: list[tuple[np.ndarray, np.ndarray]] = []
 
     def grab(res: ClosedLoopResult) -> None:  # after step k - 1: the plan prepared for step k
         plans.append((solver.qp.X.copy(), solver.qp.U.copy()))
 
-    loop = run_task(cfg, controller, build_loop_plant(cfg, ocp), (ocp.x_min, ocp.x_max), grab)
+    loop = run_task(fly_cfg, controller, build_loop_plant(fly_cfg, ocp), (ocp.x_min, ocp.x_max), grab)
     if loop.steps != steps:
         raise SolverError(f"the recorded closed loop stopped after {loop.steps} of {steps} steps ({loop.stopped})")
-    for k in range(1, steps):
-        if loop.source[k] != "solution" or loop.solves[k] != 1:
-            raise SolverError(f"step {k} of the recorded run was not one solved RTI QP: {loop.status[k]}")
+    _check(loop.source, loop.solves, loop.status, "the recorded run")
     x = np.asarray(loop.x_estimate, dtype=float)
     x_ref = np.tile(np.asarray(loop.x_ref, dtype=float), (steps, 1))
+    u = np.asarray(loop.u, dtype=float)
+    if cfg.digest() != fly_cfg.digest():
+        u, plans = replay(cfg, x, x_ref)
     plans_x = np.array([plans[0][0], *(p[0] for p in plans[: steps - 1])])
     plans_u = np.array([plans[0][1], *(p[1] for p in plans[: steps - 1])])
-    return Sequence(x, x_ref, np.asarray(loop.u, dtype=float), plans_x, plans_u)
+    return Sequence(x, x_ref, u, plans_x, plans_u)
+
+
+def replay(cfg: RunConfig, x: np.ndarray, x_ref: np.ndarray) -> tuple[np.ndarray, list]:
+    """``cfg``'s Python RTI fed the states ``x`` step by step: its inputs and the plan it prepared
+    after each step.
+
+    Raises:
+        SolverError: a step after the first was not one solved RTI QP.
+    """
+    controller, solver, _ = _tight_controller(cfg)
+    u, plans, sources, solves, status = [], [], [], [], []
+    for k in range(len(x)):
+        step = controller.step(x[k], x_ref[k])
+        u.append(step.u)
+        plans.append((solver.qp.X.copy(), solver.qp.U.copy()))
+        sources.append(step.source)
+        solves.append(step.solves)
+        status.append(step.solution.status)
+    _check(sources, solves, status, f"the replay of the {cfg.transcription.N}-interval controller")
+    return np.asarray(u), plans
+
+
+def _check(sources, solves, status, what: str) -> None:
+    for k in range(1, len(sources)):
+        if sources[k] != "solution" or solves[k] != 1:
+            raise SolverError(f"step {k} of {what} was not one solved RTI QP: {status[k]}")

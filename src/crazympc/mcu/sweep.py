@@ -1,8 +1,9 @@
 """``crazympc mcu sweep``: the horizon/precision table of docs/mcu.md, built, run and written.
 
-Each configuration is built and run into its own folder; its ``mcu.json`` is copied to the data
-folder as ``<label>.json`` and one row of ``table.csv`` is written from it (a build whose firmware
-does not fit the STM32F405's RAM is counted on QEMU's mps2-an386, and its row says so).
+Each configuration is built and run into its own folder (float32 builds also get the cycle estimate of
+:mod:`crazympc.mcu.cycles`); its ``mcu.json`` is copied to the data folder as ``<label>.json`` and one
+row of ``table.csv`` is written from it (a build whose firmware does not fit the STM32F405's RAM is
+counted on QEMU's mps2-an386, and its row says so).
 """
 
 from __future__ import annotations
@@ -13,25 +14,28 @@ import io
 import shutil
 from pathlib import Path
 
-from crazympc.mcu.build import build
+from crazympc.mcu.build import build, read_record
+from crazympc.mcu.cycles import cycles
 from crazympc.mcu.options import McuOptions, Precision
 from crazympc.mcu.run import run
 from crazympc.records import prepare_out_dir, write_atomic
 
 #: The table of docs/mcu.md: float32 at N = 5, 10, 15, 20 and float64 at N = 10 (h = 0.05 s, preset
-#: ``default``: soft state bounds).
+#: ``default``: soft state bounds), and N = 10 float32 compiled with -O2 and -Os (the flag's choice).
 SWEEP = (
     McuOptions(N=5),
     McuOptions(N=10),
     McuOptions(N=15),
     McuOptions(N=20),
     McuOptions(N=10, precision=Precision.FLOAT64),
+    McuOptions(N=10, opt="-O2"),
+    McuOptions(N=10, opt="-Os"),
 )
 
 COLUMNS = (
-    "N", "h s", "precision", "instructions/step median", "instructions/step max", "feedback median",
-    "QP iterations median", "flash KB", "RAM KB", "RAM KB with stack", "max |du| krpm", "chained max |du| krpm",
-    "100 Hz", "500 Hz", "64 KB",
+    "N", "h s", "precision", "flag", "instructions/step median", "instructions/step max", "feedback median",
+    "QP iterations median", "cycles/step max (est.)", "ms at 168 MHz", "flash KB", "RAM KB", "RAM KB with stack",
+    "max du krpm", "chained max du krpm", "failed steps", "100 Hz", "500 Hz", "64 KB",
 )  # fmt: skip
 
 
@@ -48,6 +52,9 @@ def sweep(
         folder = out / opts.label()
         build(opts, folder, progress=progress)
         record = run(folder, progress=progress)
+        if opts.precision is Precision.FLOAT32:
+            cycles(folder, progress=progress)
+            record = read_record(folder)
         shutil.copyfile(folder / "mcu.json", data / f"{opts.label()}.json")
         rows.append(table_row(record))
         write_table(rows, data / "table.csv")
@@ -62,19 +69,27 @@ def table_row(record: dict) -> dict:
         "N": record["N"],
         "h s": record["h"],
         "precision": record["precision"],
+        "flag": record["compile"]["opt"],
         "instructions/step median": _k(record["instructions_per_step_median"]),
         "instructions/step max": _k(record["instructions_per_step_max"]),
         "feedback median": _k(record["feedback_instructions_median"]),
         "QP iterations median": record["qp_iterations_median"],
+        "cycles/step max (est.)": _range(record.get("cycles_per_step_max"), 1e6, "{:.1f}-{:.1f} M"),
+        "ms at 168 MHz": _range(record.get("ms_per_step_max_at_168MHz"), 1, "{:.1f}-{:.1f}"),
         "flash KB": kb("flash_bytes"),
         "RAM KB": kb("ram_bytes") if record["fits_stm32f405_ram"] else f"{kb('ram_bytes')} (> 192)",
         "RAM KB with stack": kb("ram_total_bytes"),
-        "max |du| krpm": _g(record["max_abs_du_krpm"]),
-        "chained max |du| krpm": _g(record["max_abs_du_chained_krpm"]),
+        "max du krpm": _g(record["max_abs_du_krpm"]),
+        "chained max du krpm": _g(record["max_abs_du_chained_krpm"]),
+        "failed steps": f"{record['failed_steps']} + {record['failed_steps_chained']}",
         "100 Hz": yes("fits_100Hz"),
         "500 Hz": yes("fits_500Hz"),
         "64 KB": yes("fits_ram_64KB"),
     }
+
+
+def _range(v: list[float] | None, scale: float, fmt: str) -> str:
+    return "-" if v is None else fmt.format(v[0] / scale, v[1] / scale)
 
 
 def _k(v: float) -> str:

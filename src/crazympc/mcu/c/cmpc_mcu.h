@@ -36,7 +36,8 @@
 /* The statuses of cmpc_mcu_feedback and cmpc_mcu_step. */
 enum cmpc_mcu_status {
   CMPC_MCU_OK = 0,              /* the QP was solved: u is its first input */
-  CMPC_MCU_QP_FAILED = 1,       /* the QP was not solved (infeasible, iteration limit, cycling): fallback u */
+  CMPC_MCU_QP_FAILED = 1,       /* the QP was not solved (infeasible, iteration limit, cycling, its
+                                   condensed Hessian not positive definite in float32): fallback u */
   CMPC_MCU_NONFINITE = 2,       /* a non-finite state or reference, linearisation or step: fallback u */
   CMPC_MCU_NOT_INITIALISED = 3  /* cmpc_mcu_init() was not called or failed: hover u */
 };
@@ -61,7 +62,8 @@ int cmpc_mcu_init(void);
 int cmpc_mcu_feedback(const float x[CMPC_MCU_NX], const float x_ref[CMPC_MCU_NX], float u[CMPC_MCU_NU]);
 
 /* Shift the plan and linearise for the next period (with the last feedback's reference). Returns 0,
- * or CMPC_MCU_NONFINITE when the linearisation is not finite (the next feedback then fails). */
+ * or CMPC_MCU_NONFINITE / CMPC_MCU_QP_FAILED when the linearisation or the QP's preparation failed
+ * (the next feedback tries again, and falls back if it fails too). */
 int cmpc_mcu_prepare(void);
 
 /* cmpc_mcu_feedback then cmpc_mcu_prepare. Returns the feedback's status. */

@@ -160,6 +160,16 @@ static cmpc_real cmpc_dot(const cmpc_real *a, const cmpc_real *b, int n) {
   return s;
 }
 
+/* Row i of Q_k (H's top-left block) times the vector v, and row a of S_k (S points to it) times v:
+   with a diagonal constant Hessian (CMPC_H_DIAG) one product, and none. */
+#if CMPC_H_DIAG
+#define CMPC_QG(H, i, v) ((H)[(i) + CMPC_NZ * (i)] * (v)[i])
+#define CMPC_SG(S, v) ((cmpc_real)0)
+#else
+#define CMPC_QG(H, i, v) cmpc_dot((H) + CMPC_NZ * (i), (v), CMPC_NX)
+#define CMPC_SG(S, v) cmpc_dot((S), (v), CMPC_NX)
+#endif
+
 /* C = A B (A: CMPC_NX x CMPC_NX, B and C: CMPC_NX x CMPC_NU, column-major). */
 static void cmpc_gemm_ab(const cmpc_real *A, const cmpc_real *B, cmpc_real *C) {
   for (int j = 0; j < CMPC_NU; ++j) {
@@ -194,7 +204,7 @@ static void cmpc_condense_column(const cmpc_ocp_qp *qp, int j) {
       for (int c = k > j ? 0 : a; c < CMPC_NU; ++c) {
         cmpc_real s = cmpc_dot(Ba, Y + CMPC_NX * c, CMPC_NX);
         if (k > j) /* Hc(k, j)[a][c] = B_k' Y_k+1 + S_k G_kj, stored as its transpose (upper) */
-          Hp[cmpc_packed(j * CMPC_NU + c, k * CMPC_NU + a)] = s + cmpc_dot(Sa, G + CMPC_NX * c, CMPC_NX);
+          Hp[cmpc_packed(j * CMPC_NU + c, k * CMPC_NU + a)] = s + CMPC_SG(Sa, G + CMPC_NX * c);
         else /* Hc(j, j)[a][c] = B_j' Y_j+1 + R_j, c >= a */
           Hp[cmpc_packed(j * CMPC_NU + a, j * CMPC_NU + c)] = s + Sa[CMPC_NX + c];
       }
@@ -202,8 +212,7 @@ static void cmpc_condense_column(const cmpc_ocp_qp *qp, int j) {
     if (k == j) break;
     for (int c = 0; c < CMPC_NU; ++c)
       for (int i = 0; i < CMPC_NX; ++i) /* Y_k = Q_k G_kj + A_k' Y_k+1 */
-        T[i + CMPC_NX * c] = cmpc_dot(H + CMPC_NZ * i, G + CMPC_NX * c, CMPC_NX) +
-                             cmpc_dot(st->A + CMPC_NX * i, Y + CMPC_NX * c, CMPC_NX);
+        T[i + CMPC_NX * c] = CMPC_QG(H, i, G + CMPC_NX * c) + cmpc_dot(st->A + CMPC_NX * i, Y + CMPC_NX * c, CMPC_NX);
     cmpc_real *swap = Y;
     Y = T;
     T = swap;
@@ -258,12 +267,12 @@ static void cmpc_condense_dx0(const cmpc_ocp_qp *qp, const cmpc_real *dx0) {
     const cmpc_qp_stage *st = &qp->stage[k];
     const cmpc_real *w = wf + k * CMPC_NX, *ln = adj + (k + 1) * CMPC_NX, *H = st->H;
     for (int a = 0; a < CMPC_NU; ++a) /* fc_k = r_k + S_k w_k + B_k' lam_k+1 */
-      fc[k * CMPC_NU + a] = st->g[CMPC_NX + a] + cmpc_dot(H + CMPC_NZ * (CMPC_NX + a), w, CMPC_NX) +
+      fc[k * CMPC_NU + a] = st->g[CMPC_NX + a] + CMPC_SG(H + CMPC_NZ * (CMPC_NX + a), w) +
                             cmpc_dot(st->B + CMPC_NX * a, ln, CMPC_NX);
     if (k == 0) break;
     cmpc_real *l = adj + k * CMPC_NX;
     for (int i = 0; i < CMPC_NX; ++i) /* lam_k = q_k + Q_k w_k + A_k' lam_k+1 */
-      l[i] = st->g[i] + cmpc_dot(H + CMPC_NZ * i, w, CMPC_NX) + cmpc_dot(st->A + CMPC_NX * i, ln, CMPC_NX);
+      l[i] = st->g[i] + CMPC_QG(H, i, w) + cmpc_dot(st->A + CMPC_NX * i, ln, CMPC_NX);
   }
   for (int i = 0; i < CMPC_NV; ++i) { bl[i] = qp->lbu[i]; bu[i] = qp->ubu[i]; }
   for (int k = 1; k <= CMPC_N; ++k)

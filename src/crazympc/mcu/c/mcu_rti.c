@@ -69,7 +69,9 @@ static void cmpc_set_reference(const cmpc_real *x_ref) {
   g.prepared = 0;
 }
 
-/* Linearise along the plan (stage_qp, term_qp) and prepare the QP. Returns 0, or 1 on failure. */
+/* Linearise along the plan (stage_qp, term_qp) and prepare the QP. Returns 0, CMPC_MCU_NONFINITE when
+ * a generated function fails, or CMPC_MCU_QP_FAILED when the QP solver cannot prepare the QP (the
+ * condensed Hessian not positive definite in this precision). */
 static int cmpc_linearise(void) {
   cmpc_ocp_qp *qp = &g.qp;
   g.prepared = 0;
@@ -89,7 +91,7 @@ static int cmpc_linearise(void) {
 #endif
     g.res[0] = st->A; g.res[1] = st->B; g.res[2] = st->b; g.res[4] = st->g;
     g.res[5] = 0; g.res[6] = 0; g.res[7] = 0; /* the path-constraint blocks: empty */
-    if (stage_qp(g.arg, g.res, g.iw, g.w, 0)) return 1;
+    if (stage_qp(g.arg, g.res, g.iw, g.w, 0)) return CMPC_MCU_NONFINITE;
     for (int i = 0; i < CMPC_NU; ++i) {
       qp->lbu[k * CMPC_NU + i] = CMPC_UMIN[i] - u[i];
       qp->ubu[k * CMPC_NU + i] = CMPC_UMAX[i] - u[i];
@@ -104,11 +106,11 @@ static int cmpc_linearise(void) {
   }
   g.arg[0] = g.X + CMPC_N * CMPC_NX; g.arg[1] = g.x_ref;
   g.res[0] = qp->HN; g.res[1] = qp->gN;
-  if (term_qp(g.arg, g.res, g.iw, g.w, 0)) return 1;
+  if (term_qp(g.arg, g.res, g.iw, g.w, 0)) return CMPC_MCU_NONFINITE;
 #ifdef CMPC_PROFILE
   cmpc_profile[0] += cmpc_clock() - t0;
 #endif
-  if (cmpc_qp_prepare(qp) != 0) return 1;
+  if (cmpc_qp_prepare(qp) != 0) return CMPC_MCU_QP_FAILED;
   g.prepared = 1;
   return 0;
 }
@@ -218,8 +220,9 @@ int cmpc_mcu_feedback_real(const cmpc_real x[CMPC_NX], const cmpc_real x_ref[CMP
   cmpc_set_reference(x_ref);
   if (!g.have_plan) cmpc_cold_start(x);
   g.shift_pending = 1;
-  if (!g.prepared && cmpc_linearise()) {
-    cmpc_fallback(u, CMPC_MCU_NONFINITE);
+  int failed = g.prepared ? 0 : cmpc_linearise();
+  if (failed) {
+    cmpc_fallback(u, failed);
     return g.info.status;
   }
   if (!cmpc_full_step(x)) {
@@ -249,7 +252,7 @@ int cmpc_mcu_prepare(void) {
     memmove(g.U, g.U + CMPC_NU, sizeof(cmpc_real) * (CMPC_N - 1) * CMPC_NU); /* U[N-1] stays */
     g.shift_pending = 0;
   }
-  return cmpc_linearise() ? CMPC_MCU_NONFINITE : 0;
+  return cmpc_linearise();
 }
 
 int cmpc_mcu_set_plan_real(const cmpc_real *X, const cmpc_real *U) {
