@@ -77,7 +77,14 @@ def pytest_collection_modifyitems(config, items):
 
 #: Modules whose tests take the longest (the quick study runs minutes): collected first, so that on
 #: several workers (pytest-xdist) they start at once and the short tests fill the other cores.
-_LONGEST_FIRST = ("test_study.py", "test_robustness.py", "test_authors.py", "test_sqp.py")
+_LONGEST_FIRST = (
+    "test_study.py",
+    "test_mcu.py",
+    "test_robustness.py",
+    "test_vehicle_grid.py",
+    "test_authors.py",
+    "test_sqp.py",
+)
 
 
 def _longest_first(items) -> None:
