@@ -121,18 +121,6 @@ def test_every_grid_vehicle_is_a_distinct_plant():
     assert corners <= {(v.motor_tau, v.thrust_scale, v.mass_scale, v.inertia_scale) for v in vg.vehicles()}
 
 
-@pytest.mark.slow
-def test_an_identified_profile_flies_the_vehicle_with_its_measured_lag():
-    """``identified-dms``: calibrate with thrust steps, identify, then fly with what ``fly`` takes from
-    the profile (its motor lag as the prediction's)."""
-    vehicle = vg.Vehicle(0.15, 0.75, 0.85, 0.7)
-    rec = vg.run_grid_trial(vg.GridTrial(0, "identified-dms", vehicle))
-    ident = rec["identified"]
-    assert ident["motor_tau"] == pytest.approx(vehicle.motor_tau, abs=0.01)
-    assert ident["thrust_scale"] == pytest.approx(vehicle.thrust_scale / vehicle.mass_scale, rel=0.03)
-    assert rec["error"] is None and rec["held"], rec["failed_checks"]
-
-
 def test_a_predicted_lag_rk4_cannot_integrate_is_refused_by_name():
     with pytest.raises(ConfigError, match=r"prediction.motor_tau = 0.005 s is below 0.0180 s, the shortest lag RK4"):
         load_config("dms", "setpoint", "default", overrides=["prediction.motor_tau=0.005"])

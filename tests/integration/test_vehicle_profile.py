@@ -9,7 +9,6 @@ from it (:func:`crazympc.crazyflie.profile.plant_overrides`), which must be the 
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -131,31 +130,3 @@ def test_plant_overrides_from_a_profile() -> None:
     assert s == pytest.approx(1.2 * ratio)
     with pytest.raises(ConfigError, match=r"inertia_scale = -1\.0 must be a positive number"):
         calibration.with_values(inertia_scale=-1.0)
-
-
-def test_fly_predicts_with_the_identified_motor_lag(profile_path: Path, tmp_path: Path, monkeypatch) -> None:
-    """``crazympc fly --vehicle``: the profile's identified lag becomes ``prediction.motor_tau`` (the
-    default's nominal 0.1 s otherwise); a ``--set`` of it wins."""
-    from crazympc.crazyflie import commands
-
-    profile = find_profile(profile=profile_path)
-    cfg = load_config("dms", "setpoint", "default")
-    assert commands.profile_prediction(profile, cfg) == [f"prediction.motor_tau={profile.motor_time_constant!r}"]
-    assert profile.motor_time_constant == pytest.approx(TRUTH.motor_tau, abs=0.01)
-    assert commands.profile_prediction(VehicleProfile(name="cf", uri="u", hover_command=44000.0), cfg) == []
-    # Motors faster than the 50 ms plan's RK4 integrates stably (h / 2.785 = 17.95 ms): that lag instead.
-    fast = dataclasses.replace(profile, motor_time_constant=0.005)
-    assert commands.profile_prediction(fast, cfg) == ["prediction.motor_tau=0.018"]
-    assert commands.profile_prediction(fast, load_config("dc", "setpoint", "default")) == ["prediction.motor_tau=0.005"]
-    flown = {}
-
-    def fake_fly(uri, cfg, opts, **kw):  # the configuration fly_command builds, not a flight
-        flown["tau"] = cfg.prediction.motor_tau
-        raise ConfigError("stop here")
-
-    monkeypatch.setattr("crazympc.crazyflie.flight.fly", fake_fly)
-    kw = {"vehicle_profile": profile_path, "log_dir": tmp_path}
-    assert commands.fly_command("udp://127.0.0.1:1", **kw) == 2
-    assert flown["tau"] == profile.motor_time_constant
-    assert commands.fly_command("udp://127.0.0.1:1", overrides=["prediction.motor_tau=0.12"], **kw) == 2
-    assert flown["tau"] == 0.12

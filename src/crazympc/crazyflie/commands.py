@@ -101,8 +101,7 @@ def fly_command(
 
     The vehicle profile is ``vehicle_profile`` (a name in ``profile_dir`` or a path), else the profile
     derived from the URI if one exists; with a profile the ``calibrated`` thrust map is used unless
-    ``thrust_preset`` names a firmware preset, and an identified motor lag becomes the prediction's
-    (:func:`profile_prediction`; a ``prediction.motor_tau`` in ``overrides`` wins over it).
+    ``thrust_preset`` names a firmware preset.
     ``options`` (e.g. a configuration's ``[flight]`` section) are flown with the arguments given
     overriding their fields; without ``options`` the configuration's ``[flight]`` section is flown.
     ``None`` for any option: its default.
@@ -115,11 +114,8 @@ def fly_command(
         from crazympc.crazyflie.flightlog import report_flight
 
         flight_defaults = ["solver.backend=rti"] + (["transcription.condensed=true"] if method == "dc" else [])
-        profile = find_profile(uri, vehicle_profile, profile_dir)
         cfg = load_config(method, task, preset, config, [*flight_defaults, *(overrides or ())])
-        from_profile = profile_prediction(profile, cfg)
-        if from_profile:
-            cfg = load_config(method, task, preset, config, [*flight_defaults, *from_profile, *(overrides or ())])
+        profile = find_profile(uri, vehicle_profile, profile_dir)
         opts = _flight_options(options or cfg.flight, rate_hz, hold_time, timeout, takeoff_height, thrust_preset)
         log_path = default_log_path(cfg, FLY_LOG_DIR if log_dir is None else log_dir)
         ref = cfg.task.reference()
@@ -137,21 +133,6 @@ def fly_command(
         return res.exit_code
     except CrazyMpcError as exc:
         return _error(exc)
-
-
-def profile_prediction(profile, cfg) -> list[str]:
-    """The configuration keys a vehicle profile sets for ``fly`` before the user's: its identified
-    motor time constant as ``prediction.motor_tau`` (none without one), raised to the shortest lag
-    the configuration's grid integrates stably (:func:`crazympc.config.load.shortest_stable_lag`:
-    motors faster than that are faster than the plan resolves)."""
-    from crazympc.config.load import shortest_stable_lag
-
-    tau = getattr(profile, "motor_time_constant", None)
-    if tau is None or not tau > 0:
-        return []
-    t = cfg.transcription
-    shortest = shortest_stable_lag(cfg.method, t.h, t.substeps)
-    return [f"prediction.motor_tau={max(float(tau), round(shortest + 5e-5, 4))!r}"]
 
 
 def _flight_options(

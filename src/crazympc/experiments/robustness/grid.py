@@ -20,11 +20,8 @@ give (:func:`thrust_to_weight`: below 1 the rotors cannot carry the vehicle).
 
 from __future__ import annotations
 
-import contextlib
-import io
 import itertools
 import math
-import tempfile
 import time
 import traceback
 from dataclasses import asdict, dataclass
@@ -65,14 +62,12 @@ LATENCY = 0.01  # s
 
 @dataclass(frozen=True)
 class GridController:
-    """A configuration flown on every vehicle of the grid; ``identified``: first identify the vehicle
-    (:func:`identify_vehicle`) and fly with what ``fly`` takes from its profile."""
+    """A configuration flown on every vehicle of the grid."""
 
     name: str
     method: str
     preset: str = "default"
     overrides: tuple[str, ...] = ()
-    identified: bool = False
 
     def config(self, plant: tuple[str, ...] = ()) -> RunConfig:
         task = (f"task.max_time={RUN_S}", "task.stop_at_tolerance=false", f"task.control_period={CONTROL_PERIOD}")
@@ -84,7 +79,6 @@ GRID_CONTROLLERS: dict[str, GridController] = {
     for c in (
         GridController("default-dms", "dms"),
         GridController("default-dc", "dc"),
-        GridController("identified-dms", "dms", identified=True),
     )
 }
 
@@ -175,42 +169,6 @@ def _controller(key: Any, cfg: RunConfig):
     return cached
 
 
-def identify_vehicle(vehicle: Vehicle, folder: Path, cfg: RunConfig) -> dict[str, Any]:
-    """What a user without the vehicle's numbers does: ``calibrate --thrust-steps`` on it (the
-    project's plant with the vehicle's realism behind the emulated firmware, :mod:`crazympc.crazyflie.plantlink`,
-    over a link of :data:`LATENCY`), ``identify`` on the log, and the keys ``fly`` takes from the
-    profile (:func:`crazympc.crazyflie.commands.profile_prediction`). Returns the identified values
-    and those keys."""
-    from crazympc.crazyflie.calibration import ThrustSteps, calibrate
-    from crazympc.crazyflie.commands import identify_command, profile_prediction
-    from crazympc.crazyflie.plantlink import PlantCrazyflie, PlantLink
-    from crazympc.crazyflie.profile import find_profile
-    from crazympc.sim.realism import PlantRealism
-
-    real = PlantRealism(
-        motor_tau=vehicle.motor_tau,
-        thrust_scale=vehicle.thrust_scale,
-        mass_scale=vehicle.mass_scale,
-        inertia_scale=vehicle.inertia_scale,
-        drag=TYPICAL_DRAG,
-        seed=1,
-    )
-    link = PlantLink(PlantCrazyflie(real), latency=LATENCY, uri="sim://grid")
-    out, said = folder / "identified.toml", io.StringIO()
-    with contextlib.redirect_stdout(said):  # the commands' report, kept out of the sweep's progress
-        cal = calibrate(None, link=link, profile_dir=folder, log_path=folder / "calibration.jsonl", steps=ThrustSteps())
-        rc = identify_command([folder / "calibration.jsonl"], out=out, base_profile=cal.path)
-    if rc != 0:
-        raise ConfigError(f"identify failed on the calibration of {vehicle.label}: {said.getvalue()[-300:]}")
-    p = find_profile(profile=out)
-    return {
-        "motor_tau": p.motor_time_constant,
-        "thrust_scale": p.thrust_scale,
-        "latency": p.latency,
-        "overrides": profile_prediction(p, cfg),
-    }
-
-
 def last_second(loop) -> dict[str, Any]:
     """The criterion's measures over the last :data:`LAST_S` s of a closed-loop run, and the time the
     thrust setpoint spent at the firmware's clamp (60000) over the whole run (where the vehicle had
@@ -235,15 +193,8 @@ def run_grid_trial(trial: GridTrial) -> dict[str, Any]:
     out: dict[str, Any] = {"id": trial.id, "spec": jsonable(asdict(trial)), "error": None}
     try:
         spec = GRID_CONTROLLERS[trial.controller]
-        extra: tuple[str, ...] = ()
-        key: Any = spec.name
-        if spec.identified:
-            with tempfile.TemporaryDirectory() as tmp:
-                ident = identify_vehicle(trial.vehicle, Path(tmp), spec.config(trial.vehicle.plant_overrides()))
-            out["identified"] = {k: v for k, v in ident.items() if k != "overrides"}
-            extra, key = tuple(ident["overrides"]), (spec.name, *ident["overrides"])
-        cfg = spec.config((*trial.vehicle.plant_overrides(), *extra))
-        ctrl, box = _controller(key, cfg)
+        cfg = spec.config(trial.vehicle.plant_overrides())
+        ctrl, box = _controller(spec.name, cfg)
         loop = runner.run_task(cfg, ctrl, runner.build_plant(cfg), box)
         m = last_second(loop)
         left = loop.stopped.startswith("left the box")
