@@ -179,7 +179,7 @@ def target_build(
     platform, script, name = BOARDS[board]
     flags = [*TARGET_FLAGS, options.opt, "-std=gnu11", "-ffunction-sections", "-fdata-sections",
              "-DCMPC_PROFILE", f"-DCMPC_ARENA_BYTES={arena}", *_c_flags(options.precision)]  # fmt: skip
-    objects = _compile_objects(tools.cc, flags, src, daqp, [*files, platform], out / "obj-target")
+    objects = _compile_objects(tools.cc, flags, src, daqp, [*files, "mcu_startup.c", platform], out / "obj-target")
     elf = out / name
     link = [tools.cc, *TARGET_FLAGS, *TARGET_LINK, f"-T{src / script}",
             f"-Wl,--defsym=CMPC_STACK_BYTES={options.stack_bytes}", "-Wl,--gc-sections",

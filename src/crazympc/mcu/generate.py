@@ -31,6 +31,8 @@ GLUE_FILES = (
     "mcu_rti.c",
     "mcu_qp_daqp.c",
     "mcu_harness.c",
+    "cmpc_mcu_startup.h",
+    "mcu_startup.c",
     "mcu_platform_stm32.c",
     "mcu_platform_host.c",
     "mcu_size.c",

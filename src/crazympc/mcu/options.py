@@ -17,6 +17,17 @@ from enum import StrEnum
 from crazympc.config import Method, Preset, RunConfig, load_config
 from crazympc.errors import ConfigError
 
+#: Set before the user's overrides: the MCU step runs the plain 13-state model (the ``default``
+#: preset's offset-free, lag-aware prediction adds seven states), and its recorded sequence is flown
+#: on the motors path at one step per h (the preset simulates the flight path at 50 Hz).
+PLAIN_MODEL = (
+    "prediction.offset_free=false",
+    "prediction.motor_tau=none",
+    "plant.command_path='motors'",
+    "plant.motor_tau=0",
+    "task.control_period=none",
+)
+
 
 class Precision(StrEnum):
     """The C code's floating-point type (``cmpc_real``): the Cortex-M4F's FPU is single precision;
@@ -96,9 +107,9 @@ class McuOptions:
         object.__setattr__(self, "overrides", tuple(self.overrides))
 
     def config(self, N: int | None = None) -> RunConfig:
-        """The run configuration: the preset, the overrides, then this grid (``N``: another horizon;
-        0: the preset's own), the ``rti`` backend and a closed loop that runs ``steps`` steps (no stop
-        at the tolerance).
+        """The run configuration: the preset made plain (:data:`PLAIN_MODEL`), the overrides, then this
+        grid (``N``: another horizon; 0: the preset's own), the ``rti`` backend and a closed loop that
+        runs ``steps`` steps (no stop at the tolerance).
 
         Raises:
             ConfigError: a bad override, a path task, or a prediction model with extra states.
@@ -111,7 +122,7 @@ class McuOptions:
             "task.stop_at_tolerance=false",
             f"task.max_time={self.steps * float(self.h)!r}",
         ]
-        cfg = load_config(Method.DMS, "setpoint", self.preset, None, [*self.overrides, *fixed])
+        cfg = load_config(Method.DMS, "setpoint", self.preset, None, [*PLAIN_MODEL, *self.overrides, *fixed])
         if cfg.task.reference() is not None:
             raise ConfigError(f"crazympc mcu flies set-point tasks only; task.path = {cfg.task.path.value!r}")
         if cfg.prediction.active:

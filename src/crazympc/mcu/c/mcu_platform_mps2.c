@@ -1,8 +1,7 @@
 /* crazympc MCU: the harness's platform on QEMU's mps2-an386 board (ARM's MPS2 FPGA image AN386: a
  * Cortex-M4F, the STM32F405's core, with 4 MB for code at 0x0 and 4 MB for data at 0x20000000), used
  * only to count the instructions of a build whose RAM does not fit the STM32F405 (the count is the
- * same core's on the same code). No OS: the vector table and reset handler (FPU enabled in CPACR
- * before main, .data copied, .bss zeroed, the stack painted) and newlib's semihosting for I/O.
+ * same core's on the same code). No OS: the start-up is mcu_startup.c; newlib's semihosting for I/O.
  *
  * The clock is the CMSDK APB timer 0 at 0x40000000, a 32-bit down-counter clocked at 25 MHz in QEMU's
  * model; with -icount shift=0 (1 ns per instruction) it advances once per 40 instructions, so
@@ -10,40 +9,15 @@
  */
 #include <stdint.h>
 
-extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _sstack, _estack;
-extern int main(void);
-extern void exit(int status);
+#include "cmpc_mcu_startup.h"
+
+extern uint32_t _sstack, _estack;
 extern void initialise_monitor_handles(void);
 
-#define CMPC_PAINT 0xC0FFEE55u
 #define CMPC_INSTRUCTIONS_PER_TICK 40u /* 1 GHz virtual clock / 25 MHz timer clock */
-#define SCB_CPACR (*(volatile uint32_t *)0xE000ED88u)
 #define TIMER0_CTRL (*(volatile uint32_t *)0x40000000u)
 #define TIMER0_VALUE (*(volatile uint32_t *)0x40000004u)
 #define TIMER0_RELOAD (*(volatile uint32_t *)0x40000008u)
-
-void Reset_Handler(void) {
-  SCB_CPACR |= 0xFu << 20; /* CP10, CP11: full access to the FPU */
-  __asm volatile("dsb\n\tisb");
-  uint32_t *src = &_sidata, *dst = &_sdata;
-  while (dst < &_edata) *dst++ = *src++;
-  for (dst = &_sbss; dst < &_ebss;) *dst++ = 0;
-  uint32_t sp;
-  __asm volatile("mov %0, sp" : "=r"(sp));
-  for (dst = &_sstack; (uint32_t)dst < sp - 64u;) *dst++ = CMPC_PAINT;
-  exit(main());
-}
-
-static void Default_Handler(void) {
-  for (;;) {
-  }
-}
-
-__attribute__((section(".isr_vector"), used)) static const void *const cmpc_vectors[16] = {
-    &_estack,        (const void *)Reset_Handler, (const void *)Default_Handler, (const void *)Default_Handler,
-    (const void *)Default_Handler, (const void *)Default_Handler, (const void *)Default_Handler, 0, 0, 0, 0,
-    (const void *)Default_Handler, (const void *)Default_Handler, 0, (const void *)Default_Handler,
-    (const void *)Default_Handler};
 
 void cmpc_platform_init(void) {
   initialise_monitor_handles();

@@ -1,6 +1,5 @@
-/* crazympc MCU: the STM32F405 platform of the harness, no OS: the vector table and reset handler
- * (the FPU enabled in CPACR before main, .data copied, .bss zeroed, the stack painted), the
- * instruction clock and newlib's semihosting for I/O (librdimon).
+/* crazympc MCU: the STM32F405 platform of the harness, no OS (the start-up is mcu_startup.c):
+ * the instruction clock and newlib's semihosting for I/O (librdimon).
  *
  * The clock is TIM2, a 32-bit timer with prescaler 0. Under QEMU with -icount shift=0 the virtual
  * clock advances 1 ns per instruction and QEMU's STM32F2xx timer model counts at 1 GHz, so TIM2
@@ -9,42 +8,17 @@
  */
 #include <stdint.h>
 
-extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _sstack, _estack;
-extern int main(void);
-extern void exit(int status);
+#include "cmpc_mcu_startup.h"
+
+extern uint32_t _sstack, _estack;
 extern void initialise_monitor_handles(void);
 
-#define CMPC_PAINT 0xC0FFEE55u
-#define SCB_CPACR (*(volatile uint32_t *)0xE000ED88u)
 #define RCC_APB1ENR (*(volatile uint32_t *)0x40023840u)
 #define TIM2_CR1 (*(volatile uint32_t *)0x40000000u)
 #define TIM2_EGR (*(volatile uint32_t *)0x40000014u)
 #define TIM2_CNT (*(volatile uint32_t *)0x40000024u)
 #define TIM2_PSC (*(volatile uint32_t *)0x40000028u)
 #define TIM2_ARR (*(volatile uint32_t *)0x4000002Cu)
-
-void Reset_Handler(void) {
-  SCB_CPACR |= 0xFu << 20; /* CP10, CP11: full access to the FPU */
-  __asm volatile("dsb\n\tisb");
-  uint32_t *src = &_sidata, *dst = &_sdata;
-  while (dst < &_edata) *dst++ = *src++;
-  for (dst = &_sbss; dst < &_ebss;) *dst++ = 0;
-  uint32_t sp;
-  __asm volatile("mov %0, sp" : "=r"(sp));
-  for (dst = &_sstack; (uint32_t)dst < sp - 64u;) *dst++ = CMPC_PAINT;
-  exit(main());
-}
-
-static void Default_Handler(void) {
-  for (;;) {
-  }
-}
-
-__attribute__((section(".isr_vector"), used)) static const void *const cmpc_vectors[16] = {
-    &_estack,        (const void *)Reset_Handler, (const void *)Default_Handler, (const void *)Default_Handler,
-    (const void *)Default_Handler, (const void *)Default_Handler, (const void *)Default_Handler, 0, 0, 0, 0,
-    (const void *)Default_Handler, (const void *)Default_Handler, 0, (const void *)Default_Handler,
-    (const void *)Default_Handler};
 
 void cmpc_platform_init(void) {
   initialise_monitor_handles();
