@@ -27,10 +27,12 @@ from crazympc.runner import build_dynamics, build_loop_plant, build_ocp, build_t
 from crazympc.sim.closed_loop import ClosedLoopResult
 from crazympc.solvers.sqp import HpipmMode, RtiSolver
 
-#: HPIPM's settings for the recorded run: its robust preset stopped at 1e-10 on every residual. (At
+#: HPIPM's settings for the recorded run: its robust preset stopped at 1e-10 on every residual, the RTI
+#: steps' QP too (solver.rti_qp_tol), on the Python-driven step (solver.rti_core = false: this module
+#: shifts and prepares itself, step by step). (At
 #: 1e-11 it does not converge on every QP of the default run within 200 iterations, and the
 #: controller then falls back to a cold IPOPT solve: not a real-time iteration.)
-TIGHT_QP = {"qp_tol": 1e-10, "qp_mode": HpipmMode.ROBUST, "qp_iter_max": 200}
+TIGHT_QP = {"qp_tol": 1e-10, "rti_qp_tol": 1e-10, "qp_mode": HpipmMode.ROBUST, "qp_iter_max": 200, "rti_core": False}
 
 
 @dataclass(frozen=True)
