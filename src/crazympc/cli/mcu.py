@@ -76,7 +76,14 @@ def build_cmd(
 
     try:
         options = McuOptions(
-            N=N, h=h, precision=precision, preset=preset, overrides=tuple(set_ or []), steps=steps, opt=opt
+            N=N,
+            h=h,
+            precision=precision,
+            preset=preset,
+            overrides=tuple(set_ or []),
+            steps=steps,
+            opt=opt,
+            fly_N=fly_N,
         )
         record = build(options, out, progress=lambda m: console.print(m, highlight=False))
     except CrazyMpcError as exc:
