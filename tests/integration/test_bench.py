@@ -225,7 +225,7 @@ def test_the_markdown_rendered_from_the_json_holds_its_rows_and_provenance(measu
         sum(line.startswith("| dms N=20 h=0.05 (fair) | rti | casadi GENERIC |") for line in lines) == 3
     )  # the results, the split and the cost in the horizon
     med = data["rows"][1]["split_ms"]
-    assert f"| {med['qp_iterations']:.0f} | {med['us_per_qp_iteration']:.1f} |" in text
+    assert f"| {med['qp_iterations']:g} | {med['us_per_qp_iteration']:.1f} |" in text
     assert bench_markdown(data).strip() in printed  # what the measuring run printed
 
 
