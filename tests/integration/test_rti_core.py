@@ -193,3 +193,23 @@ def test_the_rti_qp_tolerance_moves_the_input_by_little(seed_dynamics, cache, h,
         x = plant.simulate(x, a.u, h)
     assert max(du) < 0.05 and max(du) > 0  # a real difference, and a small one
     assert iterations[1] < iterations[0]  # fewer interior-point iterations in all
+
+
+def test_the_glue_allocates_only_when_it_is_created():
+    # Every malloc / calloc of the glue sits in a function that creates or allocates (cmpc_create and
+    # its parts, the implicit integrator's work); the real-time step's own file allocates nothing.
+    import re
+    from importlib import resources
+
+    folder = resources.files("crazympc") / "solvers" / "c"
+    owners = []
+    for name in ("ocp_sqp.c", "ocp_irk.c", "ocp_rti.c"):
+        function = None
+        for line in (folder / name).read_text().splitlines():
+            head = re.match(r"^(?:static )?\w[\w ]*?\*?\s*(cmpc_\w+)\(", line)  # a definition, not a call
+            if head:
+                function = head[1]
+            if re.search(r"\b(malloc|calloc|realloc)\(", line):
+                owners.append((name, function))
+    assert owners and all(re.search(r"create|alloc", f) for _, f in owners), owners
+    assert not [o for o in owners if o[0] == "ocp_rti.c"]
