@@ -1,4 +1,4 @@
-"""``crazympc mcu build | run | sweep``: the RTI step on the Crazyflie's microcontroller (docs/mcu.md)."""
+"""``crazympc mcu build | run | cycles | sweep``: the RTI step on the Crazyflie's microcontroller (docs/mcu.md)."""
 
 from __future__ import annotations
 
@@ -55,6 +55,18 @@ def _show(record: dict, path: Path) -> None:
     console.print(f"written: {path}", highlight=False)
 
 
+def _say(message: str) -> None:
+    console.print(message, highlight=False)
+
+
+def _or_fail(step, *args, **kwargs):
+    """``step(*args, progress=..., **kwargs)`` with its progress printed; a project error is one line, exit 2."""
+    try:
+        return step(*args, progress=_say, **kwargs)
+    except CrazyMpcError as exc:
+        _fail(str(exc))
+
+
 @mcu_app.command("build")
 def build_cmd(
     out: McuOut = Path("results/mcu"),
@@ -74,21 +86,12 @@ def build_cmd(
     from crazympc.mcu.build import build
     from crazympc.mcu.options import McuOptions
 
+    given = {"N": N, "h": h, "precision": precision, "preset": preset, "steps": steps, "opt": opt, "fly_N": fly_N}
     try:
-        options = McuOptions(
-            N=N,
-            h=h,
-            precision=precision,
-            preset=preset,
-            overrides=tuple(set_ or []),
-            steps=steps,
-            opt=opt,
-            fly_N=fly_N,
-        )
-        record = build(options, out, progress=lambda m: console.print(m, highlight=False))
+        options = McuOptions(**given, overrides=tuple(set_ or []))
     except CrazyMpcError as exc:
         _fail(str(exc))
-    _show(record, out / "mcu.json")
+    _show(_or_fail(build, options, out), out / "mcu.json")
 
 
 @mcu_app.command("run")
@@ -96,11 +99,7 @@ def run_cmd(out: McuOut = Path("results/mcu")) -> None:
     """Run a build's firmware.elf under QEMU (instructions counted), compare with the host; mcu.json."""
     from crazympc.mcu.run import run
 
-    try:
-        record = run(out, progress=lambda m: console.print(m, highlight=False))
-    except CrazyMpcError as exc:
-        _fail(str(exc))
-    _show(record, out / "mcu.json")
+    _show(_or_fail(run, out), out / "mcu.json")
 
 
 @mcu_app.command("cycles")
@@ -108,10 +107,7 @@ def cycles_cmd(out: McuOut = Path("results/mcu")) -> None:
     """Estimate the cycles of a run build from the instruction mix of a traced 4-step build; mcu.json."""
     from crazympc.mcu.cycles import cycles
 
-    try:
-        est = cycles(out, progress=lambda m: console.print(m, highlight=False))
-    except CrazyMpcError as exc:
-        _fail(str(exc))
+    est = _or_fail(cycles, out)
     console.print(json.dumps(est, indent=1, default=str), markup=False, highlight=False)
 
 
@@ -126,8 +122,5 @@ def sweep_cmd(
     """Build and run the docs' table: N = 5, 10, 15, 20 in float32 and N = 10 in float64 (h = 0.05 s)."""
     from crazympc.mcu.sweep import SWEEP, sweep
 
-    try:
-        rows = sweep(SWEEP, out, data, steps=steps, progress=lambda m: console.print(m, highlight=False))
-    except CrazyMpcError as exc:
-        _fail(str(exc))
+    rows = _or_fail(sweep, SWEEP, out, data, steps=steps)
     console.print(json.dumps(rows, indent=1), markup=False, highlight=False)

@@ -205,6 +205,16 @@ def _check(cfg: RunConfig) -> None:
     _check_path(cfg)
     _check_authors_options(cfg)
     _check_prediction_lag(cfg)
+    _check_control_period(cfg)
+
+
+def _check_control_period(cfg: RunConfig) -> None:
+    period, h = cfg.task.control_period, cfg.transcription.h
+    if period is not None and not (math.isfinite(period) and 0 < period <= h + 1e-12):
+        raise ConfigError(
+            f"task.control_period = {period!r} s must be positive and at most the step transcription.h = {h:g} s "
+            f"(the controller solves again before its plan's next node)"
+        )
 
 
 #: RK4's stability limit on the negative real axis, |h lambda| <= 2.785 (the root of
@@ -279,12 +289,6 @@ def _check_path(cfg: RunConfig) -> None:
         )
     if t.path is not PathKind.SETPOINT and t.stop_at_tolerance:
         raise ConfigError(f"task.stop_at_tolerance must be false for a path task (task.path = {t.path.value!r})")
-    period, h = t.control_period, cfg.transcription.h
-    if period is not None and not (math.isfinite(period) and 0 < period <= h + 1e-12):
-        raise ConfigError(
-            f"task.control_period = {period!r} s must be positive and at most the step transcription.h = {h:g} s "
-            f"(the controller solves again before its plan's next node)"
-        )
 
 
 def _check_authors_options(cfg: RunConfig) -> None:

@@ -15,6 +15,7 @@ import csv
 import html
 import io
 import json
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +42,19 @@ def num(v: str | None) -> float | None:
         return None
 
 
-def csv_text(columns: Iterable[str], rows: Iterable[dict[str, Any]], cell: Callable[[Any], str]) -> str:
+def csv_cell(v: Any) -> str:
+    """One value of a results CSV: empty for None or a non-finite number, ``true``/``false``, a float
+    to 6 significant digits, anything else as ``str``."""
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:.6g}" if math.isfinite(v) else ""
+    return str(v)
+
+
+def csv_text(columns: Iterable[str], rows: Iterable[dict[str, Any]], cell: Callable[[Any], str] = csv_cell) -> str:
     """``rows`` as CSV text with a header: the given columns (other keys are ignored), each value
     written by ``cell``."""
     cols = list(columns)

@@ -39,6 +39,7 @@ from crazympc.config import RunConfig, load_config
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError
 from crazympc.experiments.reporting import csv_text, read_csv
+from crazympc.experiments.robustness.trials import cached_controller
 from crazympc.params import load_params
 from crazympc.records import jsonable, write_atomic
 from crazympc.setpoint import THRUST_COMMAND_MAX, ThrustMap
@@ -123,7 +124,7 @@ def thrust_to_weight(vehicle: Vehicle, cfg: RunConfig) -> float:
     cannot hover): the emulated firmware's thrust map at its clamp (:attr:`ThrustMap.max_force`, the
     map of the setpoint path) or the rotors' own limit 4 Ct Omega_max^2 if lower, times the thrust
     scale, over the model's weight times the mass scale."""
-    p = load_params(cfg.params.set)
+    p = load_params(cfg.plant.set or cfg.params.set)
     rotors = 4.0 * p.thrust_coefficient * p.max_motor_speed**2
     thrust = min(ThrustMap().max_force, rotors) * vehicle.thrust_scale
     return float(thrust / (p.mass * p.gravity * vehicle.mass_scale))
@@ -154,21 +155,6 @@ def grid_trials(controllers: list[str]) -> list[GridTrial]:
     return [GridTrial(i, c, v) for c in controllers for i, v in enumerate(vehicles())]
 
 
-_CACHE: dict[Any, Any] = {}
-
-
-def _controller(key: Any, cfg: RunConfig):
-    """The controller of ``cfg``, built once per process and ``key`` (a controller's name, with the
-    identified lag for an identified one), reset before each trial."""
-    cached = _CACHE.get(key)
-    if cached is None:
-        ocp = runner.build_ocp(cfg, runner.build_dynamics(cfg))
-        ctrl = runner.build_controller(cfg, runner.build_transcription(cfg).transcribe(ocp))
-        cached = _CACHE[key] = (ctrl, (ocp.x_min, ocp.x_max))
-    cached[0].reset()
-    return cached
-
-
 def last_second(loop) -> dict[str, Any]:
     """The criterion's measures over the last :data:`LAST_S` s of a closed-loop run, and the time the
     thrust setpoint spent at the firmware's clamp (60000) over the whole run (where the vehicle had
@@ -194,7 +180,7 @@ def run_grid_trial(trial: GridTrial) -> dict[str, Any]:
     try:
         spec = GRID_CONTROLLERS[trial.controller]
         cfg = spec.config(trial.vehicle.plant_overrides())
-        ctrl, box = _controller(spec.name, cfg)
+        ctrl, box = cached_controller(spec.name, cfg)
         loop = runner.run_task(cfg, ctrl, runner.build_plant(cfg), box)
         m = last_second(loop)
         left = loop.stopped.startswith("left the box")
@@ -278,6 +264,12 @@ def grid_rows(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def _worst(key: str, group: list[dict[str, Any]]) -> float | None:
+    """The largest |value| of ``key`` over ``group`` (None when none has one)."""
+    vals = [abs(t[key]) for t in group if t.get(key) is not None and math.isfinite(t[key])]
+    return max(vals) if vals else None
+
+
 def grid_summary(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per controller: vehicles held, and the worst last-second |height offset| and body-rate RMS over
     the vehicles that can hover (thrust-to-weight >= 1, flown the whole run) and over those held."""
@@ -288,10 +280,6 @@ def grid_summary(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
         flown = [t for t in can if not t.get("error") and t.get("run_s", 0.0) >= RUN_S - 1e-9]
         held = [t for t in ts if t.get("held")]
 
-        def worst(key: str, group: list[dict[str, Any]]) -> float | None:
-            vals = [abs(t[key]) for t in group if t.get(key) is not None and math.isfinite(t[key])]
-            return max(vals) if vals else None
-
         out.append(
             {
                 "controller": name,
@@ -299,12 +287,10 @@ def grid_summary(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "can_hover": len(can),
                 "held": sum(bool(t.get("held")) for t in ts),
                 "held_of_can_hover": sum(bool(t.get("held")) for t in can),
-                "worst_height_offset_mm": None
-                if worst("height_offset_m", flown) is None
-                else 1e3 * worst("height_offset_m", flown),
-                "worst_body_rate_rms": worst("body_rate_rms", flown),
-                "held_worst_height_offset_mm": _mm(worst("height_offset_m", held)),
-                "held_worst_body_rate_rms": worst("body_rate_rms", held),
+                "worst_height_offset_mm": _mm(_worst("height_offset_m", flown)),
+                "worst_body_rate_rms": _worst("body_rate_rms", flown),
+                "held_worst_height_offset_mm": _mm(_worst("height_offset_m", held)),
+                "held_worst_body_rate_rms": _worst("body_rate_rms", held),
                 "left_box": sum("in_box" in (t.get("failed_checks") or []) for t in ts),
                 "errors": sum(bool(t.get("error")) for t in ts),
                 "failed_solves": int(sum(t.get("failures") or 0 for t in ts)),
@@ -332,16 +318,6 @@ GRID_FIGURE = "grid_criteria.png"
 NOT_HELD_COLUMNS = tuple(
     c for c in GRID_COLUMNS if c not in ("held", "max_error_mm", "time_to_reach_s", "failures", "error")
 )
-
-
-def _cell(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return str(v)
 
 
 def _figure(trials: list[dict[str, Any]], path: Path) -> Path | None:
@@ -380,12 +356,12 @@ def _figure(trials: list[dict[str, Any]], path: Path) -> Path | None:
 def write_grid_report(out: Path, trials: list[dict[str, Any]]) -> dict[str, Path]:
     """``grid.csv`` (every trial), ``grid_summary.csv``, the figure and ``grid.md`` in ``out``."""
     rows = grid_rows(trials)
-    write_atomic(out / "grid.csv", csv_text(GRID_COLUMNS, rows, _cell))
-    write_atomic(out / "grid_summary.csv", csv_text(GRID_SUMMARY_COLUMNS, grid_summary(trials), _cell))
+    write_atomic(out / "grid.csv", csv_text(GRID_COLUMNS, rows))
+    write_atomic(out / "grid_summary.csv", csv_text(GRID_SUMMARY_COLUMNS, grid_summary(trials)))
     fig = _figure(trials, out / GRID_FIGURE)
     summary = read_csv(out / "grid_summary.csv")
     missed = [r for r in read_csv(out / "grid.csv") if r["held"] != "true"]
-    write_atomic(out / "grid_not_held.csv", csv_text(NOT_HELD_COLUMNS, missed, str))
+    write_atomic(out / "grid_not_held.csv", csv_text(NOT_HELD_COLUMNS, missed))
     md = ["# crazympc robustness --grid", "", f"{len(trials)} trials; held: {HELD_RULE}", ""]
     md += ["| " + " | ".join(GRID_SUMMARY_COLUMNS) + " |", "|" + "---|" * len(GRID_SUMMARY_COLUMNS)]
     md += ["| " + " | ".join(r[c] for c in GRID_SUMMARY_COLUMNS) + " |" for r in summary]

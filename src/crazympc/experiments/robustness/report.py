@@ -62,14 +62,6 @@ def summarise(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def _fmt(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return str(v)
-
-
 def _boxplots(trials: list[dict[str, Any]], out: Path) -> Path | None:
     names = [n for n in CONTROLLERS if any(t["spec"]["controller"] == n for t in trials)]
     if not names:
@@ -113,7 +105,7 @@ def write_robustness_report(out: Path) -> dict[str, Path]:
     """``summary.csv``, ``robustness_boxplots.png``, ``robustness.md`` and ``.html`` in ``out``."""
     trials = read_trials(out)
     rows = summarise(trials)
-    write_atomic(out / "summary.csv", csv_text(SUMMARY_COLUMNS, rows, _fmt))
+    write_atomic(out / "summary.csv", csv_text(SUMMARY_COLUMNS, rows))
     meta = sweep_meta(out)
     table = summary_table(read_csv(out / "summary.csv"), meta)
     fig = _boxplots(trials, out)

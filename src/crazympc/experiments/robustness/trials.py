@@ -190,17 +190,18 @@ def draw_trials(
 _CACHE: dict[str, Any] = {}
 
 
-def _controller(spec: ControllerSpec, cfg: RunConfig):
-    """The controller of ``spec`` and its OCP's state box, built once per process (the controller is
-    reset before each trial; the plant is what changes between trials)."""
-    cached = _CACHE.get(spec.name)
+def cached_controller(name: str, cfg: RunConfig, baseline: str | None = None):
+    """The controller named ``name`` (the NMPC of ``cfg``, or the ``baseline``) and its OCP's state box,
+    built once per process: the controller is reset before each trial, the plant is what changes
+    between trials (the sweeps of this package name their controllers apart)."""
+    cached = _CACHE.get(name)
     if cached is None:
         ocp = runner.build_ocp(cfg, runner.build_dynamics(cfg))
-        if spec.baseline is not None:
-            ctrl, _ = build_baseline(cfg, spec.baseline)
+        if baseline is not None:
+            ctrl, _ = build_baseline(cfg, baseline)
         else:
             ctrl = runner.build_controller(cfg, runner.build_transcription(cfg).transcribe(ocp))
-        cached = _CACHE[spec.name] = (ctrl, (ocp.x_min, ocp.x_max))
+        cached = _CACHE[name] = (ctrl, (ocp.x_min, ocp.x_max))
     cached[0].reset()
     return cached
 
@@ -212,7 +213,7 @@ def run_trial(trial: TrialSpec) -> dict[str, Any]:
     try:
         spec = CONTROLLERS[trial.controller]
         cfg = spec.config(trial.plant_overrides())
-        ctrl, box = _controller(spec, cfg)
+        ctrl, box = cached_controller(spec.name, cfg, spec.baseline)
         loop = runner.run_task(cfg, ctrl, runner.build_plant(cfg), box)
         dev = np.asarray(loop.deviation)
         k = loop.steps_to_converge

@@ -9,7 +9,6 @@ trajectory CSVs) only, so a reader can regenerate any number from the raw data.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -106,16 +105,6 @@ def collect(out: Path) -> list[dict[str, Any]]:
         except (OSError, ValueError):
             continue
     return records
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "" if not math.isfinite(v) else f"{v:.6g}"
-    return str(v)
 
 
 def open_loop_rows(records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
@@ -269,10 +258,10 @@ def write_csvs(out: Path) -> dict[str, Path]:
         "closed_loop": out / "data" / "closed_loop.csv",
         "speedups": out / "data" / "speedups.csv",
     }
-    write_atomic(paths["open_loop"], csv_text(OPEN_LOOP_COLUMNS, ol, _fmt))
-    write_atomic(paths["open_loop_deviation"], csv_text(DEVIATION_COLUMNS, dev, _fmt))
-    write_atomic(paths["closed_loop"], csv_text(CLOSED_LOOP_COLUMNS, closed_loop_rows(records), _fmt))
-    write_atomic(paths["speedups"], csv_text(SPEEDUP_COLUMNS, speedup_rows(records), _fmt))
+    write_atomic(paths["open_loop"], csv_text(OPEN_LOOP_COLUMNS, ol))
+    write_atomic(paths["open_loop_deviation"], csv_text(DEVIATION_COLUMNS, dev))
+    write_atomic(paths["closed_loop"], csv_text(CLOSED_LOOP_COLUMNS, closed_loop_rows(records)))
+    write_atomic(paths["speedups"], csv_text(SPEEDUP_COLUMNS, speedup_rows(records)))
     return paths
 
 
