@@ -45,7 +45,7 @@ def test_a_calibration_through_cflib_identifies_thrust_lag_latency_and_inertia(e
 @pytest.mark.xfail(
     strict=True,
     reason="known defect (2026-12-17): through real cflib the inertia scale comes out 1.03-1.04 for a true "
-    "1.13 (three runs, idle machine); the simulated-link tests hold it within 3 %",
+    "1.13 (three runs on 2026-12-17, one on the helper's own branch); the simulated-link tests hold it within 3 %",
 )
 @pytest.mark.timeout(150)
 def test_the_inertia_scale_through_cflib_is_within_3_percent(estimates) -> None:
