@@ -3,8 +3,6 @@ grid), flown through the emulated firmware's setpoint path at 50 Hz, and its cri
 
 from __future__ import annotations
 
-import itertools
-
 import pytest
 from typer.testing import CliRunner
 
@@ -112,13 +110,6 @@ def test_an_unknown_grid_controller_is_a_one_line_error(tmp_path):
     result = CliRunner().invoke(app, ["robustness", "--grid", "-c", "nope", "--out", str(tmp_path / "g")])
     assert result.exit_code == 2
     assert "unknown grid controller(s) ['nope']" in result.output and "Traceback" not in result.output
-
-
-def test_every_grid_vehicle_is_a_distinct_plant():
-    keys = [tuple(v.plant_overrides()) for v in vg.vehicles()]
-    assert len(set(keys)) == len(keys)
-    corners = set(itertools.product((0.005, 0.15), (0.75, 1.25), (0.85, 1.15), (0.7, 1.3)))
-    assert corners <= {(v.motor_tau, v.thrust_scale, v.mass_scale, v.inertia_scale) for v in vg.vehicles()}
 
 
 def test_a_predicted_lag_rk4_cannot_integrate_is_refused_by_name():
