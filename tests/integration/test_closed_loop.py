@@ -184,3 +184,14 @@ def test_a_control_period_below_h_steps_the_controller_at_the_flight_rate():
 def test_a_control_period_above_h_or_not_positive_is_refused(value, fragment):
     with pytest.raises(ConfigError, match=re.escape(fragment)):
         load_config("dms", "setpoint", "default", overrides=[f"task.control_period={value}"])
+
+
+def test_on_the_motors_path_the_default_prediction_needs_the_plant_to_lag():
+    """The `default` preset predicts a 0.1 s motor lag. On the motors path the NMPC closes the attitude
+    loop itself: on instantaneous motors that prediction makes it diverge; on motors that do lag
+    (0.07 s) it reaches the set-point."""
+    over = ["plant.command_path='motors'", "task.control_period=0.05", "task.max_time=2.0"]
+    fast = simulate(load_config("dms", "setpoint", "default", overrides=[*over, "plant.motor_tau=0"]))
+    assert fast.loop.stopped.startswith("left the box")
+    lagging = simulate(load_config("dms", "setpoint", "default", overrides=[*over, "plant.motor_tau=0.07"]))
+    assert lagging.loop.steps_to_converge is not None and lagging.loop.failures == 0
