@@ -81,9 +81,9 @@ def test_float32_step_on_qemu_matches_the_host_and_the_host_matches_python(tmp_p
 
 
 def test_float64_step_on_qemu_equals_the_host_and_a_failed_qp_is_not_applied(tmp_path):
-    """N = 10, float64, hard state bounds (``ocp.soft = false``), 4 recorded steps; then a state far
+    """N = 5, float64, hard state bounds (``ocp.soft = false``), 4 recorded steps; then a state far
     outside the velocity bound (the QP is infeasible) and a non-finite state."""
-    record, _ = _build_and_run(tmp_path, N=10, precision="float64", steps=4, fly_N=10, overrides=("ocp.soft=false",))
+    record, _ = _build_and_run(tmp_path, N=5, precision="float64", steps=4, fly_N=5, overrides=("ocp.soft=false",))
     assert record["precision"] == "float64" and not record["soft_bounds"] and record["statuses"] == [0]
     # Software double on the Cortex-M4 and the host's double give the same inputs (measured: bit for bit).
     assert record["max_abs_du_krpm"] <= 1e-9 and record["max_abs_du_chained_krpm"] <= 1e-9

@@ -25,8 +25,9 @@ TARGETS = (hover_state((-0.5, 0.5, 0.5)), hover_state((0.3, -0.2, 0.8)))
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return CompileOptions(cache_dir=tmp_path_factory.mktemp("cache"))
+def cache():
+    """The default compile cache, shared with the other tests and workers: its keys cover the code."""
+    return CompileOptions()
 
 
 def _controllers(nlp, cache, retry_cold=True, **options):

@@ -32,8 +32,9 @@ X0, X_REF = hover_state((0.0, 0.0, 0.0)), hover_state((-0.5, 0.5, 0.5))
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return CompileOptions(cache_dir=tmp_path_factory.mktemp("cache"))
+def cache():
+    """The default compile cache, shared with the other tests and workers: its keys cover the code."""
+    return CompileOptions()
 
 
 @pytest.mark.parametrize("soft", [False, True])

@@ -254,15 +254,10 @@ FIGURE8 = ["task.max_time=10.0", "task.settle_time=2.0"]
 
 
 @pytest.fixture(scope="module")
-def figure8_runs(tmp_path_factory) -> dict:
-    cache = tmp_path_factory.mktemp("cache")
+def figure8_runs() -> dict:
     return {
         "nmpc": runner.simulate(load_config("dms", "figure8", "fair", overrides=FIGURE8)),
-        "rti": runner.simulate(
-            load_config(
-                "dms", "figure8", "fair", overrides=[*FIGURE8, "solver.backend=rti", f"solver.cache_dir='{cache}'"]
-            )
-        ),
+        "rti": runner.simulate(load_config("dms", "figure8", "fair", overrides=[*FIGURE8, "solver.backend=rti"])),
         "pid": simulate_baseline(load_config("dms", "figure8", "fair", overrides=FIGURE8), "pid"),
     }
 

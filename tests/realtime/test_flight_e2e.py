@@ -2,7 +2,8 @@
 free UDP port, the flight loop connects with cflib, logs stateEstimateZ at 100 Hz and sends setpoints.
 
 The controller is the real-time iteration backend (``rti``; condensed collocation for dc), fast
-enough for both to fly at 50 Hz: the plan is re-solved from the latest state every period. (IPOPT
+enough for both to fly at 50 Hz (multiple shooting's set-point flight is the control flight of
+test_fuzz_flight.py, checked the same way): the plan is re-solved from the latest state every period. (IPOPT
 keeps only lower rates and overruns under load.) Every test here is marked ``realtime``.
 """
 
@@ -33,7 +34,7 @@ TARGET = (-0.5, 0.5, 0.5)
 pytestmark = pytest.mark.realtime  # every test here flies the virtual Crazyflie in real time
 
 
-def _check_log(path: Path, res: FlightResult | None = None) -> None:
+def check_log(path: Path, res: FlightResult | None = None) -> None:
     log = read_flight_log(path)
     assert not log.truncated and log.header is not None and log.summary is not None
     for line in path.read_text().splitlines():
@@ -46,28 +47,6 @@ def _check_log(path: Path, res: FlightResult | None = None) -> None:
 def _check_landed_at_rest(snap: dict) -> None:
     assert snap["on_ground"] and snap["state"][2] == 0.0
     assert not any(snap["motor_commands"]) and snap["rejected"] == 0 and snap["errors"] == 0
-
-
-@pytest.mark.timeout(150)
-def test_dms_flies_the_setpoint_task_through_cflib(tmp_path: Path) -> None:
-    cfg = load_config("dms", "setpoint", "fair", overrides=RTI)
-    with VirtualCrazyflieProcess(VehicleConfig()) as vcf:
-        res = fly(
-            vcf.uri,
-            cfg,
-            FlightOptions(rate_hz=RATE_HZ["dms"]),
-            log_path=tmp_path / "dms.jsonl",
-            cache_dir=tmp_path / "cache",
-        )
-        snap = vcf.snapshot()
-    reasons = [tr.reason for tr in res.transitions]
-    assert res.succeeded and res.exit_code == 0, reasons
-    assert res.reached and res.held and res.landed and res.phase is Phase.STOPPED
-    assert res.deviation_at_land is not None and res.deviation_at_land <= 0.05
-    assert res.hold_max_deviation is not None and res.hold_max_deviation <= 0.05
-    assert abs(snap["state"][0] - TARGET[0]) < 0.1 and abs(snap["state"][1] - TARGET[1]) < 0.1
-    _check_landed_at_rest(snap)
-    _check_log(res.log_path, res)
 
 
 @pytest.mark.timeout(150)
@@ -88,7 +67,7 @@ def test_dc_flies_the_setpoint_task_through_the_command_function(tmp_path: Path,
     out = capsys.readouterr()
     assert code == 0, out.out + out.err
     (log_path,) = tmp_path.glob("*_dc_setpoint.jsonl")
-    _check_log(log_path)
+    check_log(log_path)
     summary = read_flight_log(log_path).summary
     assert summary["succeeded"] and summary["deviation_at_land"] <= 0.05 and summary["method"] == "dc"
     _check_landed_at_rest(snap)
@@ -100,42 +79,6 @@ def test_dc_flies_the_setpoint_task_through_the_command_function(tmp_path: Path,
         "solve_times.png",
         "trajectory.png",
     ]
-
-
-@pytest.mark.timeout(180)
-def test_a_heavier_vehicle_with_another_thrust_map_after_calibration(tmp_path: Path) -> None:
-    # 15 % heavier and a thrust map 20 % stronger than fw_2025_09 assumes (the other direction, 20 %
-    # weaker, cannot hover at all: it would need a command of 63,600, above the firmware's 60,000)
-    vehicle = VehicleConfig(mass=0.033 * 1.15, thrust_max=0.12 * 1.2)
-    true_hover = ThrustMap(thrust_max=0.144).hover_command_for(0.033 * 1.15)  # 42,360
-    profiles = tmp_path / "profiles"
-    cfg = load_config("dms", "setpoint", "fair", overrides=RTI)
-    with VirtualCrazyflieProcess(vehicle) as vcf:
-        cal = calibrate(
-            vcf.uri, profile_dir=profiles, log_path=tmp_path / "calibration.jsonl", cache_dir=tmp_path / "cache"
-        )
-        assert cal.path == profiles / f"udp-127.0.0.1-{vcf.port}.toml"
-        assert cal.profile.hover_command == pytest.approx(true_hover, rel=0.02)
-        assert cal.guess_command == pytest.approx(44200, rel=0.01)  # what fw_2025_09 predicts for 33 g
-        profile = find_profile(vcf.uri, folder=profiles)
-        assert profile == cal.profile
-        time.sleep(0.5)
-        res = fly(
-            vcf.uri,
-            cfg,
-            FlightOptions(rate_hz=RATE_HZ["dms"]),
-            profile=profile,
-            log_path=tmp_path / "heavy.jsonl",
-            cache_dir=tmp_path / "cache",
-        )
-        snap = vcf.snapshot()
-    assert res.thrust_map.startswith("calibrated")
-    assert res.succeeded, [tr.reason for tr in res.transitions]
-    assert res.deviation_at_land <= 0.05 and res.hold_max_deviation <= 0.05
-    assert res.thrust_correction == pytest.approx(1.0, abs=0.05)  # the calibration left little to correct
-    _check_landed_at_rest(snap)
-    _check_log(res.log_path, res)
-    _check_log(tmp_path / "calibration.jsonl")
 
 
 #: The judged bound on the figure-8's tracking RMSE over its second period through cflib, m.
@@ -152,7 +95,7 @@ def _check_figure8(res: FlightResult, snap: dict) -> None:
     assert res.tracking_rmse_m < FIGURE8_RMSE_BOUND, (res.tracking_rmse_m, res.tracking_max_error_m)
     assert abs(snap["state"][0]) < 0.1 and abs(snap["state"][1]) < 0.1  # landed below the end point (0, 0)
     _check_landed_at_rest(snap)
-    _check_log(res.log_path, res)
+    check_log(res.log_path, res)
     summary = read_flight_log(res.log_path).summary
     assert summary["tracking_rmse_m"] == res.tracking_rmse_m and summary["succeeded"]
 
@@ -170,20 +113,27 @@ def test_figure8_through_cflib_tracks_within_2_cm(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(240)
-def test_figure8_on_a_heavier_vehicle_after_calibration(tmp_path: Path) -> None:
-    vehicle = VehicleConfig(mass=0.033 * 1.15)  # 15 % heavier than the model, the same thrust map
+def test_figure8_on_a_heavier_vehicle_with_another_thrust_map_after_calibration(tmp_path: Path) -> None:
+    # 15 % heavier and a thrust map 20 % stronger than fw_2025_09 assumes (the other direction, 20 %
+    # weaker, cannot hover at all: it would need a command of 63,600, above the firmware's 60,000)
+    vehicle = VehicleConfig(mass=0.033 * 1.15, thrust_max=0.12 * 1.2)
+    true_hover = ThrustMap(thrust_max=0.144).hover_command_for(0.033 * 1.15)  # 42,360
     profiles = tmp_path / "profiles"
     with VirtualCrazyflieProcess(vehicle) as vcf:
         cal = calibrate(
             vcf.uri, profile_dir=profiles, log_path=tmp_path / "calibration.jsonl", cache_dir=tmp_path / "cache"
         )
-        assert cal.profile.hover_command == pytest.approx(ThrustMap().hover_command_for(0.033 * 1.15), rel=0.02)
+        assert cal.path == profiles / f"udp-127.0.0.1-{vcf.port}.toml"
+        assert cal.profile.hover_command == pytest.approx(true_hover, rel=0.02)
+        assert cal.guess_command == pytest.approx(44200, rel=0.01)  # what fw_2025_09 predicts for 33 g
+        profile = find_profile(vcf.uri, folder=profiles)
+        assert profile == cal.profile
         time.sleep(0.5)
         res = fly(
             vcf.uri,
             load_config("dms", "figure8", "default"),
             FlightOptions(rate_hz=50.0),
-            profile=find_profile(vcf.uri, folder=profiles),
+            profile=profile,
             log_path=tmp_path / "heavy_figure8.jsonl",
             cache_dir=tmp_path / "cache",
         )
@@ -191,6 +141,7 @@ def test_figure8_on_a_heavier_vehicle_after_calibration(tmp_path: Path) -> None:
     assert res.thrust_map.startswith("calibrated")
     assert res.thrust_correction == pytest.approx(1.0, abs=0.05)  # the calibration left little to correct
     _check_figure8(res, snap)
+    check_log(tmp_path / "calibration.jsonl")
 
 
 @pytest.mark.timeout(120)
@@ -226,4 +177,4 @@ def test_link_loss_when_the_server_dies_mid_flight(tmp_path: Path) -> None:
     landing = [c for c in read_flight_log(log_path).cycles if c["phase"] == "land"]
     assert len(landing) <= options.supervisor.blind_land_time * options.rate_hz + 2
     assert res.exit_code in (1, 2)
-    _check_log(log_path, res)
+    check_log(log_path, res)

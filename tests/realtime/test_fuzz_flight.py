@@ -23,6 +23,7 @@ import pytest
 
 from crazympc.config import load_config
 from crazympc.crazyflie.flight import FlightOptions, FlightResult, fly
+from tests.realtime.test_flight_e2e import check_log
 
 pytestmark = pytest.mark.realtime
 
@@ -207,7 +208,8 @@ def _check_flight(res: FlightResult, report: dict[str, Any]) -> None:
 @pytest.mark.timeout(400)
 def test_a_flood_from_another_socket_does_not_change_the_flight(tmp_path: Path) -> None:
     control, quiet, _ = _flight(tmp_path, "control", fuzz_seed=None)
-    _check_flight(control, quiet)
+    _check_flight(control, quiet)  # multiple shooting's set-point flight through cflib, as flown without fuzz
+    check_log(control.log_path, control)
     assert quiet["stats"]["foreign"] == 0 and quiet["stats"]["probes"] == 0
 
     fuzzed, loud, fuzz = _flight(tmp_path, "fuzzed", fuzz_seed=20261217)

@@ -26,10 +26,16 @@ measured state: the firmware is booted, flown for :data:`SETTLE` on the window's
 setpoints of the window are delivered at their times.
 
 **The residual**, per state sample in a window: the measured minus the simulated roll and pitch
-(weighted by :data:`ANGLE_WEIGHT`) and body rates x and y. ``scipy.optimize.least_squares`` fits ``g``;
-its standard deviation is ``s^2 / (J^T J)`` with the residual variance ``s^2``, plus what the
-uncertainties of the motor lag and the latency (held fixed at their estimates) move it by
-(``dg/dtheta = -(J^T J)^-1 J^T J_theta``), plus the thrust scale's relative deviation in ``s = k / g``.
+(weighted by :data:`ANGLE_WEIGHT`) and body rates x and y. ``scipy.optimize.least_squares`` fits ``g``
+and the windows' timing (the latency of the module's setpoints and samples) together, from the
+translational fit's latency: a step response fixes its own timing far better than the slow height
+response does, and ``g`` moves with it (on a calibration through cflib, 1 ms of timing moves ``s`` by
+about 6 %; held at the translational estimate, at its bound 0, it came out 1.03-1.08 for a true 1.13).
+The timing may come out below zero: the emulated firmware's tick phase against the vehicle's, and a
+sample's reception time against its measurement, are not physical delays. A latency *given* to
+``identify`` is held. The deviation of ``g`` is the fit's (``s^2 (J^T J)^-1``, the residual variance
+``s^2``, over both parameters), plus what the motor lag's uncertainty (held at its estimate) moves it by
+(``dz/dtau = -(J^T J)^-1 J^T dr/dtau``), plus the thrust scale's relative deviation in ``s = k / g``.
 A log without such windows does not excite it: its deviation is infinite.
 """
 
@@ -61,9 +67,13 @@ SETTLE = 0.5
 ANGLE_WEIGHT = 10.0
 _BOUNDS = (0.1, 10.0)  # of g = k / s
 DIFF_STEP = 2e-3  # relative step of the finite differences in g
-#: Central-difference steps of the motor lag and of the latency (one firmware period: the setpoints
-#: take effect at its ticks), s.
-NUISANCE_STEP = (0.001, CONTROL_DT)
+#: Central-difference step of the timing (one firmware period: the setpoints take effect at its ticks), s.
+TIMING_STEP = CONTROL_DT
+#: Bounds of the fitted timing, s: below zero too, where the emulated firmware's tick phase or the
+#: samples' times lead the vehicle's (module docstring).
+TIMING_BOUNDS = (-0.02, 0.05)
+#: Central-difference step of the motor lag, s.
+NUISANCE_STEP = 0.001
 
 
 @dataclass(frozen=True)
@@ -74,6 +84,8 @@ class AttitudeFit:
         value: The inertia scale ``s = k / g`` (NaN without windows).
         std: Its standard deviation (the fit's, the nuisances', the thrust scale's; ``inf``: not seen).
         g, g_std: The fitted torque-per-inertia scale ``k / s`` and the fit's own deviation of it.
+        timing, timing_std: The latency that aligns the attitude windows (fitted with ``g`` unless it
+            was given), s, and its deviation (0: held).
         windows: Windows simulated; ``samples``: state samples in them.
         residual_rms: RMS of the weighted residual (rad/s).
     """
@@ -82,6 +94,8 @@ class AttitudeFit:
     std: float
     g: float
     g_std: float
+    timing: float
+    timing_std: float
     windows: int
     samples: int
     residual_rms: float
@@ -180,12 +194,17 @@ class _Simulator:
         for _ in range(round(SETTLE / CONTROL_DT)):
             self._step(fw, gain)
         self._x[:] = win.x0
-        t, t_end = float(win.t_samples[0]), float(win.t_samples[-1])
-        j = int(np.searchsorted(win.t_setpoints, t, side="right"))
+        t0, t_end = float(win.t_samples[0]), float(win.t_samples[-1])
+        j = int(np.searchsorted(win.t_setpoints, t0, side="right"))
+        # the ticks on the setpoints' phase (they are sent a period apart), the first at most a tick
+        # before the first sample: moving the timing then slides the samples along a fixed response
+        # (a smooth residual) instead of moving setpoints across ticks (a staircase)
+        anchor = float(win.t_setpoints[j]) if j < len(win.t_setpoints) else t0
+        t = anchor - CONTROL_DT * math.ceil((anchor - t0) / CONTROL_DT - 1e-9)
         n = math.ceil((t_end - t) / CONTROL_DT) + 2
         ts, out = t + CONTROL_DT * np.arange(n), np.empty((n, 4))
         for i in range(n):
-            while j < len(win.t_setpoints) and win.t_setpoints[j] <= ts[i] + 1e-9:
+            while j < len(win.t_setpoints) and win.t_setpoints[j] <= ts[i] + 0.5 * CONTROL_DT:
                 _deliver(fw, win.setpoints[j])
                 j += 1
             out[i, :2] = quat_to_euler(self._x[STATE.q])[:2]
@@ -222,57 +241,71 @@ def fit_inertia(
 
     Args:
         data: The logs.
-        thrust_scale, motor_tau, latency: (estimate, standard deviation) of each, held fixed in the fit.
+        thrust_scale, motor_tau: (estimate, standard deviation) of each, held fixed in the fit.
+        latency: (estimate, standard deviation): the start of the timing fitted with ``g``; a deviation
+            of 0 (a latency given) holds it.
         min_height: The lowest height a window's samples may have, m.
     """
     (k, k_std), (tau, tau_std), (lat, lat_std) = thrust_scale, motor_tau, latency
-    windows = [_window(d, i0, i1, lat) for d in data for i0, i1 in attitude_windows(d, lat, min_height)]
-    if not windows:
-        return AttitudeFit(math.nan, math.inf, math.nan, math.inf, 0, 0, math.nan)
+    spans = [(d, i0, i1) for d in data for i0, i1 in attitude_windows(d, lat, min_height)]
+    if not spans:
+        return AttitudeFit(math.nan, math.inf, math.nan, math.inf, lat, 0.0, 0, 0, math.nan)
     sims: dict[int, _Simulator] = {}
-    # the firmware's integer outputs make the residual a staircase at tiny steps: difference over 0.2 %
-    fun = lambda z: _residual(float(z[0]), tau, windows, sims)  # noqa: E731
-    sol = least_squares(fun, [k], bounds=_BOUNDS, x_scale=[0.05], diff_step=[DIFF_STEP])
+    free_timing = lat_std != 0
+    steps = np.array([DIFF_STEP * k, TIMING_STEP])[: 2 if free_timing else 1]
+
+    last: dict[str, np.ndarray] = {}
+
+    def fun(z: np.ndarray, tau_: float = tau) -> np.ndarray:
+        timing = float(z[1]) if free_timing else lat
+        r = _residual(float(z[0]), tau_, [_window(d, i0, i1, timing) for d, i0, i1 in spans], sims)
+        if tau_ == tau:
+            last["z"], last["r"] = np.array(z, dtype=float), r
+        return r
+
+    def jac(z: np.ndarray) -> np.ndarray:  # forward differences, from the residual least_squares just took
+        r0 = last["r"] if "z" in last and np.array_equal(last["z"], z) else fun(z)
+        cols = []
+        for i, d in enumerate(steps):
+            e = np.zeros(len(z))
+            e[i] = d
+            cols.append((fun(z + e) - r0) / d)
+        return np.column_stack(cols)
+
+    z0 = np.array([k, lat])[: len(steps)]
+    lo, hi = np.array([_BOUNDS[0], TIMING_BOUNDS[0]]), np.array([_BOUNDS[1], TIMING_BOUNDS[1]])
+    scale = np.array([0.05, TIMING_STEP])[: len(steps)]
+    sol = least_squares(fun, z0, jac=jac, bounds=(lo[: len(steps)], hi[: len(steps)]), x_scale=scale, xtol=1e-4)
     g = float(sol.x[0])
-    r, J = sol.fun, sol.jac[:, 0]
-    s2 = float(r @ r) / max(r.size - 1, 1)
-    info = float(J @ J)
-    g_std = math.sqrt(s2 / info) if info > 0 else math.inf
+    timing = float(sol.x[1]) if free_timing else lat
+    r, J = sol.fun, np.atleast_2d(sol.jac)
+    s2 = float(r @ r) / max(r.size - len(steps), 1)
+    info = J.T @ J
+    try:
+        cov = s2 * np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        cov = np.full((len(steps), len(steps)), math.inf)
+    g_std = math.sqrt(cov[0, 0]) if np.isfinite(cov[0, 0]) and cov[0, 0] >= 0 else math.inf
     var = g_std**2
-    for which, std, d in (("tau", tau_std, NUISANCE_STEP[0]), ("latency", lat_std, NUISANCE_STEP[1])):
-        if std == 0 or info == 0:
-            continue
-        if not math.isfinite(std):
+    if tau_std != 0 and math.isfinite(var):
+        if not math.isfinite(tau_std):
             var = math.inf
-            continue
-        r_pm = [_nuisance(which, sign * d, g, tau, lat, windows, sims) for sign in (1.0, -1.0)]
-        dg = -float(J @ ((r_pm[0] - r_pm[1]) / (2 * d))) / info  # dg/dtheta = -(J^T J)^-1 J^T dr/dtheta
-        var += (dg * std) ** 2
+        else:  # dz/dtau = -(J^T J)^-1 J^T dr/dtau
+            d = NUISANCE_STEP
+            dr = (fun(sol.x, tau + d) - fun(sol.x, tau - d)) / (2 * d)
+            dz = -np.linalg.solve(info, J.T @ dr)
+            var += (float(dz[0]) * tau_std) ** 2
     s = k / g
     rel = var / g**2 + (k_std / k) ** 2 if math.isfinite(var) and math.isfinite(k_std) else math.inf
+    timing_std = math.sqrt(cov[1, 1]) if free_timing and np.isfinite(cov[1, 1]) and cov[1, 1] >= 0 else 0.0
     return AttitudeFit(
         s,
         abs(s) * math.sqrt(rel),
         g,
         g_std,
-        len(windows),
-        sum(len(w.t_samples) for w in windows),
+        timing,
+        timing_std if free_timing else 0.0,
+        len(spans),
+        sum(i1 - i0 + 1 for _, i0, i1 in spans),
         float(np.sqrt(np.mean(r**2))),
     )
-
-
-def _nuisance(
-    which: str, d: float, g: float, tau: float, lat: float, windows: Sequence[_Window], sims: dict[int, _Simulator]
-) -> np.ndarray:
-    """The residual with the motor lag (``which = "tau"``) or the latency moved by ``d`` s."""
-    if which == "tau":
-        return _residual(g, tau + d, windows, sims)
-    shifted = [_window(w.data, *_span(w, lat), lat + d) for w in windows]
-    return _residual(g, tau, shifted, sims)
-
-
-def _span(win: _Window, latency: float) -> tuple[int, int]:
-    """The sample indices of ``win`` in its log."""
-    t_arr = win.t_samples + latency
-    idx = np.searchsorted(win.data.t_arrived, t_arr[[0, -1]] - 1e-9)
-    return int(idx[0]), int(idx[1])
