@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+
+# The suite builds every configuration's generated code from a cold cache (CI): at -O0 gcc builds it
+# about five times faster, the numbers bit for bit the same (crazympc.solvers.codegen.default_flags).
+os.environ.setdefault("CRAZYMPC_CFLAGS", "-O0")
+
 import numpy as np
 import pytest
 

@@ -5,6 +5,7 @@ parameters -> dynamics -> Ocp -> transcription -> Nlp -> solver -> controller ->
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -20,6 +21,7 @@ from crazympc.estimation import PredictionOptions, PredictiveController
 from crazympc.ocp import Ocp, SoftConstraints
 from crazympc.params import load_params
 from crazympc.references import PathKind, Reference, feasibility
+from crazympc.setpoint import ThrustMap
 from crazympc.sim.closed_loop import ClosedLoopResult, LoopOptions, run_closed_loop
 from crazympc.sim.plant import Plant, PlantKind
 from crazympc.sim.prediction import PredictionPlant
@@ -296,16 +298,21 @@ def run_task(
     plant: Plant | PredictionPlant,
     box: tuple[np.ndarray, np.ndarray],
     on_step: Callable[[ClosedLoopResult], None] | None = None,
+    thrust_map: ThrustMap | None = None,
 ) -> ClosedLoopResult:
     """Fly the task of ``cfg`` (start, reference or path, stopping rule) with any controller on
-    ``plant``, stopped once it leaves the state box ``box`` by ``task.abort_outside``."""
+    ``plant``, stopped once it leaves the state box ``box`` by ``task.abort_outside``; on the setpoints
+    path with the ground station's ``thrust_map`` (:class:`~crazympc.sim.closed_loop.LoopOptions`)."""
     x0, _ = task_states(cfg)
+    opts = loop_options(cfg)
+    if thrust_map is not None:
+        opts = dataclasses.replace(opts, thrust_map=thrust_map)
     return run_closed_loop(
         controller,
         plant,
         x0,
         task_reference(cfg),
-        loop_options(cfg),
+        opts,
         on_step=on_step,
         abort_box=box,
         abort_margin=cfg.task.abort_outside,

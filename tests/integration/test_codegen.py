@@ -122,3 +122,12 @@ def test_without_a_compiler_the_compiled_backends_fall_back_to_ipopt(tmp_path, s
     x0 = hover_state((0.0, 0.0, 0.5))
     step = NmpcController(nlp, solver).step(x0, hover_state((0.1, 0.0, 0.5)))
     assert step.success
+
+
+def test_the_default_flags_are_crazympc_cflags_else_o2(tmp_path, monkeypatch):
+    monkeypatch.delenv("CRAZYMPC_CFLAGS", raising=False)
+    assert CompileOptions().flags == ("-O2",)
+    monkeypatch.setenv("CRAZYMPC_CFLAGS", " -O0  -g ")
+    assert CompileOptions().flags == ("-O0", "-g")
+    lib = build("t_flags", _functions(), CompileOptions(cache_dir=tmp_path))
+    assert lib is not None and "-g" in lib.path.parent.joinpath("meta.json").read_text()  # the key covers them

@@ -190,7 +190,7 @@ def test_cli_default_preset_has_soft_constraints_and_the_real_time_iteration(tmp
 def test_solver_section_keeps_its_keys_and_builds_the_options_each_backend_takes():
     from crazympc.controller import ControllerOptions
     from crazympc.solvers import FatropOptions, IpoptOptions
-    from crazympc.solvers.codegen import CompileOptions
+    from crazympc.solvers.codegen import CompileOptions, default_flags
 
     keys = set(keys_of(SolverSection))
     assert {
@@ -205,7 +205,7 @@ def test_solver_section_keeps_its_keys_and_builds_the_options_each_backend_takes
     assert s.controller() == ControllerOptions(warm_start=True, retry_cold=True)
     sqp = s.sqp()
     assert (sqp.max_iter, sqp.tol, sqp.qp_tol, sqp.rti_correction, sqp.prepare_threads) == (50, 1e-7, 1e-8, 1e-8, 1)
-    assert sqp.compile == CompileOptions(enabled=True, compiler="gcc", flags=("-O2",), cache_dir=None)
+    assert sqp.compile == CompileOptions(enabled=True, compiler="gcc", flags=default_flags(), cache_dir=None)
     assert s.qp_mode == "auto" and sqp.qp_mode == "speed_abs"  # the section keeps the choice, SqpOptions resolves it
     custom = load_config(
         "dms", overrides=['solver.compile_flags="-O3 -march=native"', "solver.cache_dir=/tmp/c", "solver.compile=false"]

@@ -64,6 +64,34 @@ def test_a_vehicle_that_cannot_hover_is_not_held_and_says_why():
     assert "in_box" in rec["failed_checks"] and "reached" in rec["failed_checks"]
 
 
+@pytest.mark.slow
+def test_an_identified_vehicle_is_flown_with_its_calibrated_map():
+    """A light vehicle with a weak thrust map, slow motors and a large inertia: calibrated and
+    identified first, then flown with the profile's map."""
+    vehicle = vg.Vehicle(0.1, 0.75, 0.85, 1.3)
+    rec = vg.run_grid_trial(vg.GridTrial(0, "identified-dms", vehicle))
+    ident = rec["identified"]
+    assert rec["error"] is None and ident["error"] is None, ident
+    assert ident["truth"] == pytest.approx(
+        {"thrust_scale": 0.75 / 0.85, "motor_time_constant": 0.1, "inertia_scale": 1.3 / 0.85}
+    )
+    assert ident["thrust_scale"]["value"] == pytest.approx(0.75 / 0.85, rel=0.03)
+    assert abs(ident["motor_time_constant"]["value"] - 0.1) < 0.010
+    # the profile's hover command is the one the vehicle needs: fw_2025_09's for its mass over 0.75
+    assert ident["hover_command"] == pytest.approx(ThrustMap().hover_command_for(0.033 * 0.85) / 0.75, rel=0.03)
+    errs = vg.identification_errors(rec)
+    assert errs["calibrated"] and abs(errs["thrust_scale_error_pct"]) < 3.0 and abs(errs["motor_lag_error_ms"]) < 10
+    assert rec["held"], rec["failed_checks"]
+
+
+@pytest.mark.slow
+def test_a_vehicle_that_cannot_be_calibrated_is_flown_without_a_profile_and_says_why():
+    rec = vg.run_grid_trial(vg.GridTrial(0, "identified-dms", vg.Vehicle(0.05, 0.75, 1.15, 1.0)))
+    assert rec["identified"]["error"].startswith("CalibrationError: ")
+    assert not rec["held"] and vg.identification_errors(rec)["calibrated"] is False
+    assert vg.grid_rows([rec])[0]["error"] == rec["identified"]["error"]  # the row says why
+
+
 def test_the_grid_sweep_resumes_and_writes_its_report(tmp_path, monkeypatch):
     few = [vg.Vehicle(0.1, 1.0, 1.0, 1.0), vg.Vehicle(0.1, 0.75, 1.15, 1.0)]
     monkeypatch.setattr(vg, "vehicles", lambda: few)

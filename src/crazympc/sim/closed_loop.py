@@ -79,6 +79,9 @@ class LoopOptions:
             shorter one flies as the flight loop does (50 Hz on h = 0.05 s): every period the
             controller solves again from the measured state, the plan's nodes still h apart; an
             estimator (:class:`~crazympc.estimation.PredictiveController`) is told the period.
+        thrust_map: The ground station's force -> command map on the setpoints path (``None``: the
+            ``fw_2025_09`` map, the emulated firmware's default); a profile's calibrated map flies as
+            ``fly`` does with that profile (:func:`crazympc.crazyflie.flight.resolve_thrust_map`).
     """
 
     tol: float = 0.05
@@ -88,6 +91,7 @@ class LoopOptions:
     stop_rule: StopRule = StopRule.TOLERANCE
     stop_count: int = 50
     control_period: float | None = None
+    thrust_map: ThrustMap | None = None
 
     def __post_init__(self) -> None:
         period = self.control_period
@@ -274,7 +278,10 @@ def run_closed_loop(
     reference_at, command_reference = _reference_functions(x_ref, reference, controller, h, h_plan)
     if x_ref.shape != (STATE.size,) or not np.isfinite(x_ref).all():
         raise ConfigError(f"reference state must be 13 finite numbers, got {x_ref.tolist()}")
-    drive = _Prediction(plant, x) if isinstance(plant, PredictionPlant) else _Drive(plant, controller, h, h_plan, x)
+    if isinstance(plant, PredictionPlant):
+        drive: _Prediction | _Drive = _Prediction(plant, x)
+    else:
+        drive = _Drive(plant, controller, h, h_plan, x, opts.thrust_map)
     told = {"dt": h} if h != h_plan and isinstance(controller, PredictiveController) else {}
     res = ClosedLoopResult(h=h, x_ref=x_ref, tol=opts.tol, reference=reference)
     _record_state(res, 0.0, x, x_ref)
@@ -352,10 +359,19 @@ class _Stop:
 class _Drive:
     """The plant side of a run on a :class:`Plant`: state estimate, command path, latency queue."""
 
-    def __init__(self, plant: Plant, controller: Controller, h: float, h_plan: float, x0: np.ndarray):
+    def __init__(
+        self,
+        plant: Plant,
+        controller: Controller,
+        h: float,
+        h_plan: float,
+        x0: np.ndarray,
+        thrust_map: ThrustMap | None = None,
+    ):
         self.plant, self.n = plant, steps_per_period(h, plant.config.dt)
         self.rng = np.random.default_rng(plant.realism.seed)
-        self.commands, self.run = _start_plant(plant, controller_dynamics(controller), h, h_plan, x0, self.rng)
+        model = controller_dynamics(controller)
+        self.commands, self.run = _start_plant(plant, model, h, h_plan, x0, self.rng, thrust_map)
         self.queue: deque[tuple[int, Any]] = deque()  # (plant step at which it arrives, command)
 
     def measure(self, x: np.ndarray) -> np.ndarray:
@@ -385,7 +401,13 @@ class _Prediction:
 
 
 def _start_plant(
-    plant: Plant, model: Dynamics, h: float, h_plan: float, x: np.ndarray, rng: np.random.Generator
+    plant: Plant,
+    model: Dynamics,
+    h: float,
+    h_plan: float,
+    x: np.ndarray,
+    rng: np.random.Generator,
+    thrust_map: ThrustMap | None = None,
 ) -> tuple[PlanSetpoints | None, PlantRun]:
     """The ground station's setpoint conversion (None on the motors path) and the started plant run.
 
@@ -394,7 +416,7 @@ def _start_plant(
     """
     if plant.realism.command_path is not CommandPath.SETPOINTS:
         return None, plant.start(x, rng, model.hover_input())
-    commands = PlanSetpoints(model, h_plan, period=h)
+    commands = PlanSetpoints(model, h_plan, period=h, thrust_map=thrust_map)
     onboard = OnboardFirmware(plant.nominal_dynamics, plant.config.dt)
     return commands, plant.start(x, rng, commands.hover(), onboard)
 
@@ -500,13 +522,13 @@ class PlanSetpoints:
     As the flight loop does (:mod:`crazympc.crazyflie.flight`): a fresh plan is converted at t = 0;
     after a failed solve the last successful plan is sampled as far along as it has aged; once the
     controller falls back to hover, a level setpoint with the model's weight. Default setpoint
-    options and the ``fw_2025_09`` thrust map (the emulated firmware's default).
+    options and, unless another is given, the ``fw_2025_09`` thrust map (the emulated firmware's default).
     """
 
-    def __init__(self, dynamics: Dynamics, h: float, period: float | None = None):
+    def __init__(self, dynamics: Dynamics, h: float, period: float | None = None, thrust_map: ThrustMap | None = None):
         self.dynamics, self.h = dynamics, h
         self.period = h if period is None else period  # time between two setpoints, s
-        self.thrust_map = ThrustMap()
+        self.thrust_map = ThrustMap() if thrust_map is None else thrust_map
         self.options = SetpointOptions()
         self._plan: tuple[np.ndarray, np.ndarray] | None = None
         self._age = 0

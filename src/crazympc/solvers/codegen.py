@@ -13,7 +13,8 @@ its flags and the CasADi version. So:
 * without a working compiler, :func:`build` returns ``None`` and warns, and callers use the
   uncompiled CasADi functions.
 
-Cache folder: ``$CRAZYMPC_CACHE`` or ``~/.cache/crazympc``. Compiler: ``$CC`` or ``gcc``.
+Cache folder: ``$CRAZYMPC_CACHE`` or ``~/.cache/crazympc``. Compiler: ``$CC`` or ``gcc``; flags: ``$CRAZYMPC_CFLAGS`` or
+``-O2`` (:func:`default_flags`).
 """
 
 from __future__ import annotations
@@ -36,21 +37,31 @@ from crazympc.solvers.cache import default_cache_dir
 from crazympc.solvers.hpipm_lib import HpipmLibrary
 
 
+def default_flags() -> tuple[str, ...]:
+    """``$CRAZYMPC_CFLAGS`` split on spaces when set, else ``-O2``. (``-O0`` builds the generated code
+    about five times faster and runs it slower: what the test suite, which builds every
+    configuration from a cold cache, uses. On x86-64's baseline instruction set no multiply-add is
+    fused at any level: the default preset's closed loops came out bit for bit the same at -O0 and
+    -O2, both transcriptions.)"""
+    env = os.environ.get("CRAZYMPC_CFLAGS", "").split()
+    return tuple(env) if env else ("-O2",)
+
+
 @dataclass(frozen=True)
 class CompileOptions:
     """How generated code is compiled.
 
     Attributes:
         enabled: Compile at all (False: always use the uncompiled CasADi functions).
-        compiler: C compiler command.
-        flags: Optimisation and code flags (``-fPIC -shared`` are always added).
+        compiler: C compiler command (``$CC`` or ``gcc``).
+        flags: Optimisation and code flags (:func:`default_flags`; ``-fPIC -shared`` are always added).
         cache_dir: Cache folder (``None``: :func:`default_cache_dir`).
         timeout: Longest a compile may take, s.
     """
 
     enabled: bool = True
     compiler: str = field(default_factory=lambda: os.environ.get("CC", "gcc"))
-    flags: tuple[str, ...] = ("-O2",)
+    flags: tuple[str, ...] = field(default_factory=default_flags)
     cache_dir: Path | None = None
     timeout: float = 300.0
 

@@ -39,6 +39,7 @@ from crazympc.config import RunConfig, load_config
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError
 from crazympc.experiments.reporting import csv_text, read_csv
+from crazympc.experiments.robustness.identified import COMPARED, identify_vehicle
 from crazympc.experiments.robustness.trials import cached_controller
 from crazympc.params import load_params
 from crazympc.records import jsonable, write_atomic
@@ -69,6 +70,9 @@ class GridController:
     method: str
     preset: str = "default"
     overrides: tuple[str, ...] = ()
+    #: Calibrate and identify each vehicle first and fly it with its profile
+    #: (:mod:`crazympc.experiments.robustness.identified`).
+    identified: bool = False
 
     def config(self, plant: tuple[str, ...] = ()) -> RunConfig:
         task = (f"task.max_time={RUN_S}", "task.stop_at_tolerance=false", f"task.control_period={CONTROL_PERIOD}")
@@ -80,6 +84,8 @@ GRID_CONTROLLERS: dict[str, GridController] = {
     for c in (
         GridController("default-dms", "dms"),
         GridController("default-dc", "dc"),
+        GridController("identified-dms", "dms", identified=True),
+        GridController("identified-dc", "dc", identified=True),
     )
 }
 
@@ -180,8 +186,13 @@ def run_grid_trial(trial: GridTrial) -> dict[str, Any]:
     try:
         spec = GRID_CONTROLLERS[trial.controller]
         cfg = spec.config(trial.vehicle.plant_overrides())
+        thrust_map = None
+        if spec.identified:
+            v = trial.vehicle
+            ident = identify_vehicle(v.motor_tau, v.thrust_scale, v.mass_scale, v.inertia_scale, cfg, LATENCY)
+            out["identified"], thrust_map = ident.record, ident.thrust_map
         ctrl, box = cached_controller(spec.name, cfg)
-        loop = runner.run_task(cfg, ctrl, runner.build_plant(cfg), box)
+        loop = runner.run_task(cfg, ctrl, runner.build_plant(cfg), box, thrust_map=thrust_map)
         m = last_second(loop)
         left = loop.stopped.startswith("left the box")
         reached = loop.steps_to_converge is not None
@@ -233,11 +244,33 @@ GRID_COLUMNS = (
     "time_to_reach_s",
     "failures",
     "error",
+    "calibrated",
+    "thrust_scale_error_pct",
+    "motor_lag_error_ms",
+    "inertia_scale_error_pct",
 )
 
 
 def _mm(metres: float | None) -> float | None:
     return None if metres is None else 1e3 * metres
+
+
+def identification_errors(trial: dict[str, Any]) -> dict[str, Any]:
+    """An identified trial's calibration outcome and estimate errors against the vehicle's truth
+    (thrust and inertia scale in %, the motor lag in ms; empty for a trial flown without a profile)."""
+    keys = GRID_COLUMNS[-3:]  # thrust scale, motor lag, inertia scale: as COMPARED
+    ident = trial.get("identified")
+    if not ident:
+        return dict.fromkeys(("calibrated", *keys))
+    out: dict[str, Any] = {"calibrated": ident.get("error") is None}
+    for name, key, unit in zip(COMPARED, keys, (100.0, 1e3, 100.0), strict=True):
+        est, truth = ident.get(name), ident["truth"][name]
+        if est is None:
+            out[key] = None
+        else:
+            err = est["value"] - truth
+            out[key] = unit * (err / truth if unit == 100.0 else err)
+    return out
 
 
 def grid_rows(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -258,7 +291,8 @@ def grid_rows(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "max_error_mm": _mm(t.get("max_error_m")),
                 "time_to_reach_s": t.get("time_to_reach_s"),
                 "failures": t.get("failures"),
-                "error": t.get("error") or "",
+                "error": t.get("error") or (t.get("identified") or {}).get("error") or "",
+                **identification_errors(t),
             }
         )
     return rows
@@ -279,6 +313,12 @@ def grid_summary(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
         can = [t for t in ts if (t.get("thrust_to_weight") or 0.0) >= 1.0]
         flown = [t for t in can if not t.get("error") and t.get("run_s", 0.0) >= RUN_S - 1e-9]
         held = [t for t in ts if t.get("held")]
+        errs = [identification_errors(t) for t in ts if t.get("identified")]
+        calibrated = [e for e in errs if e["calibrated"]]
+
+        def worst(key: str, errs: list[dict[str, Any]] = calibrated) -> float | None:
+            vals = [abs(e[key]) for e in errs if e[key] is not None]
+            return max(vals) if vals else None
 
         out.append(
             {
@@ -294,6 +334,10 @@ def grid_summary(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "left_box": sum("in_box" in (t.get("failed_checks") or []) for t in ts),
                 "errors": sum(bool(t.get("error")) for t in ts),
                 "failed_solves": int(sum(t.get("failures") or 0 for t in ts)),
+                "calibrated": len(calibrated) if errs else None,
+                "worst_thrust_scale_error_pct": worst("thrust_scale_error_pct"),
+                "worst_motor_lag_error_ms": worst("motor_lag_error_ms"),
+                "worst_inertia_scale_error_pct": worst("inertia_scale_error_pct"),
             }
         )
     return out
@@ -312,11 +356,17 @@ GRID_SUMMARY_COLUMNS = (
     "left_box",
     "errors",
     "failed_solves",
+    "calibrated",
+    "worst_thrust_scale_error_pct",
+    "worst_motor_lag_error_ms",
+    "worst_inertia_scale_error_pct",
 )
 GRID_FIGURE = "grid_criteria.png"
 #: Columns of ``grid_not_held.csv`` (and the report's list): the vehicles a controller did not hold.
 NOT_HELD_COLUMNS = tuple(
-    c for c in GRID_COLUMNS if c not in ("held", "max_error_mm", "time_to_reach_s", "failures", "error")
+    c
+    for c in GRID_COLUMNS[: GRID_COLUMNS.index("calibrated") + 1]
+    if c not in ("held", "max_error_mm", "time_to_reach_s", "failures", "error")
 )
 
 
