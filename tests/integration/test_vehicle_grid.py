@@ -3,6 +3,8 @@ grid), flown through the emulated firmware's setpoint path at 50 Hz, and its cri
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from typer.testing import CliRunner
 
@@ -121,10 +123,14 @@ def test_the_grid_sweep_resumes_and_writes_its_report(tmp_path, monkeypatch):
     monkeypatch.setattr(sweep, "run_grid_trial", fake)
     run_grid_sweep(tmp_path, ["default-dms"], workers=1)
     assert calls == ["default-dms@0", "default-dms@1"]
+    first = json.loads((tmp_path / "sweep.json").read_text())["provenance"]
     with pytest.raises(ConfigError, match="already holds 2 trials: pass --resume"):
         run_grid_sweep(tmp_path, ["default-dms"], workers=1)
+    monkeypatch.setattr(sweep, "provenance", lambda: {**first, "date": "later"})
     run_grid_sweep(tmp_path, ["default-dms"], workers=1, resume=True)
     assert len(calls) == 2  # nothing flown again
+    again = json.loads((tmp_path / "sweep.json").read_text())
+    assert again["provenance"] == first and "resumed" not in again  # the run that flew them, not this one
     summary = read_csv(tmp_path / "grid_summary.csv")
     assert [(r["held"], r["can_hover"], r["held_of_can_hover"]) for r in summary] == [("1", "1", "1")]
     assert float(summary[0]["worst_height_offset_mm"]) == pytest.approx(0.1)  # over the vehicles that can hover

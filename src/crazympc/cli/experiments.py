@@ -228,9 +228,10 @@ def robustness_cmd(
 
 def _grid_sweep(controllers, workers, executor, scheduler, out, resume) -> None:
     """``crazympc robustness --grid``: every vehicle of the grid, a progress bar, the summary."""
-    from crazympc.experiments.robustness import GRID_CONTROLLERS, grid_summary, run_grid_sweep
+    from crazympc.experiments.robustness import grid_summary, run_grid_sweep
+    from crazympc.experiments.robustness.grid import DEFAULT_GRID_CONTROLLERS
 
-    chosen = controllers or list(GRID_CONTROLLERS)
+    chosen = controllers or list(DEFAULT_GRID_CONTROLLERS)
     if out == Path("results/study/robustness"):
         out = Path("results/robustness-grid")
     done = {"n": 0}

@@ -88,6 +88,8 @@ GRID_CONTROLLERS: dict[str, GridController] = {
         GridController("identified-dc", "dc", identified=True),
     )
 }
+#: What ``crazympc robustness --grid`` flies without ``-c``: the preset as shipped.
+DEFAULT_GRID_CONTROLLERS = ("default-dms", "default-dc")
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from typing import Any
 from crazympc.crazyflie.profile import find_profile, plant_overrides
 from crazympc.errors import ConfigError
 from crazympc.experiments.robustness.grid import (
+    DEFAULT_GRID_CONTROLLERS,
     GRID_CONTROLLERS,
     HELD_RULE,
     INERTIA_SCALES,
@@ -176,7 +177,7 @@ def _sweep_meta(
 
 def run_grid_sweep(
     out: str | Path,
-    controllers: Iterable[str] = tuple(GRID_CONTROLLERS),
+    controllers: Iterable[str] = DEFAULT_GRID_CONTROLLERS,
     workers: int = 2,
     executor: Executor | str = Executor.LOCAL,
     scheduler: str | None = None,
@@ -205,12 +206,33 @@ def run_grid_sweep(
         "controllers": {n: jsonable(asdict(GRID_CONTROLLERS[n])) for n in names},
         "provenance": provenance(),
     }
-    write_atomic(out_dir / "sweep.json", json.dumps(jsonable(meta), indent=2) + "\n")
     todo = [s for s in specs if s.id not in done]
+    _keep_first_provenance(out_dir / "sweep.json", meta, resumed=bool(done), flying=bool(todo))
+    write_atomic(out_dir / "sweep.json", json.dumps(jsonable(meta), indent=2) + "\n")
     _fly(todo, out_dir / TRIALS_LOG, which, workers, scheduler, on_trial, run_grid_trial)
     trials = read_trials(out_dir)
     write_grid_report(out_dir, trials)
     return trials
+
+
+def _keep_first_provenance(path: Path, meta: dict[str, Any], resumed: bool, flying: bool) -> None:
+    """On a resumed sweep, the provenance stays the one of the run that flew the first trials (the
+    date a table shows); this run's goes into ``resumed`` when it flies trials too."""
+    if not resumed or not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return
+    first = old.get("provenance")
+    if not isinstance(first, dict):
+        return
+    later = list(old.get("resumed") or [])
+    if flying:
+        later.append(meta["provenance"])
+    meta["provenance"] = first
+    if later:
+        meta["resumed"] = later
 
 
 def _fly(
