@@ -72,7 +72,7 @@ class HoverGains:
         kp_xy, kd_xy: Horizontal loop, 1/s^2, 1/s (slow: the firmware's attitude loop lags).
         integral_limit: Bound of ``ki_z * integral``, as a fraction of g.
         max_tilt_deg: Tilt limit, deg.
-        max_accel_z: Bound of the commanded vertical acceleration, m/s^2.
+        max_accel_z: Bound of the height loop's PD acceleration, m/s^2 (the integral comes on top).
     """
 
     kp_z: float = 4.0

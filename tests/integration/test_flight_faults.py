@@ -307,3 +307,41 @@ def test_offset_free_lag_aware_prediction_flies_a_weaker_vehicle_without_height_
     assert d[-1][2] == pytest.approx(g - g / 0.85, rel=0.05) and max(abs(d[-1][0]), abs(d[-1][1])) < 0.1
     assert len(next(c["plan_x1"] for c in log.cycles if c.get("plan_x1") is not None)) == 13 + 4 + 3
     assert "disturbance" not in logs["plain"].cycles[-1]
+
+
+def test_the_height_integral_is_not_cut_by_the_acceleration_bound():
+    """A vehicle 47 % stronger than the guess map (thrust x1.25, mass x0.85) hovers at -3.1 m/s^2 of
+    the guess's acceleration, beyond max_accel_z = 3: the integral that absorbs it comes on top of the
+    bounded PD part (before, the sum was bounded and the calibration of such a vehicle never settled)."""
+    hc = HoverController(0.033, 9.81)
+    g = hc.gains
+    needed = 9.81 * (1 / 1.47 - 1)  # -3.13 m/s^2
+    hc.reset(needed / g.ki_z)
+    at_rest = np.r_[0.0, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0, np.zeros(6)]
+    cmd = hc.update(at_rest, np.array([0.0, 0.0, 0.3]), dt=0.0)
+    assert needed < -g.max_accel_z
+    assert cmd.total_force == pytest.approx(0.033 * (9.81 + needed))
+    far_below = hc.update(at_rest, np.array([0.0, 0.0, 2.3]), dt=0.0)  # the PD part alone is bounded
+    assert far_below.total_force == pytest.approx(0.033 * (9.81 + g.max_accel_z + needed))
+
+
+def test_the_final_zero_setpoints_end_on_a_clock_that_stops_short_of_the_end():
+    """A simulated clock in 2 ms ticks accumulates rounding: the end time may lie a rounding error
+    past the last tick it can reach. The zero setpoints are counted in periods, so they end."""
+    from crazympc.crazyflie.link import send_zero_setpoints
+
+    class TickClock:
+        def __init__(self) -> None:
+            self.t = 15.572000000000001
+
+        def now(self) -> float:
+            return self.t
+
+        def sleep_until(self, t: float) -> None:
+            while self.t + 0.002 <= t + 1e-12:
+                self.t += 0.002
+
+    link = SimpleNamespace(clock=TickClock(), lost=None, sent=[])
+    link.send_setpoint = link.sent.append
+    send_zero_setpoints(link, 2.5, period=0.1)
+    assert len(link.sent) == 26 and link.clock.t == pytest.approx(15.572 + 2.5, abs=0.0021)

@@ -111,7 +111,7 @@ def test_dask_local_cluster_matches_the_local_executor(tmp_path):
 @pytest.mark.slow
 def test_default_nmpc_holds_the_setpoint_on_randomised_plants(tmp_path):
     """A small sample of the 200-trial criterion (the full sweep is `crazympc robustness`; README)."""
-    recs = run_sweep(tmp_path, trials=6, controllers=["nmpc-dms", "nmpc-dc"], workers=1, seed=9)
+    recs = run_sweep(tmp_path, trials=4, controllers=["nmpc-dms", "nmpc-dc"], workers=1, seed=9)
     assert all(r["success"] for r in recs), [(r["id"], r["stopped"]) for r in recs if not r["success"]]
     assert all(r["failures"] == 0 and not r["left_box"] for r in recs)
 

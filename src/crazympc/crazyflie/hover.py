@@ -83,8 +83,11 @@ class HoverController:
         if integrate and dt > 0:
             limit = g.integral_limit * self.gravity / g.ki_z if g.ki_z > 0 else 0.0
             self.integral = float(np.clip(self.integral + e[2] * dt, -limit, limit))
-        a_z = g.kp_z * e[2] + g.kd_z * (vr[2] - v[2]) + g.ki_z * self.integral
-        a_z = float(np.clip(a_z, -g.max_accel_z, g.max_accel_z))
+        # the PD part is bounded; the integral (bounded by integral_limit) comes on top: it is the
+        # thrust-map or mass error it absorbs, which may exceed max_accel_z (a vehicle 47 % stronger
+        # than the guess hovers at -3.1 m/s^2 of the guess's acceleration)
+        a_pd = g.kp_z * e[2] + g.kd_z * (vr[2] - v[2])
+        a_z = float(np.clip(a_pd, -g.max_accel_z, g.max_accel_z)) + g.ki_z * self.integral
         _, _, yaw = quat_to_euler(x[STATE.q])
         if hold_xy:
             a_w = g.kp_xy * e[:2] + g.kd_xy * (vr[:2] - v[:2])

@@ -229,15 +229,19 @@ def call_with_timeout(fn: Callable[[], T], timeout: float, what: str) -> T:
 
 
 def send_zero_setpoints(link: Link, duration: float, period: float = 0.1) -> None:
-    """Keep sending the zero setpoint for ``duration`` s (see ``FlightOptions.final_zero_time``)."""
+    """Keep sending the zero setpoint for ``duration`` s (see ``FlightOptions.final_zero_time``): at
+    the start, every ``period`` and at the end. Counted in periods, not by comparing times: a simulated
+    clock that steps in firmware ticks may stop a rounding error short of an end time and never pass it."""
     clock = link.clock
-    t_end = clock.now() + duration
-    while link.lost is None:
+    start = clock.now()
+    n = max(1, math.ceil(duration / period - 1e-9))
+    for i in range(n + 1):
+        if link.lost is not None:
+            return
         try:
             link.send_setpoint(RpytSetpoint.zero())
-            if clock.now() >= t_end:
-                return
-            clock.sleep_until(min(clock.now() + period, t_end))
+            if i < n:
+                clock.sleep_until(start + min((i + 1) * period, duration))
         except KeyboardInterrupt:  # the motors are off already
             continue
 

@@ -33,13 +33,20 @@ from crazympc.mcu.toolchain import (
 )
 from crazympc.records import prepare_out_dir
 from crazympc.runner import build_dynamics, build_ocp, build_transcription
+from crazympc.solvers.codegen import default_flags
 
 #: The controller's own objects (not the harness, the platform or the recorded sequence).
 CONTROLLER_OBJECTS = ("cmpc_stage", "cmpc_problem", "mcu_rti", "mcu_qp_daqp")
 #: DAQP's allocations, routed to the static arena of ``mcu_qp_daqp.c``.
 ARENA_DEFINES = ("-Dmalloc=cmpc_arena_malloc", "-Dcalloc=cmpc_arena_calloc", "-Drealloc=cmpc_arena_realloc",
                  "-Dfree=cmpc_arena_free")  # fmt: skip
-HOST_FLAGS = ("-O2", "-std=gnu11")
+
+
+def host_flags() -> tuple[str, ...]:
+    """The host builds' flags: the generated code's (``$CRAZYMPC_CFLAGS`` or ``-O2``) and GNU C11."""
+    return (*default_flags(), "-std=gnu11")
+
+
 #: The RAM of the linker script (the chip's 128 KB SRAM + 64 KB CCM; QEMU models them as one).
 RAM_BYTES = 192 * 1024
 
@@ -142,7 +149,7 @@ def host_run(
     tools: Tools, src: Path, daqp: Path, files: list[str], precision: Precision, obj: Path
 ) -> tuple[HarnessRun, str]:
     """Compile the harness for the host in ``precision`` and run it: (parsed run, its output)."""
-    flags = [*HOST_FLAGS, "-DCMPC_PROFILE", *_c_flags(precision)]
+    flags = [*host_flags(), "-DCMPC_PROFILE", *_c_flags(precision)]
     objects = _compile_objects(tools.host_cc, flags, src, daqp, [*files, "mcu_platform_host.c"], obj)
     exe = obj / "harness"
     run([tools.host_cc, *map(str, objects), "-lm", "-o", str(exe)], obj, "linking the host harness")
@@ -153,7 +160,7 @@ def host_run(
 def arena_size(tools: Tools, src: Path, daqp: Path, precision: Precision, obj: Path) -> int:
     """Bytes DAQP allocates at init in ``precision``, measured on the host (``mcu_size.c``): an upper
     bound of the target's (its pointers are 4 bytes, the host's 8)."""
-    flags = [*HOST_FLAGS, *_c_flags(precision)]
+    flags = [*host_flags(), *_c_flags(precision)]
     objects = _compile_objects(tools.host_cc, flags, src, daqp, ["cmpc_problem.c", "mcu_qp_daqp.c", "mcu_size.c"], obj)
     exe = obj / "size"
     run([tools.host_cc, *map(str, objects), "-lm", "-o", str(exe)], obj, "linking the arena sizing program")
