@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import os
 
-# The suite builds every configuration's generated code from a cold cache (CI): at -O0 gcc builds it
-# about five times faster, the numbers bit for bit the same (crazympc.solvers.codegen.default_flags).
-os.environ.setdefault("CRAZYMPC_CFLAGS", "-O0")
-
 import numpy as np
 import pytest
 
@@ -68,6 +64,15 @@ def tiny_study_plan(N_grid: tuple[int, ...] = (5, 10)):
 
 
 _KINDS = {"unit": "unit", "integration": "integration", "realtime": "realtime"}
+
+
+def pytest_configure(config):
+    """Unless only the real-time flights run: build generated code at -O0. The suite builds every
+    configuration from a cold cache (CI); gcc builds it about five times faster at -O0, the numbers
+    bit for bit the same (crazympc.solvers.codegen.default_flags). The real-time flights keep -O2:
+    their solves must fit the flight's period."""
+    if (config.getoption("markexpr") or "").strip() != "realtime":
+        os.environ.setdefault("CRAZYMPC_CFLAGS", "-O0")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -18,7 +18,7 @@ from crazympc.crazyflie.simlink import VirtualCrazyflieProcess
 from crazympc.virtual_cf.vehicle import VehicleConfig
 from tests.integration.test_identify_attitude import scaled_inertia_set
 
-pytestmark = [pytest.mark.realtime, pytest.mark.xdist_group("identify_e2e")]  # one calibration, one worker
+pytestmark = pytest.mark.realtime
 
 
 @pytest.fixture(scope="module")
