@@ -68,8 +68,8 @@ _KINDS = {"unit": "unit", "integration": "integration", "realtime": "realtime"}
 
 def pytest_configure(config):
     """Unless only the real-time flights run: build generated code at -O0. The suite builds every
-    configuration from a cold cache (CI); gcc builds it about five times faster at -O0, the numbers
-    bit for bit the same (crazympc.solvers.codegen.default_flags). The real-time flights keep -O2:
+    configuration from a cold cache (CI); gcc builds it faster at -O0, the numbers bit for bit the
+    same (crazympc.solvers.codegen.default_flags). The real-time flights keep -O2:
     their solves must fit the flight's period."""
     if (config.getoption("markexpr") or "").strip() != "realtime":
         os.environ.setdefault("CRAZYMPC_CFLAGS", "-O0")

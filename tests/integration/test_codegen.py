@@ -131,3 +131,22 @@ def test_the_default_flags_are_crazympc_cflags_else_o2(tmp_path, monkeypatch):
     assert CompileOptions().flags == ("-O0", "-g")
     lib = build("t_flags", _functions(), CompileOptions(cache_dir=tmp_path))
     assert lib is not None and "-g" in lib.path.parent.joinpath("meta.json").read_text()  # the key covers them
+
+
+def test_generated_code_gives_the_same_numbers_at_o0_and_o2(tmp_path):
+    """What lets the suite build at -O0 (crazympc.solvers.codegen.default_flags): the model's RK4 step,
+    compiled at both levels, gives bit for bit the same next states on random states and inputs."""
+    from crazympc.dynamics import Dynamics
+    from crazympc.integrators import rk4
+    from crazympc.params import load_params
+
+    step = rk4(Dynamics(load_params("seed_corrected")).f, 0.05, name="o_step")
+    rng = np.random.default_rng(0)
+    xs, us = rng.normal(size=(20, 13)), rng.uniform(10.0, 22.0, size=(20, 4))
+    outs = []
+    for flags in (("-O0",), ("-O2",)):
+        lib = build(f"o_step_{flags[0][1:]}", [step], CompileOptions(cache_dir=tmp_path, flags=flags))
+        f = lib.function("o_step")
+        outs.append(np.array([np.asarray(f(x, u)).ravel() for x, u in zip(xs, us, strict=True)]))
+    assert np.isfinite(outs[0]).all()
+    np.testing.assert_array_equal(outs[0], outs[1])

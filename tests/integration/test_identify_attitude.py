@@ -86,6 +86,8 @@ def test_attitude_steps_on_the_virtual_crazyflie_give_the_inertia_scale_and_the_
     s = est["inertia_scale"]
     assert s.excited and s.value == pytest.approx(inertia / mass, rel=0.03) and s.std < RESOLUTION["inertia_scale"]
     assert res.attitude_windows >= 1 and "inertia_scale = " in res.report()
+    # the attitude windows time themselves: near the link's 5 ms (measured 5.5 ms on both vehicles)
+    assert res.attitude_timing == pytest.approx(LATENCY, abs=0.0015) and "timed at" in res.report()
 
 
 def test_on_a_noisy_estimate_the_inertia_needs_the_lag_the_thrust_steps_excite(tmp_path: Path) -> None:

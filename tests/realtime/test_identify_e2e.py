@@ -42,9 +42,9 @@ def test_a_calibration_through_cflib_identifies_thrust_lag_latency_and_inertia(e
     assert est["inertia_scale"].excited
 
 
-#: Through the real-time link the inertia scale lands 2-5 % above the truth (three calibrations on
-#: 2026-12-17: 1.157, 1.174, 1.192 for 1.130; the attitude windows' timing fitted near -1 ms), where the
-#: simulated link, stepped in lock with the firmware, holds it within 2 %
+#: Through the real-time link the inertia scale lands 2-6 % above the truth (three calibrations,
+#: docs/data/identify-cflib/: 1.175, 1.192, 1.157 for 1.130, the windows timed at -0.6 to -1.5 ms),
+#: where the simulated link, stepped in lock with the firmware, holds it within 3 %
 #: (tests/integration/test_identify_attitude.py): the bound here is that spread's, not the 3 % one.
 INERTIA_REL_THROUGH_CFLIB = 0.07
 

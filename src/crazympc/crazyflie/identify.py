@@ -47,7 +47,7 @@ from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
 from crazympc.crazyflie.flightlog import FlightLog, read_flight_log
-from crazympc.crazyflie.identify_attitude import STEP_RATE, fit_inertia
+from crazympc.crazyflie.identify_attitude import STEP_RATE, AttitudeFit, fit_inertia
 from crazympc.crazyflie.identify_log import IdentificationError, LogData, log_data
 from crazympc.crazyflie.profile import VehicleProfile, profile_name
 from crazympc.dynamics import STATE, rotation_matrix
@@ -153,6 +153,8 @@ class IdentificationResult:
         model_mass: The model's mass the thrust scale refers to, kg.
         latency_given: The latency used when it was given rather than estimated, s.
         attitude_windows: Attitude excitations the inertia was fitted to.
+        attitude_timing: The latency that aligned them, fitted with the inertia, s (``None``: no
+            windows; it may be below zero, :mod:`crazympc.crazyflie.identify_attitude`).
     """
 
     estimates: dict[str, Estimate]
@@ -165,6 +167,7 @@ class IdentificationResult:
     model_mass: float
     latency_given: float | None = None
     attitude_windows: int = 0
+    attitude_timing: float | None = None
 
     @property
     def not_excited(self) -> tuple[str, ...]:
@@ -176,6 +179,8 @@ class IdentificationResult:
         lines += [f"  {e.describe()}" for e in self.estimates.values()]
         if self.latency_given is not None:
             lines.append(f"  latency: given, {1e3 * self.latency_given:g} ms (not estimated)")
+        if self.attitude_timing is not None:
+            lines.append(f"  attitude windows: {self.attitude_windows}, timed at {1e3 * self.attitude_timing:.2f} ms")
         lines.append(f"  hover command for {self.model_mass:g} kg: {self.hover_command:.0f}")
         return "\n".join(lines)
 
@@ -304,7 +309,7 @@ def _translational(
     return estimates, sol, eig
 
 
-def _inertia(data: Sequence[LogData], est: dict[str, Estimate], latency: float | None) -> tuple[Estimate, int]:
+def _inertia(data: Sequence[LogData], est: dict[str, Estimate], latency: float | None) -> tuple[Estimate, AttitudeFit]:
     """The inertia scale fitted to the attitude steps, with the translational estimates held."""
 
     def pair(name: str) -> tuple[float, float]:
@@ -315,10 +320,10 @@ def _inertia(data: Sequence[LogData], est: dict[str, Estimate], latency: float |
     prior = PRIOR["inertia_scale"]
     if fit.windows == 0:
         note = f"no attitude steps in the logs (no roll or pitch setpoint changing faster than {STEP_RATE:g} deg/s)"
-        return Estimate("inertia_scale", "", prior, math.inf, False, prior, note), 0
+        return Estimate("inertia_scale", "", prior, math.inf, False, prior, note), fit
     ok = bool(fit.std <= RESOLUTION["inertia_scale"])
     value = fit.value if ok else prior
-    return Estimate("inertia_scale", "", float(value), float(fit.std), ok, prior), fit.windows
+    return Estimate("inertia_scale", "", float(value), float(fit.std), ok, prior), fit
 
 
 def identify(
@@ -354,7 +359,7 @@ def identify(
     if unknown:
         raise ConfigError(f"identify: unknown prior(s) {unknown}; allowed: {list(PRIOR)}")
     estimates, sol, eig = _translational(series, pri, latency)
-    estimates["inertia_scale"], windows = _inertia(data, estimates, latency)
+    estimates["inertia_scale"], fit = _inertia(data, estimates, latency)
     first = data[0]
     hover = first.thrust_map.hover_command_for(first.params.mass, first.params.gravity)
     return IdentificationResult(
@@ -367,7 +372,8 @@ def identify(
         hover_command=float(hover / estimates["thrust_scale"].value),
         model_mass=first.params.mass,
         latency_given=None if latency is None else float(latency),
-        attitude_windows=windows,
+        attitude_windows=fit.windows,
+        attitude_timing=fit.timing if fit.windows else None,
     )
 
 

@@ -29,8 +29,8 @@ setpoints of the window are delivered at their times.
 (weighted by :data:`ANGLE_WEIGHT`) and body rates x and y. ``scipy.optimize.least_squares`` fits ``g``
 and the windows' timing (the latency of the module's setpoints and samples) together, from the
 translational fit's latency: a step response fixes its own timing far better than the slow height
-response does, and ``g`` moves with it (on a calibration through cflib, 1 ms of timing moves ``s`` by
-about 6 %; held at the translational estimate, at its bound 0, it came out 1.03-1.08 for a true 1.13).
+response does, and ``g`` moves with it (held at the translational estimate, the inertia through the
+real cflib came out well below the truth: docs/flying.md, "The inertia scale").
 The timing may come out below zero: the emulated firmware's tick phase against the vehicle's, and a
 sample's reception time against its measurement, are not physical delays. A latency *given* to
 ``identify`` is held. The deviation of ``g`` is the fit's (``s^2 (J^T J)^-1``, the residual variance
@@ -67,7 +67,7 @@ SETTLE = 0.5
 ANGLE_WEIGHT = 10.0
 _BOUNDS = (0.1, 10.0)  # of g = k / s
 DIFF_STEP = 2e-3  # relative step of the finite differences in g
-#: Central-difference step of the timing (one firmware period: the setpoints take effect at its ticks), s.
+#: Forward-difference step of the timing (one firmware period), s.
 TIMING_STEP = CONTROL_DT
 #: Bounds of the fitted timing, s: below zero too, where the emulated firmware's tick phase or the
 #: samples' times lead the vehicle's (module docstring).
@@ -304,7 +304,7 @@ def fit_inertia(
         g,
         g_std,
         timing,
-        timing_std if free_timing else 0.0,
+        timing_std,
         len(spans),
         sum(i1 - i0 + 1 for _, i0, i1 in spans),
         float(np.sqrt(np.mean(r**2))),

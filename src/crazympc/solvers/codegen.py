@@ -39,10 +39,9 @@ from crazympc.solvers.hpipm_lib import HpipmLibrary
 
 def default_flags() -> tuple[str, ...]:
     """``$CRAZYMPC_CFLAGS`` split on spaces when set, else ``-O2``. (``-O0`` builds the generated code
-    about five times faster and runs it slower: what the test suite, which builds every
-    configuration from a cold cache, uses. On x86-64's baseline instruction set no multiply-add is
-    fused at any level: the default preset's closed loops came out bit for bit the same at -O0 and
-    -O2, both transcriptions.)"""
+    faster and runs it slower: what the test suite, which builds every configuration from a cold
+    cache, uses. On x86-64's baseline instruction set no multiply-add is fused at any level: the
+    numbers are bit for bit the same, ``test_generated_code_gives_the_same_numbers_at_o0_and_o2``.)"""
     env = os.environ.get("CRAZYMPC_CFLAGS", "").split()
     return tuple(env) if env else ("-O2",)
 

@@ -39,7 +39,7 @@ from crazympc.config import RunConfig, load_config
 from crazympc.dynamics import STATE
 from crazympc.errors import ConfigError
 from crazympc.experiments.reporting import csv_text, read_csv
-from crazympc.experiments.robustness.identified import COMPARED, identify_vehicle
+from crazympc.experiments.robustness.identified import identify_vehicle
 from crazympc.experiments.robustness.trials import cached_controller
 from crazympc.params import load_params
 from crazympc.records import jsonable, write_atomic
@@ -190,8 +190,7 @@ def run_grid_trial(trial: GridTrial) -> dict[str, Any]:
         cfg = spec.config(trial.vehicle.plant_overrides())
         thrust_map = None
         if spec.identified:
-            v = trial.vehicle
-            ident = identify_vehicle(v.motor_tau, v.thrust_scale, v.mass_scale, v.inertia_scale, cfg, LATENCY)
+            ident = identify_vehicle(cfg)
             out["identified"], thrust_map = ident.record, ident.thrust_map
         ctrl, box = cached_controller(spec.name, cfg)
         loop = runner.run_task(cfg, ctrl, runner.build_plant(cfg), box, thrust_map=thrust_map)
@@ -260,19 +259,23 @@ def _mm(metres: float | None) -> float | None:
 def identification_errors(trial: dict[str, Any]) -> dict[str, Any]:
     """An identified trial's calibration outcome and estimate errors against the vehicle's truth
     (thrust and inertia scale in %, the motor lag in ms; empty for a trial flown without a profile)."""
-    keys = GRID_COLUMNS[-3:]  # thrust scale, motor lag, inertia scale: as COMPARED
     ident = trial.get("identified")
     if not ident:
-        return dict.fromkeys(("calibrated", *keys))
+        return dict.fromkeys(("calibrated", *(key for key, _ in _ERRORS.values())))
     out: dict[str, Any] = {"calibrated": ident.get("error") is None}
-    for name, key, unit in zip(COMPARED, keys, (100.0, 1e3, 100.0), strict=True):
+    for name, (key, relative) in _ERRORS.items():
         est, truth = ident.get(name), ident["truth"][name]
-        if est is None:
-            out[key] = None
-        else:
-            err = est["value"] - truth
-            out[key] = unit * (err / truth if unit == 100.0 else err)
+        err = None if est is None else est["value"] - truth
+        out[key] = None if err is None else (100.0 * err / truth if relative else 1e3 * err)
     return out
+
+
+#: Each compared estimate's error column, relative (%) or absolute (ms).
+_ERRORS = {
+    "thrust_scale": ("thrust_scale_error_pct", True),
+    "motor_time_constant": ("motor_lag_error_ms", False),
+    "inertia_scale": ("inertia_scale_error_pct", True),
+}
 
 
 def grid_rows(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -318,10 +321,6 @@ def grid_summary(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
         errs = [identification_errors(t) for t in ts if t.get("identified")]
         calibrated = [e for e in errs if e["calibrated"]]
 
-        def worst(key: str, errs: list[dict[str, Any]] = calibrated) -> float | None:
-            vals = [abs(e[key]) for e in errs if e[key] is not None]
-            return max(vals) if vals else None
-
         out.append(
             {
                 "controller": name,
@@ -337,9 +336,9 @@ def grid_summary(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "errors": sum(bool(t.get("error")) for t in ts),
                 "failed_solves": int(sum(t.get("failures") or 0 for t in ts)),
                 "calibrated": len(calibrated) if errs else None,
-                "worst_thrust_scale_error_pct": worst("thrust_scale_error_pct"),
-                "worst_motor_lag_error_ms": worst("motor_lag_error_ms"),
-                "worst_inertia_scale_error_pct": worst("inertia_scale_error_pct"),
+                "worst_thrust_scale_error_pct": _worst("thrust_scale_error_pct", calibrated),
+                "worst_motor_lag_error_ms": _worst("motor_lag_error_ms", calibrated),
+                "worst_inertia_scale_error_pct": _worst("inertia_scale_error_pct", calibrated),
             }
         )
     return out

@@ -6,7 +6,8 @@ flies it through :class:`~crazympc.crazyflie.plantlink.PlantLink` (the project's
 vehicle's realism options: its motor lag, thrust, mass and inertia scales and the typical drag,
 behind the emulated firmware, on a ground; the link delays setpoints and samples by half the grid's
 actuation latency each way, the same round trip), and ``identify`` fits the log
-(:mod:`crazympc.crazyflie.identify`) into a vehicle profile. The trial then flies the grid's plant
+(:mod:`crazympc.crazyflie.identify`) into a vehicle profile. The vehicle is the trial's own plant
+(``cfg.plant``). The trial then flies the grid's plant
 as ``fly`` flies with that profile: the ground station turns forces into thrust commands with the
 profile's calibrated map (:func:`crazympc.crazyflie.flight.resolve_thrust_map`), the controller
 otherwise the shipped preset's. A vehicle whose calibration fails is flown without a profile (the
@@ -19,6 +20,7 @@ sweep flies one controller on every vehicle and the offset-free prediction in it
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +35,7 @@ from crazympc.dynamics import Dynamics
 from crazympc.errors import CrazyMpcError
 from crazympc.params import load_params
 from crazympc.setpoint import ThrustMap
-from crazympc.sim.realism import CRAZYFLIE_LINEAR_DRAG, PlantRealism
+from crazympc.sim.realism import PlantRealism
 
 __all__ = ["Identified", "identify_vehicle", "true_parameters"]
 
@@ -55,41 +57,31 @@ class Identified:
     record: dict[str, Any]
 
 
-def true_parameters(motor_tau: float, thrust_scale: float, mass_scale: float, inertia_scale: float) -> dict[str, float]:
-    """What ``identify`` should find on a vehicle of the grid (:mod:`crazympc.crazyflie.identify`):
-    the force per command over the mass and the inertia over the mass, relative to the model's."""
+def true_parameters(realism: PlantRealism) -> dict[str, float]:
+    """What ``identify`` should find on a plant with these realism options
+    (:mod:`crazympc.crazyflie.identify`): the force per command over the mass and the inertia over
+    the mass, relative to the model's, and the motor lag."""
     return {
-        "thrust_scale": thrust_scale / mass_scale,
-        "motor_time_constant": motor_tau,
-        "inertia_scale": inertia_scale / mass_scale,
+        "thrust_scale": realism.thrust_scale / realism.mass_scale,
+        "motor_time_constant": realism.motor_tau,
+        "inertia_scale": realism.inertia_scale / realism.mass_scale,
     }
 
 
-def identify_vehicle(
-    motor_tau: float,
-    thrust_scale: float,
-    mass_scale: float,
-    inertia_scale: float,
-    cfg: RunConfig,
-    latency: float,
-) -> Identified:
-    """Calibrate (thrust and attitude steps) and identify one vehicle; its profile's thrust map.
+def identify_vehicle(cfg: RunConfig) -> Identified:
+    """Calibrate (thrust and attitude steps) and identify the plant of ``cfg`` (its realism options,
+    its actuation latency split into half each way on the link); its profile's thrust map.
 
     Never raises for a vehicle that cannot be calibrated or identified: its record has the reason.
     """
-    truth = true_parameters(motor_tau, thrust_scale, mass_scale, inertia_scale)
-    realism = PlantRealism(
-        motor_tau=motor_tau,
-        thrust_scale=thrust_scale,
-        mass_scale=mass_scale,
-        inertia_scale=inertia_scale,
-        drag=CRAZYFLIE_LINEAR_DRAG,
-    )
+    plant = cfg.plant.realism()
+    truth = true_parameters(plant)
+    realism = dataclasses.replace(plant, latency=0.0)  # the link delays instead
     params_set = cfg.plant.set or cfg.params.set
     try:
         with tempfile.TemporaryDirectory(prefix="crazympc-identify-") as tmp:
             log = Path(tmp) / "calibration.jsonl"
-            link = PlantLink(PlantCrazyflie(realism, params_set=params_set), latency=0.5 * latency)
+            link = PlantLink(PlantCrazyflie(realism, params_set=params_set), latency=0.5 * plant.latency)
             cal = calibrate(
                 None,
                 link=link,
