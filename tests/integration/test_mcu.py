@@ -1,9 +1,10 @@
 """``crazympc mcu``: the RTI step cross-compiled for the STM32F405 and run under QEMU.
 
-The two builds (float32 with the default preset's soft bounds; float64 with hard bounds) each run a
-short recorded closed loop under QEMU. They need Debian's gcc-arm-none-eabi, libnewlib-arm-none-eabi
-and qemu-system-arm and DAQP's sdist from PyPI: without them the tests skip with the reason, except
-with ``CRAZYMPC_REQUIRE_MCU=1`` (CI), where they fail.
+The builds (float32 with the default preset's soft bounds; float64 with hard bounds; float64 with soft
+bounds cheap enough to be violated, on both QP solvers) each run a short recorded closed loop under
+QEMU. They need Debian's gcc-arm-none-eabi, libnewlib-arm-none-eabi and qemu-system-arm and DAQP's
+sdist from PyPI: without them the tests skip with the reason, except with ``CRAZYMPC_REQUIRE_MCU=1``
+(CI), where they fail.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from crazympc.mcu.harness import parse, real_of
 from crazympc.mcu.options import McuOptions
 from crazympc.mcu.run import run
 from crazympc.mcu.toolchain import ToolchainError, Tools, find_tools
+from crazympc.runner import build_dynamics, build_ocp
 
 REQUIRED = os.environ.get("CRAZYMPC_REQUIRE_MCU") == "1"
 
@@ -65,16 +67,17 @@ def test_float32_step_on_qemu_matches_the_host_and_the_host_matches_python(tmp_p
     check = record["instruction_clock_check"]
     assert check["instructions"] == 20000 and abs(check["counted"] - 20000) <= 1
     # Every step's input from the same plan as the host's float64 step, within the issue's bound
-    # (measured: 0.027 krpm at most; float32's rounding times the condensed Hessian's condition).
+    # (measured: 0.0007 krpm at most with the Riccati QP; 0.027 with DAQP's condensed one).
+    assert record["qp"] == "riccati"
     assert record["max_abs_du_krpm"] <= 0.05
     # The host's float64 C step equals the Python RTI step (HPIPM stopped at 1e-10) step by step:
     # measured 8e-10 krpm at most; 1e-8 leaves a margin for HPIPM's residual tolerance.
     assert record["host_float64"]["max_abs_du_vs_python_krpm"] <= 1e-8
-    # No heap: DAQP's workspace comes from the static arena at init, nothing is allocated after it,
-    # and the controller's objects reference no allocator.
+    # No heap: the Riccati QP's memory is static, nothing is allocated after init, and the
+    # controller's objects reference no allocator.
     assert record["allocations_after_init"] == 0 and record["controller_heap_symbols"] == []
-    assert 0 < record["qp_arena_bytes_used"] <= record["qp_arena_bytes"]
-    assert record["flash_bytes"] > record["ram_bytes"] > record["qp_arena_bytes"]
+    assert record["qp_arena_bytes_used"] == 0 and "daqp" not in record
+    assert record["flash_bytes"] > record["ram_bytes"]
     assert record["ram_total_bytes"] == record["ram_bytes"] + record["stack_bytes_peak"] > record["ram_bytes"]
     assert record["instructions_per_step_max"] >= record["instructions_per_step_median"] > 1e5
     assert record["faults"]["nonfinite"] == {"status": 2, "source": 1, "applied_expected": True}
@@ -95,6 +98,34 @@ def test_float64_step_on_qemu_equals_the_host_and_a_failed_qp_is_not_applied(tmp
     assert record["allocations_after_init"] == 0
 
 
+def test_violated_soft_bounds_give_the_python_step(tmp_path):
+    """N = 5, float64, soft bounds with L1 = 1: cheap enough that the plans leave the box, so the
+    Riccati QP's dual method holds rows in their slack mode; 8 recorded steps."""
+    options = dict(N=5, precision="float64", steps=8, fly_N=5, overrides=("ocp.soft_l1=1.0",))
+    record, out = _build_and_run(tmp_path, **options)
+    cfg = McuOptions(**options).config()
+    ocp = build_ocp(cfg, build_dynamics(cfg))
+    plans = np.load(out / "sequence.npz")["plans_x"]
+    assert np.any((plans < ocp.x_min - 1e-3) | (plans > ocp.x_max + 1e-3)), "no soft bound was violated"
+    assert record["qp"] == "riccati" and record["statuses"] == [0]
+    # The soft QP solved exactly: the host's double step is the Python RTI's (HPIPM) to 1e-8
+    # (measured: 2.8e-10 krpm), and the MCU's software double is the host's.
+    assert record["host_float64"]["max_abs_du_vs_python_krpm"] <= 1e-8
+    assert record["max_abs_du_krpm"] <= 1e-9
+
+
+def test_the_daqp_qp_gives_the_python_step(tmp_path):
+    """The other QP solver (``--qp daqp``: condensed, DAQP from its sdist), N = 5, float64, the default
+    preset's soft bounds, 8 recorded steps."""
+    record, _ = _build_and_run(tmp_path, N=5, precision="float64", steps=8, fly_N=5, qp="daqp")
+    assert record["qp"] == "daqp" and record["daqp"]["version"] and record["statuses"] == [0]
+    assert record["host_float64"]["max_abs_du_vs_python_krpm"] <= 1e-8
+    assert record["max_abs_du_krpm"] <= 1e-9
+    # DAQP's workspace comes from the static arena at init; nothing is allocated after it.
+    assert 0 < record["qp_arena_bytes_used"] <= record["qp_arena_bytes"]
+    assert record["allocations_after_init"] == 0 and record["controller_heap_symbols"] == []
+
+
 def test_bad_options_name_the_value():
     with pytest.raises(ConfigError, match="mcu N must be an integer from 1 to 60, got 0"):
         McuOptions(N=0)
@@ -102,6 +133,8 @@ def test_bad_options_name_the_value():
         McuOptions(h=-0.05)
     with pytest.raises(ConfigError, match=r"mcu precision must be one of \['float32', 'float64'\], got 'float16'"):
         McuOptions(precision="float16")
+    with pytest.raises(ConfigError, match="mcu qp must be one of \\['riccati', 'daqp'\\], got 'osqp'"):
+        McuOptions(qp="osqp")
     with pytest.raises(ConfigError, match=r"--set 'ocp.nope=1' \[ocp\]: unknown key\(s\) \['nope'\]"):
         McuOptions(overrides=("ocp.nope=1",)).config()
     with pytest.raises(ConfigError, match="flies set-point tasks only"):

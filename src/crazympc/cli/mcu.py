@@ -81,12 +81,17 @@ def build_cmd(
         int | None,
         typer.Option("--fly-N", help="Horizon of the controller that flies the recorded run (default: the preset's)."),
     ] = None,
+    qp: Annotated[
+        str,
+        typer.Option("--qp", help="QP solver: riccati (stage-wise, dual active set) or daqp (condensed, DAQP)."),
+    ] = "riccati",
 ) -> None:
     """Record the closed loop, generate the C, build firmware.elf and the host's float64 step; mcu.json."""
     from crazympc.mcu.build import build
     from crazympc.mcu.options import McuOptions
 
     given = {"N": N, "h": h, "precision": precision, "preset": preset, "steps": steps, "opt": opt, "fly_N": fly_N}
+    given["qp"] = qp
     try:
         options = McuOptions(**given, overrides=tuple(set_ or []))
     except CrazyMpcError as exc:

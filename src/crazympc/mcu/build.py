@@ -3,7 +3,8 @@ STM32F405, and write what is known before running (``mcu.json``, ``sequence.npz`
 
 The build folder holds the generated sources (``src/``), the objects (``obj-host-*/``, ``obj-target/``),
 ``firmware.elf`` and its map, and the host's run of the same harness in double (the reference the MCU's
-inputs are compared with). DAQP's sources are compiled from the compile cache, never copied here.
+inputs are compared with). With ``qp = daqp``, DAQP's sources are compiled from the compile cache, never
+copied here; the default QP (``riccati``) is the project's own file.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from crazympc.mcu.compile import compile_objects
 from crazympc.mcu.daqp_source import DAQP_SDIST_SHA256, DAQP_VERSION, c_sources, daqp_dir
 from crazympc.mcu.generate import SolverConstants, solver_constants, write_sources
 from crazympc.mcu.harness import HarnessRun, parse
-from crazympc.mcu.options import McuOptions, Precision
+from crazympc.mcu.options import McuOptions, Precision, QpSolver
 from crazympc.mcu.report import host_comparison, write_report
 from crazympc.mcu.sequence import Sequence, record
 from crazympc.mcu.toolchain import (
@@ -35,8 +36,8 @@ from crazympc.records import prepare_out_dir
 from crazympc.runner import build_dynamics, build_ocp, build_transcription
 from crazympc.solvers.codegen import default_flags
 
-#: The controller's own objects (not the harness, the platform or the recorded sequence).
-CONTROLLER_OBJECTS = ("cmpc_stage", "cmpc_problem", "mcu_rti", "mcu_qp_daqp")
+#: The controller's own objects (not the harness, the platform or the recorded sequence), but its QP's.
+CONTROLLER_OBJECTS = ("cmpc_stage", "cmpc_problem", "mcu_rti")
 #: DAQP's allocations, routed to the static arena of ``mcu_qp_daqp.c``.
 ARENA_DEFINES = ("-Dmalloc=cmpc_arena_malloc", "-Dcalloc=cmpc_arena_calloc", "-Drealloc=cmpc_arena_realloc",
                  "-Dfree=cmpc_arena_free")  # fmt: skip
@@ -65,7 +66,7 @@ def build(options: McuOptions, out: Path, tools: Tools | None = None, progress=p
     cfg = options.config()
     fly = options.fly_config()
     out = prepare_out_dir(out).resolve()
-    daqp = daqp_dir()
+    daqp = daqp_dir() if options.qp is QpSolver.DAQP else None
     t0 = time.perf_counter()
     progress(f"recording {options.steps} closed-loop steps ({options.label()})")
     nlp = build_transcription(cfg).transcribe(build_ocp(cfg, build_dynamics(cfg)))
@@ -75,14 +76,14 @@ def build(options: McuOptions, out: Path, tools: Tools | None = None, progress=p
     correction = cfg.solver.sqp().rti_correction
     consts = {p: solver_constants(p, correction) for p in {Precision.FLOAT64, options.precision}}
     src = out / "src"
-    files = {p: write_sources(src / p.value, nlp, seq, p, c) for p, c in consts.items()}
+    files = {p: write_sources(src / p.value, nlp, seq, p, c, options.qp) for p, c in consts.items()}
     progress("compiling and running the host's float64 step")
     host64 = host_run(
         tools, src / "float64", daqp, files[Precision.FLOAT64], Precision.FLOAT64, out / "obj-host-float64"
     )
     (out / "host_float64.txt").write_text(host64[1])
     used = host64[0].arena_used
-    if options.precision is Precision.FLOAT32:
+    if options.precision is Precision.FLOAT32 and daqp is not None:
         used = arena_size(tools, src / "float32", daqp, Precision.FLOAT32, out / "obj-host-float32")
     arena = (used + 63) // 64 * 64
     progress(f"cross-compiling firmware.elf ({options.opt}, QP arena {arena} bytes)")
@@ -113,7 +114,8 @@ def build(options: McuOptions, out: Path, tools: Tools | None = None, progress=p
         "steps": seq.steps,
         "flown_with_N": fly.transcription.N,
         "compile": _compile_record(tools, options, consts[options.precision]),
-        "daqp": {"version": DAQP_VERSION, "sdist_sha256": DAQP_SDIST_SHA256},
+        "qp": options.qp.value,
+        **({"daqp": {"version": DAQP_VERSION, "sdist_sha256": DAQP_SDIST_SHA256}} if daqp is not None else {}),
         **sizes,
         "qp_arena_bytes": arena,
         "host_float64": host_comparison(host64[0], seq),
@@ -138,15 +140,22 @@ def _c_flags(precision: Precision) -> list[str]:
     return ["-DDAQP_SINGLE_PRECISION", *FLOAT32_FLAGS] if precision is Precision.FLOAT32 else []
 
 
-def _compile_objects(cc: str, flags: list[str], src: Path, daqp: Path, files: list[str], obj: Path) -> list[Path]:
-    """Compile the build's files and DAQP's (its allocations routed to the arena) into ``obj``."""
-    sources = [*((src / f, []) for f in files), *((p, list(ARENA_DEFINES)) for p in c_sources(daqp))]
+def _compile_objects(
+    cc: str, flags: list[str], src: Path, daqp: Path | None, files: list[str], obj: Path
+) -> list[Path]:
+    """Compile the build's files and, with ``daqp``, DAQP's (its allocations routed to the arena) into
+    ``obj``."""
+    sources = [(src / f, []) for f in files]
+    include = [src]
+    if daqp is not None:
+        sources += [(p, list(ARENA_DEFINES)) for p in c_sources(daqp)]
+        include.append(daqp / "include")
     name = lambda path, extra: ("daqp_" if extra else "") + path.stem  # noqa: E731
-    return compile_objects(cc, flags, sources, [src, daqp / "include"], obj, prefix=name)
+    return compile_objects(cc, flags, sources, include, obj, prefix=name)
 
 
 def host_run(
-    tools: Tools, src: Path, daqp: Path, files: list[str], precision: Precision, obj: Path
+    tools: Tools, src: Path, daqp: Path | None, files: list[str], precision: Precision, obj: Path
 ) -> tuple[HarnessRun, str]:
     """Compile the harness for the host in ``precision`` and run it: (parsed run, its output)."""
     flags = [*host_flags(), "-DCMPC_PROFILE", *_c_flags(precision)]
@@ -176,9 +185,9 @@ BOARDS = {
 
 
 def target_build(
-    tools: Tools, src: Path, daqp: Path, files: list[str], options: McuOptions, arena: int, out: Path, board: str
+    tools: Tools, src: Path, daqp: Path | None, files: list[str], options: McuOptions, arena: int, out: Path, board: str
 ) -> Path:
-    """Cross-compile the firmware of ``board`` (harness, platform, controller, DAQP) into ``out``.
+    """Cross-compile the firmware of ``board`` (harness, platform, controller, its QP) into ``out``.
 
     Raises:
         RamOverflowError: it does not fit the board's RAM.
@@ -202,7 +211,8 @@ def target_sizes(tools: Tools, elf: Path, obj: Path) -> dict:
     text, data, bss = (
         int(v) for v in run([tools.size, str(elf)], obj, "arm-none-eabi-size").splitlines()[1].split()[:3]
     )
-    controller = [obj / f"{name}.o" for name in CONTROLLER_OBJECTS] + sorted(obj.glob("daqp_*.o"))
+    qp = [o for o in (obj / "mcu_qp_riccati.o", obj / "mcu_riccati.o", obj / "mcu_qp_daqp.o") if o.exists()]
+    controller = [obj / f"{name}.o" for name in CONTROLLER_OBJECTS] + qp + sorted(obj.glob("daqp_*.o"))
     rows = run([tools.size, *map(str, controller)], obj, "arm-none-eabi-size").splitlines()[1:]
     ctrl_ram = sum(int(r.split()[1]) + int(r.split()[2]) for r in rows)
     undefined = run([tools.nm, "-u", *map(str, controller)], obj, "arm-none-eabi-nm").split()
@@ -224,7 +234,7 @@ def _compile_record(tools: Tools, options: McuOptions, consts: SolverConstants) 
         "flags": [*TARGET_FLAGS, options.opt, *(_c_flags(options.precision))],
         "stack_bytes": options.stack_bytes,
         "qp_iter_max": consts.qp_iter_max,
-        "qp_primal_tol": consts.qp_primal_tol,
+        **({"qp_primal_tol": consts.qp_primal_tol} if options.qp is QpSolver.DAQP else {"qp_tol": consts.riccati_tol}),
     }
 
 

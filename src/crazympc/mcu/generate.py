@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from crazympc.errors import ConfigError
-from crazympc.mcu.options import Precision
+from crazympc.mcu.options import Precision, QpSolver
 from crazympc.mcu.sequence import Sequence
 from crazympc.solvers.stage_functions import stage_functions
 from crazympc.transcription import Nlp
@@ -30,6 +30,9 @@ GLUE_FILES = (
     "mcu_qp.h",
     "mcu_rti.c",
     "mcu_qp_daqp.c",
+    "mcu_qp_riccati.c",
+    "mcu_riccati.h",
+    "mcu_riccati.c",
     "mcu_harness.c",
     "cmpc_mcu_startup.h",
     "mcu_startup.c",
@@ -50,13 +53,15 @@ class SolverConstants:
     """The QP and SQP settings compiled into the glue.
 
     Attributes:
-        qp_iter_max: DAQP's iteration limit.
+        qp_iter_max: The QP solver's iteration limit.
         qp_primal_tol: DAQP's primal feasibility tolerance (see :func:`solver_constants`).
+        riccati_tol: The Riccati QP's: a bound counts as violated beyond it, in the problem's units.
         rti_correction: The RTI correction's tolerance (hard bounds; 0: off).
     """
 
     qp_iter_max: int
     qp_primal_tol: float
+    riccati_tol: float
     rti_correction: float
 
 
@@ -64,20 +69,27 @@ def solver_constants(precision: Precision, rti_correction: float | None) -> Solv
     """The settings of a precision. DAQP's primal tolerance applies to its normalised rows and
     bounds, so a violation in the problem's units can be larger: float64 takes 1e-14 (the host's
     double step then equals the Python step to 1e-9), float32 1e-5 (about its rounding level on the
-    normalised rows)."""
+    normalised rows). The Riccati QP works in the problem's units (krpm, m, m/s, rad/s): 1e-10 in
+    float64, 1e-5 in float32 (a hundred times float32's rounding of the largest deviations, ~20 krpm)."""
     f32 = precision is Precision.FLOAT32
     return SolverConstants(
         qp_iter_max=1000,
         qp_primal_tol=1e-5 if f32 else 1e-14,
+        riccati_tol=1e-5 if f32 else 1e-10,
         rti_correction=float(rti_correction or 0.0),
     )
 
 
 def write_sources(
-    folder: Path, nlp: Nlp, sequence: Sequence, precision: Precision, consts: SolverConstants
+    folder: Path,
+    nlp: Nlp,
+    sequence: Sequence,
+    precision: Precision,
+    consts: SolverConstants,
+    qp: QpSolver = QpSolver.RICCATI,
 ) -> list[str]:
     """Write every C source of the build into ``folder``; returns the names of the C files to compile
-    (the generated ones, then the glue's)."""
+    (the generated ones, then the glue's with ``qp``'s solver)."""
     folder.mkdir(parents=True, exist_ok=True)
     funcs = stage_functions(nlp)
     (folder / "cmpc_stage.c").write_text(_generated_c(funcs, precision))
@@ -89,7 +101,7 @@ def write_sources(
     glue = resources.files("crazympc") / "mcu" / "c"
     for name in GLUE_FILES:
         (folder / name).write_text((glue / name).read_text())
-    return ["cmpc_stage.c", "cmpc_problem.c", "cmpc_sequence.c", "mcu_rti.c", "mcu_qp_daqp.c", "mcu_harness.c"]
+    return ["cmpc_stage.c", "cmpc_problem.c", "cmpc_sequence.c", "mcu_rti.c", *qp.sources, "mcu_harness.c"]
 
 
 def _generated_c(funcs: list[ca.Function], precision: Precision) -> str:
@@ -116,6 +128,32 @@ def constant_hessian(stage_qp: ca.Function) -> np.ndarray | None:
     if any(ca.depends_on(H, s) for s in sym if s.numel()):
         return None
     return np.asarray(ca.evalf(H), dtype=float)
+
+
+def a_pattern(nlp: Nlp) -> tuple[list[int], list[int]]:
+    """The structural nonzeros of the stage Jacobian A = dF/dx as compressed columns (column pointers,
+    row indices): the entries of A that can be nonzero for some (x, u). The Riccati QP skips the
+    others (``CMPC_FOR_A_COL`` in ``mcu_qp_riccati.c``)."""
+    nx, nu = nlp.ocp.nx, nlp.ocp.nu
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    sp = ca.jacobian(nlp.shooting.F(x, u), x).sparsity()
+    return [int(v) for v in sp.colind()], [int(v) for v in sp.row()]
+
+
+def a_products(nlp: Nlp) -> list[str]:
+    """Two straight-line C functions over A's structural nonzeros (:func:`a_pattern`; A dense and
+    column-major, NX x NX): ``cmpc_a_mul(A, x, y)``, y += A x, and ``cmpc_at_mul(A, x, y)``, y += A' x."""
+    colptr, rows = a_pattern(nlp)
+    nx = nlp.ocp.nx
+    nz = [(rows[n], j) for j in range(nx) for n in range(colptr[j], colptr[j + 1])]
+    mul = [f"  y[{r}] += A[{r + j * nx}] * x[{j}];" for r, j in nz]
+    tmul = [f"  y[{j}] += A[{r + j * nx}] * x[{r}];" for r, j in nz]
+    head = "static inline void {0}(const cmpc_real *restrict A, const cmpc_real *restrict x, cmpc_real *restrict y) {{"
+    return [
+        "/* y += A x and y += A' x over A's structural nonzeros (crazympc.mcu.generate.a_products). */",
+        head.format("cmpc_a_mul"), *mul, "}",
+        head.format("cmpc_at_mul"), *tmul, "}",
+    ]  # fmt: skip
 
 
 def _work_sizes(funcs: list[ca.Function]) -> tuple[int, int, int, int]:
@@ -163,10 +201,13 @@ def problem_header(
         f"#define CMPC_RTI_CORRECTION {consts.rti_correction!r}",
         f"#define CMPC_QP_ITER_MAX {consts.qp_iter_max}",
         f"#define CMPC_QP_PRIMAL_TOL {consts.qp_primal_tol!r}",
+        f"#define CMPC_RQP_TOL {consts.riccati_tol!r}",
         f"#define CMPC_SZ_ARG {arg}",
         f"#define CMPC_SZ_RES {res}",
         f"#define CMPC_SZ_IW {iw}",
         f"#define CMPC_SZ_W {w}",
+        f"#define CMPC_A_NNZ {len(a_pattern(nlp)[1])}",
+        *a_products(nlp),
         "extern const int CMPC_IDXBX[];",
         "extern const cmpc_real CMPC_XMIN[], CMPC_XMAX[], CMPC_UMIN[], CMPC_UMAX[], CMPC_U_REF[], CMPC_U_HOVER[];",
         "extern cmpc_real CMPC_H0[]; /* with CMPC_H_CONST: every stage's Hessian (column-major; in RAM) */",

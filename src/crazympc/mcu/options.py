@@ -45,6 +45,21 @@ class Precision(StrEnum):
         return 4 if self is Precision.FLOAT32 else 8
 
 
+class QpSolver(StrEnum):
+    """The QP solver behind the RTI glue (``mcu_qp.h``): ``riccati``, the stage-wise Riccati recursion
+    with a dual active-set method on the bounds (``mcu_qp_riccati.c`` and ``mcu_riccati.c``, the
+    project's own); ``daqp``, the states condensed out and the dense QP solved by DAQP
+    (``mcu_qp_daqp.c``, DAQP's sources from its PyPI sdist)."""
+
+    RICCATI = "riccati"
+    DAQP = "daqp"
+
+    @property
+    def sources(self) -> tuple[str, ...]:
+        """The C files that implement ``mcu_qp.h``."""
+        return ("mcu_qp_riccati.c", "mcu_riccati.c") if self is QpSolver.RICCATI else ("mcu_qp_daqp.c",)
+
+
 #: The compiler optimisation levels allowed for the firmware (``-O3``, the default, takes the fewest
 #: instructions: docs/mcu.md).
 OPT_LEVELS = ("-O3", "-O2", "-Os")
@@ -67,6 +82,7 @@ class McuOptions:
         opt: Compiler optimisation flag of the firmware.
         stack_bytes: The firmware's stack region (its peak use is measured).
         fly_N: Horizon of the controller that flies the recorded run (``None``: the preset's).
+        qp: The QP solver.
     """
 
     N: int = 10
@@ -78,6 +94,7 @@ class McuOptions:
     opt: str = "-O3"
     stack_bytes: int = 16384
     fly_N: int | None = None
+    qp: QpSolver = QpSolver.RICCATI
 
     def __post_init__(self) -> None:
         if isinstance(self.N, bool) or not isinstance(self.N, int) or not N_RANGE[0] <= self.N <= N_RANGE[1]:
@@ -104,6 +121,10 @@ class McuOptions:
             raise ConfigError(f"mcu opt must be one of {list(OPT_LEVELS)}, got {self.opt!r}")
         if self.fly_N is not None and (not isinstance(self.fly_N, int) or not N_RANGE[0] <= self.fly_N <= N_RANGE[1]):
             raise ConfigError(f"mcu fly_N must be an integer from {N_RANGE[0]} to {N_RANGE[1]}, got {self.fly_N!r}")
+        try:
+            object.__setattr__(self, "qp", QpSolver(self.qp))
+        except ValueError:
+            raise ConfigError(f"mcu qp must be one of {[q.value for q in QpSolver]}, got {self.qp!r}") from None
         object.__setattr__(self, "overrides", tuple(self.overrides))
 
     def config(self, N: int | None = None) -> RunConfig:
@@ -137,6 +158,8 @@ class McuOptions:
         return self.config(self.fly_N if self.fly_N is not None else 0)
 
     def label(self) -> str:
-        """A short name: ``N10-h0.05-float32-default`` (and the flag when not ``-O3``: ``...-O2``)."""
+        """A short name: ``N10-h0.05-float32-default`` (and the flag when not ``-O3``: ``...-O2``; the
+        QP solver when not ``riccati``: ``...-daqp``)."""
         opt = "" if self.opt == "-O3" else self.opt
-        return f"N{self.N}-h{self.h:g}-{self.precision.value}-{self.preset.value}{opt}"
+        qp = "" if self.qp is QpSolver.RICCATI else f"-{self.qp.value}"
+        return f"N{self.N}-h{self.h:g}-{self.precision.value}-{self.preset.value}{opt}{qp}"

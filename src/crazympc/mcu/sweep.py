@@ -16,12 +16,13 @@ from pathlib import Path
 
 from crazympc.mcu.build import build, read_record
 from crazympc.mcu.cycles import cycles
-from crazympc.mcu.options import McuOptions, Precision
+from crazympc.mcu.options import McuOptions, Precision, QpSolver
 from crazympc.mcu.run import run
 from crazympc.records import prepare_out_dir, write_atomic
 
-#: The table of docs/mcu.md: float32 at N = 5, 10, 15, 20 and float64 at N = 10 (h = 0.05 s, preset
-#: ``default``: soft state bounds), and N = 10 float32 compiled with -O2 and -Os (the flag's choice).
+#: The table of docs/mcu.md: the Riccati QP in float32 at N = 5, 10, 15, 20 and float64 at N = 10
+#: (h = 0.05 s, preset ``default``: soft state bounds), N = 10 float32 compiled with -O2 and -Os (the
+#: flag's choice), and DAQP's condensed QP at N = 10 and 20 (the other QP solver).
 SWEEP = (
     McuOptions(N=5),
     McuOptions(N=10),
@@ -30,10 +31,12 @@ SWEEP = (
     McuOptions(N=10, precision=Precision.FLOAT64),
     McuOptions(N=10, opt="-O2"),
     McuOptions(N=10, opt="-Os"),
+    McuOptions(N=10, qp=QpSolver.DAQP),
+    McuOptions(N=20, qp=QpSolver.DAQP),
 )
 
 COLUMNS = (
-    "N", "h s", "precision", "flag", "instructions/step median", "instructions/step max", "feedback median",
+    "QP", "N", "h s", "precision", "flag", "instructions/step median", "instructions/step max", "feedback median",
     "QP iterations median", "cycles/step max (est.)", "ms at 168 MHz", "flash KB", "RAM KB", "RAM KB with stack",
     "max du krpm", "chained max du krpm", "failed steps", "100 Hz", "500 Hz", "64 KB",
 )  # fmt: skip
@@ -66,6 +69,7 @@ def table_row(record: dict) -> dict:
     kb = lambda key: round(record[key] / 1024, 1)  # noqa: E731
     yes = lambda key: "yes" if record[key] else "no"  # noqa: E731
     return {
+        "QP": record.get("qp", "daqp"),
         "N": record["N"],
         "h s": record["h"],
         "precision": record["precision"],
