@@ -109,6 +109,9 @@ VARIANTS = {
     "rti-python": Variant("rti", ("solver.rti_core=false",)),  # the Python-driven step (the C core's reference)
     "rti-N80": Variant("rti", (f"transcription.N={LONG_N}",)),  # the cost in the horizon
     "rti@casadi-N80": Variant("rti", ("solver.hpipm='casadi'", f"transcription.N={LONG_N}")),
+    # the project's Riccati QP instead of HPIPM (multiple shooting; collocation's rows: an error row)
+    "rti-riccati": Variant("rti", ("solver.qp_method='riccati'",)),
+    "rti-riccati-N80": Variant("rti", ("solver.qp_method='riccati'", f"transcription.N={LONG_N}")),
     "sqp-casadi-lin": Variant("sqp", casadi_linearisation=True),  # Gauss-Newton, CasADi's linearisation
     "baseline-opti": Variant("baseline", report_form=ReportForm.OPTI),  # the report's method on Opti/MX
     "baseline-inline": Variant("baseline", report_form=ReportForm.OPTI, inline=True),  # ... dynamics inline MX
@@ -145,6 +148,8 @@ BACKENDS = (
     "rti-python",
     "rti-N80",
     "rti@casadi-N80",
+    "rti-riccati",
+    "rti-riccati-N80",
 )
 #: Every backend ``--backend`` can select: the default ones, then the variants run only on request.
 ALL_BACKENDS = (*BACKENDS, "sqp-casadi-lin", "baseline-inline", *HPIPM_VARIANTS)

@@ -19,7 +19,7 @@ from crazympc.mcu.compile import compile_objects
 from crazympc.mcu.daqp_source import DAQP_SDIST_SHA256, DAQP_VERSION, c_sources, daqp_dir
 from crazympc.mcu.generate import SolverConstants, solver_constants, write_sources
 from crazympc.mcu.harness import HarnessRun, parse
-from crazympc.mcu.options import McuOptions, Precision, QpSolver
+from crazympc.mcu.options import McuOptions, Precision
 from crazympc.mcu.report import host_comparison, write_report
 from crazympc.mcu.sequence import Sequence, record
 from crazympc.mcu.toolchain import (
@@ -35,6 +35,7 @@ from crazympc.mcu.toolchain import (
 from crazympc.records import prepare_out_dir
 from crazympc.runner import build_dynamics, build_ocp, build_transcription
 from crazympc.solvers.codegen import default_flags
+from crazympc.solvers.sqp_options import QpMethod
 
 #: The controller's own objects (not the harness, the platform or the recorded sequence), but its QP's.
 CONTROLLER_OBJECTS = ("cmpc_stage", "cmpc_problem", "mcu_rti")
@@ -66,7 +67,7 @@ def build(options: McuOptions, out: Path, tools: Tools | None = None, progress=p
     cfg = options.config()
     fly = options.fly_config()
     out = prepare_out_dir(out).resolve()
-    daqp = daqp_dir() if options.qp is QpSolver.DAQP else None
+    daqp = daqp_dir() if options.qp is QpMethod.DAQP else None
     t0 = time.perf_counter()
     progress(f"recording {options.steps} closed-loop steps ({options.label()})")
     nlp = build_transcription(cfg).transcribe(build_ocp(cfg, build_dynamics(cfg)))
@@ -211,7 +212,7 @@ def target_sizes(tools: Tools, elf: Path, obj: Path) -> dict:
     text, data, bss = (
         int(v) for v in run([tools.size, str(elf)], obj, "arm-none-eabi-size").splitlines()[1].split()[:3]
     )
-    qp = [o for o in (obj / "mcu_qp_riccati.o", obj / "mcu_riccati.o", obj / "mcu_qp_daqp.o") if o.exists()]
+    qp = [o for o in (obj / "cmpc_qp_riccati.o", obj / "cmpc_riccati.o", obj / "mcu_qp_daqp.o") if o.exists()]
     controller = [obj / f"{name}.o" for name in CONTROLLER_OBJECTS] + qp + sorted(obj.glob("daqp_*.o"))
     rows = run([tools.size, *map(str, controller)], obj, "arm-none-eabi-size").splitlines()[1:]
     ctrl_ram = sum(int(r.split()[1]) + int(r.split()[2]) for r in rows)
@@ -234,7 +235,7 @@ def _compile_record(tools: Tools, options: McuOptions, consts: SolverConstants) 
         "flags": [*TARGET_FLAGS, options.opt, *(_c_flags(options.precision))],
         "stack_bytes": options.stack_bytes,
         "qp_iter_max": consts.qp_iter_max,
-        **({"qp_primal_tol": consts.qp_primal_tol} if options.qp is QpSolver.DAQP else {"qp_tol": consts.riccati_tol}),
+        **({"qp_primal_tol": consts.qp_primal_tol} if options.qp is QpMethod.DAQP else {"qp_tol": consts.riccati_tol}),
     }
 
 

@@ -211,6 +211,7 @@ def cycles(out: Path, tools: Tools | None = None, progress=print) -> dict:
     options = McuOptions(
         N=record["N"], h=record["h"], precision=Precision(record["precision"]), preset=record["preset"],
         overrides=tuple(record["overrides"]), opt=record["compile"]["opt"], fly_N=record["flown_with_N"], steps=4,
+        qp=record.get("qp", "daqp"),  # records before the Riccati QP were DAQP's
     )  # fmt: skip
     short = build(options, Path(out) / "cycles", tools=tools, progress=progress)
     progress(f"tracing {short['firmware']} on QEMU's {short['board']}")

@@ -18,21 +18,19 @@ import casadi as ca
 import numpy as np
 
 from crazympc.errors import ConfigError
-from crazympc.mcu.options import Precision, QpSolver
+from crazympc.mcu.options import Precision, qp_sources
 from crazympc.mcu.sequence import Sequence
+from crazympc.solvers.riccati_qp import a_products
+from crazympc.solvers.sqp_options import QpMethod
 from crazympc.solvers.stage_functions import stage_functions
 from crazympc.transcription import Nlp
 
-#: The project's own C files of an MCU build (the package's ``mcu/c`` folder).
+#: The project's own C files of an MCU build (the package's ``mcu/c`` folder), besides :data:`QP_FILES`.
 GLUE_FILES = (
     "cmpc_mcu.h",
     "mcu_rti.h",
-    "mcu_qp.h",
     "mcu_rti.c",
     "mcu_qp_daqp.c",
-    "mcu_qp_riccati.c",
-    "mcu_riccati.h",
-    "mcu_riccati.c",
     "mcu_harness.c",
     "cmpc_mcu_startup.h",
     "mcu_startup.c",
@@ -43,6 +41,10 @@ GLUE_FILES = (
     "stm32f405.ld",
     "mps2_an386.ld",
 )
+
+#: The QP's interface and the project's Riccati QP, shared with the host's compiled glue
+#: (``solvers/c/``).
+QP_FILES = ("cmpc_qp.h", "cmpc_riccati.h", "cmpc_riccati.c", "cmpc_qp_riccati.c")
 
 #: A bound beyond which the QP treats a side as absent (DAQP's own infinity is 1e30).
 C_INFINITY = 1e30
@@ -86,7 +88,7 @@ def write_sources(
     sequence: Sequence,
     precision: Precision,
     consts: SolverConstants,
-    qp: QpSolver = QpSolver.RICCATI,
+    qp: QpMethod = QpMethod.RICCATI,
 ) -> list[str]:
     """Write every C source of the build into ``folder``; returns the names of the C files to compile
     (the generated ones, then the glue's with ``qp``'s solver)."""
@@ -101,7 +103,10 @@ def write_sources(
     glue = resources.files("crazympc") / "mcu" / "c"
     for name in GLUE_FILES:
         (folder / name).write_text((glue / name).read_text())
-    return ["cmpc_stage.c", "cmpc_problem.c", "cmpc_sequence.c", "mcu_rti.c", *qp.sources, "mcu_harness.c"]
+    shared = resources.files("crazympc") / "solvers" / "c"
+    for name in QP_FILES:
+        (folder / name).write_text((shared / name).read_text())
+    return ["cmpc_stage.c", "cmpc_problem.c", "cmpc_sequence.c", "mcu_rti.c", *qp_sources(qp), "mcu_harness.c"]
 
 
 def _generated_c(funcs: list[ca.Function], precision: Precision) -> str:
@@ -128,32 +133,6 @@ def constant_hessian(stage_qp: ca.Function) -> np.ndarray | None:
     if any(ca.depends_on(H, s) for s in sym if s.numel()):
         return None
     return np.asarray(ca.evalf(H), dtype=float)
-
-
-def a_pattern(nlp: Nlp) -> tuple[list[int], list[int]]:
-    """The structural nonzeros of the stage Jacobian A = dF/dx as compressed columns (column pointers,
-    row indices): the entries of A that can be nonzero for some (x, u). The Riccati QP skips the
-    others (``CMPC_FOR_A_COL`` in ``mcu_qp_riccati.c``)."""
-    nx, nu = nlp.ocp.nx, nlp.ocp.nu
-    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-    sp = ca.jacobian(nlp.shooting.F(x, u), x).sparsity()
-    return [int(v) for v in sp.colind()], [int(v) for v in sp.row()]
-
-
-def a_products(nlp: Nlp) -> list[str]:
-    """Two straight-line C functions over A's structural nonzeros (:func:`a_pattern`; A dense and
-    column-major, NX x NX): ``cmpc_a_mul(A, x, y)``, y += A x, and ``cmpc_at_mul(A, x, y)``, y += A' x."""
-    colptr, rows = a_pattern(nlp)
-    nx = nlp.ocp.nx
-    nz = [(rows[n], j) for j in range(nx) for n in range(colptr[j], colptr[j + 1])]
-    mul = [f"  y[{r}] += A[{r + j * nx}] * x[{j}];" for r, j in nz]
-    tmul = [f"  y[{j}] += A[{r + j * nx}] * x[{r}];" for r, j in nz]
-    head = "static inline void {0}(const cmpc_real *restrict A, const cmpc_real *restrict x, cmpc_real *restrict y) {{"
-    return [
-        "/* y += A x and y += A' x over A's structural nonzeros (crazympc.mcu.generate.a_products). */",
-        head.format("cmpc_a_mul"), *mul, "}",
-        head.format("cmpc_at_mul"), *tmul, "}",
-    ]  # fmt: skip
 
 
 def _work_sizes(funcs: list[ca.Function]) -> tuple[int, int, int, int]:
@@ -206,7 +185,6 @@ def problem_header(
         f"#define CMPC_SZ_RES {res}",
         f"#define CMPC_SZ_IW {iw}",
         f"#define CMPC_SZ_W {w}",
-        f"#define CMPC_A_NNZ {len(a_pattern(nlp)[1])}",
         *a_products(nlp),
         "extern const int CMPC_IDXBX[];",
         "extern const cmpc_real CMPC_XMIN[], CMPC_XMAX[], CMPC_UMIN[], CMPC_UMAX[], CMPC_U_REF[], CMPC_U_HOVER[];",

@@ -16,6 +16,7 @@ from enum import StrEnum
 
 from crazympc.config import Method, Preset, RunConfig, load_config
 from crazympc.errors import ConfigError
+from crazympc.solvers.sqp_options import QpMethod
 
 #: Set before the user's overrides: the MCU step runs the plain 13-state model (the ``default``
 #: preset's offset-free, lag-aware prediction adds seven states), and its recorded sequence is flown
@@ -45,19 +46,16 @@ class Precision(StrEnum):
         return 4 if self is Precision.FLOAT32 else 8
 
 
-class QpSolver(StrEnum):
-    """The QP solver behind the RTI glue (``mcu_qp.h``): ``riccati``, the stage-wise Riccati recursion
-    with a dual active-set method on the bounds (``mcu_qp_riccati.c`` and ``mcu_riccati.c``, the
-    project's own); ``daqp``, the states condensed out and the dense QP solved by DAQP
-    (``mcu_qp_daqp.c``, DAQP's sources from its PyPI sdist)."""
+#: The QP methods of an MCU build (:class:`~crazympc.solvers.sqp_options.QpMethod`): ``riccati``, the
+#: project's stage-wise Riccati QP (``cmpc_qp_riccati.c`` and ``cmpc_riccati.c``, shared with the host);
+#: ``daqp``, the states condensed out and the dense QP solved by DAQP (``mcu_qp_daqp.c``, DAQP's sources
+#: from its PyPI sdist).
+MCU_QP_METHODS = (QpMethod.RICCATI, QpMethod.DAQP)
 
-    RICCATI = "riccati"
-    DAQP = "daqp"
 
-    @property
-    def sources(self) -> tuple[str, ...]:
-        """The C files that implement ``mcu_qp.h``."""
-        return ("mcu_qp_riccati.c", "mcu_riccati.c") if self is QpSolver.RICCATI else ("mcu_qp_daqp.c",)
+def qp_sources(method: QpMethod) -> tuple[str, ...]:
+    """The C files that implement ``cmpc_qp.h`` for ``method``."""
+    return ("cmpc_qp_riccati.c", "cmpc_riccati.c") if method is QpMethod.RICCATI else ("mcu_qp_daqp.c",)
 
 
 #: The compiler optimisation levels allowed for the firmware (``-O3``, the default, takes the fewest
@@ -94,7 +92,7 @@ class McuOptions:
     opt: str = "-O3"
     stack_bytes: int = 16384
     fly_N: int | None = None
-    qp: QpSolver = QpSolver.RICCATI
+    qp: QpMethod = QpMethod.RICCATI
 
     def __post_init__(self) -> None:
         if isinstance(self.N, bool) or not isinstance(self.N, int) or not N_RANGE[0] <= self.N <= N_RANGE[1]:
@@ -121,10 +119,10 @@ class McuOptions:
             raise ConfigError(f"mcu opt must be one of {list(OPT_LEVELS)}, got {self.opt!r}")
         if self.fly_N is not None and (not isinstance(self.fly_N, int) or not N_RANGE[0] <= self.fly_N <= N_RANGE[1]):
             raise ConfigError(f"mcu fly_N must be an integer from {N_RANGE[0]} to {N_RANGE[1]}, got {self.fly_N!r}")
-        try:
-            object.__setattr__(self, "qp", QpSolver(self.qp))
-        except ValueError:
-            raise ConfigError(f"mcu qp must be one of {[q.value for q in QpSolver]}, got {self.qp!r}") from None
+        allowed = [q.value for q in MCU_QP_METHODS]
+        if self.qp not in allowed:
+            raise ConfigError(f"mcu qp must be one of {allowed}, got {self.qp!r}")
+        object.__setattr__(self, "qp", QpMethod(self.qp))
         object.__setattr__(self, "overrides", tuple(self.overrides))
 
     def config(self, N: int | None = None) -> RunConfig:
@@ -161,5 +159,5 @@ class McuOptions:
         """A short name: ``N10-h0.05-float32-default`` (and the flag when not ``-O3``: ``...-O2``; the
         QP solver when not ``riccati``: ``...-daqp``)."""
         opt = "" if self.opt == "-O3" else self.opt
-        qp = "" if self.qp is QpSolver.RICCATI else f"-{self.qp.value}"
+        qp = "" if self.qp is QpMethod.RICCATI else f"-{self.qp.value}"
         return f"N{self.N}-h{self.h:g}-{self.precision.value}-{self.preset.value}{opt}{qp}"

@@ -16,9 +16,10 @@ from pathlib import Path
 
 from crazympc.mcu.build import build, read_record
 from crazympc.mcu.cycles import cycles
-from crazympc.mcu.options import McuOptions, Precision, QpSolver
+from crazympc.mcu.options import McuOptions, Precision
 from crazympc.mcu.run import run
 from crazympc.records import prepare_out_dir, write_atomic
+from crazympc.solvers.sqp_options import QpMethod
 
 #: The table of docs/mcu.md: the Riccati QP in float32 at N = 5, 10, 15, 20 and float64 at N = 10
 #: (h = 0.05 s, preset ``default``: soft state bounds), N = 10 float32 compiled with -O2 and -Os (the
@@ -31,8 +32,8 @@ SWEEP = (
     McuOptions(N=10, precision=Precision.FLOAT64),
     McuOptions(N=10, opt="-O2"),
     McuOptions(N=10, opt="-Os"),
-    McuOptions(N=10, qp=QpSolver.DAQP),
-    McuOptions(N=20, qp=QpSolver.DAQP),
+    McuOptions(N=10, qp=QpMethod.DAQP),
+    McuOptions(N=20, qp=QpMethod.DAQP),
 )
 
 COLUMNS = (

@@ -21,11 +21,12 @@ import casadi as ca
 import numpy as np
 
 from crazympc.errors import ConfigError, SolverError
+from crazympc.solvers import riccati_qp
 from crazympc.solvers.codegen import CompiledLibrary, build
 from crazympc.solvers.hpipm_lib import HpipmLibrary
 from crazympc.solvers.hpipm_lib import resolve as resolve_hpipm
 from crazympc.solvers.rti_shift import rti_defines
-from crazympc.solvers.sqp_options import Hessian, HpipmMode, SqpOptions
+from crazympc.solvers.sqp_options import Hessian, HpipmMode, QpMethod, SqpOptions
 from crazympc.solvers.stage_functions import library_name, stage_functions, uses_implicit
 from crazympc.transcription.base import Nlp, ShootingStructure
 
@@ -35,7 +36,11 @@ LINEARISATION_FAILED = 4
 NOT_PREPARED = 5
 
 #: The glue's C files, in the order they are appended to the generated code.
-GLUE_SOURCES = ("ocp_sqp.h", "ocp_irk.c", "ocp_sqp.c", "ocp_rti.c")
+GLUE_SOURCES = ("ocp_sqp.h", "ocp_irk.c", "ocp_rqp.c", "ocp_sqp.c", "ocp_rti.c")
+#: The Riccati QP's iteration limit and violation tolerance on the host (the problem's units; its exits
+#: and statuses: ``c/ocp_rqp.c``).
+RICCATI_ITER_MAX = 1000
+RICCATI_TOL = 1e-10
 
 _MODE_ID = {HpipmMode.SPEED_ABS: 0, HpipmMode.SPEED: 1, HpipmMode.BALANCE: 2, HpipmMode.ROBUST: 3}
 _STATS = 13
@@ -87,6 +92,8 @@ class HpipmOcpQp:
             )
         self.nlp = nlp
         self.options = options
+        if options.qp_method is QpMethod.RICCATI:
+            riccati_qp.check(nlp)
         ocp, st = nlp.ocp, nlp.shooting
         self.N, self.nx, self.nu = nlp.N, ocp.nx, ocp.nu
         self.np_stage = 2 * self.nx + self.nu
@@ -255,6 +262,8 @@ class HpipmOcpQp:
         """The ``#define`` lines of this problem followed by the glue's C files."""
         folder = resources.files("crazympc") / "solvers" / "c"
         glue = "\n".join((folder / name).read_text() for name in GLUE_SOURCES)
+        if self.options.qp_method is QpMethod.RICCATI:
+            glue = riccati_qp.host_source(self.nlp, RICCATI_ITER_MAX, RICCATI_TOL) + "\n" + glue
         return "\n".join(self._defines()) + "\n" + glue
 
     def _defines(self) -> list[str]:
@@ -275,6 +284,7 @@ class HpipmOcpQp:
             f"#define CMPC_HPIPM_SPLIT_SOFT {int(self.hpipm.split_soft_dims)}",
             f"#define CMPC_HPIPM_EXPAND_WITH_QP {int(_expand_takes_the_condensed_qp(self.hpipm))}",
             f"#define CMPC_EXACT_HESSIAN {int(hessian == Hessian.EXACT)}",
+            f"#define CMPC_QP_RICCATI {int(self.options.qp_method is QpMethod.RICCATI)}",
             *_irk_defines(st, hessian),
             f"#define CMPC_PATH_MULTIPLIERS {int(hessian == Hessian.EXACT and self.nc > 0)}",
             f"static const int CMPC_IDXBX[] = {{{', '.join(str(int(i)) for i in self.idxbx)}}};",

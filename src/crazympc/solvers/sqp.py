@@ -61,6 +61,9 @@ _STATUS = {
     2: "QP_Min_Step",
     3: "QP_NaN",
     LINEARISATION_FAILED: "Linearisation_Failed",
+    6: "QP_Infeasible",  # the Riccati QP's exits (c/ocp_sqp.h)
+    7: "QP_Working_Set_Full",
+    8: "QP_Factorisation_Failed",
     NOT_PREPARED: "Not_Prepared",
 }
 

@@ -31,6 +31,17 @@ class HpipmMode(StrEnum):
     ROBUST = "robust"
 
 
+class QpMethod(StrEnum):
+    """How the stage-wise QP of an SQP or RTI step is solved: ``hpipm``, HPIPM's Riccati-based interior
+    point (the host's default); ``riccati``, the project's own Riccati recursion with a dual active-set
+    method on the bounds (``c/cmpc_qp_riccati.c``: exact, warm-started from the last working set; the
+    MCU's default); ``daqp``, the states condensed out and the dense QP solved by DAQP (the MCU only)."""
+
+    HPIPM = "hpipm"
+    RICCATI = "riccati"
+    DAQP = "daqp"
+
+
 class Hessian(StrEnum):
     """The QP's Hessian: the cost's Gauss-Newton ``2 J' W J``, or the exact Hessian of the Lagrangian."""
 
@@ -108,6 +119,8 @@ class SqpOptions:
             report's h = 0.01 s grid) or ``sqp`` (SQP iterations from the cold guess).
         hpipm: The HPIPM/BLASFEO build to link: ``auto``, ``casadi`` or ``acados`` (see
             :mod:`crazympc.solvers.hpipm_lib`).
+        qp_method: ``hpipm`` or ``riccati`` (:class:`QpMethod`; ``riccati``: Gauss-Newton on multiple
+            shooting, the HPIPM settings above then unused).
         rti_core: RTI only: every step after the converged first solve is one C call
             (``c/ocp_rti.c``: references, feedback, input, shift, the next preparation); False: the
             Python-driven path (the controller shifts, the solver prepares and feeds back), the
@@ -131,6 +144,7 @@ class SqpOptions:
     prepare_threads: int = 1
     cold_start: ColdStart = ColdStart.IPOPT
     hpipm: HpipmBuild = HpipmBuild.AUTO
+    qp_method: QpMethod = QpMethod.HPIPM
     rti_core: bool = True
     compile: CompileOptions = field(default_factory=CompileOptions)
 
@@ -148,8 +162,17 @@ class SqpOptions:
             ("qp_endgame", endgame),
             ("cold_start", choice("cold_start", ColdStart, self.cold_start)),
             ("hpipm", choice("hpipm", HpipmBuild, self.hpipm)),
+            ("qp_method", choice("qp_method", QpMethod, self.qp_method)),
         ):
             object.__setattr__(self, name, value)
+        if self.qp_method is QpMethod.DAQP:
+            raise ConfigError(
+                "solver.qp_method = 'daqp' is the MCU's (crazympc mcu build --qp daqp); here: hpipm or riccati"
+            )
+        if self.qp_method is QpMethod.RICCATI and self.hessian is Hessian.EXACT:
+            raise ConfigError(
+                "solver.qp_method = 'riccati' takes the Gauss-Newton Hessian: use solver.hessian = 'gauss-newton'"
+            )
         if self.rti_correction is not None and not self.rti_correction >= 0:
             raise ConfigError(f"solver.rti_correction must be >= 0 (0: off), got {self.rti_correction!r}")
         if not 1 <= self.prepare_threads <= 8:

@@ -13,7 +13,7 @@
  *
  * The feedback solves the prepared QP for the measured state and takes the full step; the
  * preparation shifts the plan by one period and linearises the dynamics and the cost along it
- * (CasADi-generated code) and condenses the QP (mcu_qp.h). The first feedback after
+ * (CasADi-generated code) and condenses the QP (cmpc_qp.h). The first feedback after
  * cmpc_mcu_init() has no plan: it starts the real-time iteration at hover (every node at x, every
  * input the hover input) and solves one QP like any period (a converged first solve, as the host
  * controller's IPOPT start, is no real-time work), unless cmpc_mcu_set_plan() loaded a plan.
@@ -49,7 +49,7 @@ enum cmpc_mcu_source { CMPC_MCU_FROM_SOLUTION = 0, CMPC_MCU_FROM_PLAN = 1, CMPC_
 typedef struct {
   int status;        /* enum cmpc_mcu_status */
   int source;        /* enum cmpc_mcu_source */
-  int qp_status;     /* the QP solver's own exit code (mcu_qp.h: > 0 solved) */
+  int qp_status;     /* the QP solver's own exit code (cmpc_qp.h: > 0 solved) */
   int qp_iterations; /* the QP solver's iterations in this feedback */
   int corrected;     /* hard bounds: 1 when the first input was corrected back inside a bound */
   int plan_age;      /* failed periods since the last solved QP */

@@ -1,4 +1,4 @@
-/* crazympc MCU: the QP of mcu_qp.h condensed into a dense QP in the inputs and solved by DAQP.
+/* crazympc MCU: the QP of cmpc_qp.h condensed into a dense QP in the inputs and solved by DAQP.
  *
  * Condensing: dx_k = w_k + sum_{j<k} G_{k,j} du_j, with w the free response from dx_0
  * (w_0 = dx_0, w_{k+1} = A_k w_k + b_k) and G_{k+1,j} = A_k G_{k,j}, G_{j+1,j} = B_j. The dense QP
@@ -28,7 +28,7 @@
 #include "utils.h"
 #include <math.h>
 
-#include "mcu_qp.h"
+#include "cmpc_qp.h"
 
 #define CMPC_NV (CMPC_N * CMPC_NU)
 #define CMPC_NR (CMPC_N * CMPC_NBX)

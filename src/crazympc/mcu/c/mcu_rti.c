@@ -7,7 +7,7 @@
  *   project_step(B, r, rows, frozen) -> du (the RTI correction's Gauss-Newton step)
  * (crazympc.solvers.stage_functions; the Gauss-Newton stage_qp ignores its multiplier input pi),
  * and cmpc_problem.h/.c the dimensions, bounds and references. This file keeps the plan (the nodes
- * X and inputs U the QP is linearised at), writes the stage-wise QP of mcu_qp.h and calls the QP
+ * X and inputs U the QP is linearised at), writes the stage-wise QP of cmpc_qp.h and calls the QP
  * solver: cmpc_qp_prepare in the preparation, cmpc_qp_solve in the feedback. No allocation.
  */
 #include <string.h>

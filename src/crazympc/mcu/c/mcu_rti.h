@@ -5,7 +5,7 @@
 #define CMPC_MCU_RTI_H
 
 #include "cmpc_mcu.h"
-#include "mcu_qp.h"
+#include "cmpc_qp.h"
 
 int cmpc_mcu_feedback_real(const cmpc_real x[CMPC_NX], const cmpc_real x_ref[CMPC_NX], cmpc_real u[CMPC_NU]);
 int cmpc_mcu_set_plan_real(const cmpc_real *X, const cmpc_real *U);

@@ -3,7 +3,7 @@
  * 8 bytes here and 4 on the Cortex-M4, so the host's figure bounds the target's from above. */
 #include <stdio.h>
 
-#include "mcu_qp.h"
+#include "cmpc_qp.h"
 
 int main(void) {
   unsigned long used, size, late;

@@ -62,7 +62,7 @@ static void cmpc_create_cond(cmpc_t *m, int n2) {
 
 /* Solve the loaded QP into m->sol with the interior-point settings in use (through the condensed
  * QP when partially condensing: its matrices condensed again only after they changed). */
-static void cmpc_qp_solve(cmpc_t *m) {
+static void cmpc_hpipm_solve(cmpc_t *m) {
   if (!m->n2) {
     d_ocp_qp_ipm_solve(&m->qp, &m->sol, m->arg, m->ws);
     return;
@@ -186,6 +186,9 @@ void *cmpc_create(double qp_tol, int qp_iter_max, int mode, int warm_start, int 
   cmpc_create_ipm(m, qp_tol, qp_iter_max, mode, warm_start, endgame_mode, mu0);
   cmpc_create_work(m, threads);
   m->theta = 1.0;
+#if CMPC_QP_RICCATI
+  cmpc_rqp_init(&m->rqs);
+#endif
 #if CMPC_IRK
   if (cmpc_irk_alloc(m)) {
     cmpc_free(m);
@@ -329,6 +332,9 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
   for (int i = 0; i < CMPC_NBX; ++i) { m->lo[i] = CMPC_XMIN[i] - xN[CMPC_IDXBX[i]]; m->hi[i] = CMPC_XMAX[i] - xN[CMPC_IDXBX[i]]; }
   d_ocp_qp_set_lbx(CMPC_N, m->lo, &m->qp);
   d_ocp_qp_set_ubx(CMPC_N, m->hi, &m->qp);
+#if CMPC_QP_RICCATI
+  cmpc_load_rqp(m, X, U);
+#endif
   return 0;
 }
 
@@ -406,11 +412,16 @@ void cmpc_set_theta(void *handle, double theta) {
  * (the glue's clock). Returns HPIPM's status (0: solved). */
 int cmpc_feedback(void *handle, const double *x0, double *dX, double *dU, double *PI, double *NUC, double *stats) {
   cmpc_t *m = (cmpc_t *)handle;
+#if CMPC_QP_RICCATI /* Gauss-Newton only: no multipliers are needed, and none are returned */
+  memset(PI, 0, sizeof(double) * CMPC_N * CMPC_NX);
+  if (CMPC_NC > 0) memset(NUC, 0, sizeof(double) * CMPC_N * CMPC_NC);
+  return cmpc_rqp_feedback(m, x0, dX, dU, stats);
+#endif
   for (int i = 0; i < CMPC_NX; ++i) m->lo[i] = x0[i] - m->xbar0[i];
   d_ocp_qp_set_lbx(0, m->lo, &m->qp);
   d_ocp_qp_set_ubx(0, m->lo, &m->qp);
   double t0 = cmpc_now();
-  cmpc_qp_solve(m);
+  cmpc_hpipm_solve(m);
   stats[12] = cmpc_now() - t0;
   int status, iter;
   d_ocp_qp_ipm_get_status(m->ws, &status);
@@ -500,7 +511,7 @@ int cmpc_step(void *handle, const double *x0, double *X, double *U, double *LAM,
   stats[11] = 0.0;
   int endgame = m->endgame;
   double iters = stats[1], t_qp = stats[12]; /* the interior-point iterations and time of every attempt */
-  if (status != 0 && !endgame) { /* the same QP again with the second (robust) preset */
+  if (status != 0 && !endgame && !CMPC_QP_RICCATI) { /* the same QP again with the second (robust) preset */
     stats[11] = 1.0;
     cmpc_use_endgame(handle, 1);
     status = cmpc_feedback(handle, x0, m->dX, m->dU, m->PI, m->NUC, stats);

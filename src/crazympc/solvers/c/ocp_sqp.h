@@ -43,6 +43,13 @@
 #ifndef CMPC_IRK
 #define CMPC_IRK 0
 #endif
+#ifndef CMPC_QP_RICCATI
+#define CMPC_QP_RICCATI 0
+#endif
+/* The feedback's statuses of the Riccati QP's failures (HPIPM's are 0-3; cmpc_qp_riccati.c's exits). */
+#define CMPC_RQP_FACTOR_FAILED 8
+#define CMPC_RQP_INFEASIBLE 6
+#define CMPC_RQP_WORKING_SET_FULL 7
 #if CMPC_IRK
 #include <blasfeo_d_aux.h>
 #include <blasfeo_d_blasfeo_api.h>
@@ -124,6 +131,14 @@ typedef struct {
   double dX[(CMPC_N + 1) * CMPC_NX], dU[CMPC_N * CMPC_NU], PI[CMPC_N * CMPC_NX], NUC[CMPC_N * CMPC_NC + 1]; /* cmpc_step's QP solution */
 #if CMPC_IRK
   cmpc_irk_t irk[CMPC_MAX_THREADS];
+#endif
+#if CMPC_QP_RICCATI
+  /* The same QP for the project's Riccati QP (cmpc_qp.h, cmpc_qp_riccati.c; solver.qp_solver =
+     riccati), which then solves every feedback instead of HPIPM; rqp_ready: its factorisation
+     succeeded. */
+  cmpc_ocp_qp rqp;
+  cmpc_rqp_t rqs;
+  int rqp_ready;
 #endif
   cmpc_rti_t rti;
 } cmpc_t;

@@ -1,5 +1,5 @@
-/* crazympc MCU: the Riccati recursion of the stage-wise QP of mcu_qp.h without its bounds (cost and
- * dynamics only), the part of mcu_qp_riccati.c that works on the stages.
+/* crazympc: the Riccati recursion of the stage-wise QP of cmpc_qp.h without its bounds (cost and
+ * dynamics only), the part of cmpc_qp_riccati.c that works on the stages.
  *
  * cmpc_ric_factor factorises it (P_N = HN; for k = N-1..0, Rbar_k = Huu + B'PB = L_k L_k',
  * K_k = -Rbar_k^-1 (Hux + B'PA), P_k = Hxx + A'PA + (Hux + B'PA)' K_k, and P_{k+1} b_k); then any
@@ -7,10 +7,10 @@
  * to a unit gradient on one variable, a sweep without b and dx0 from that variable's stage back
  * (cmpc_ric_column). z, a gradient q and a column are laid out as [dX ((N+1) NX); dU (N NU)].
  */
-#ifndef CMPC_MCU_RICCATI_H
-#define CMPC_MCU_RICCATI_H
+#ifndef CMPC_RICCATI_H
+#define CMPC_RICCATI_H
 
-#include "mcu_qp.h"
+#include "cmpc_qp.h"
 
 #define CMPC_NVU (CMPC_N * CMPC_NU)
 #define CMPC_NZX ((CMPC_N + 1) * CMPC_NX)

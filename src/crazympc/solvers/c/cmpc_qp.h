@@ -1,4 +1,5 @@
-/* crazympc MCU: the QP solver behind the RTI glue (mcu_rti.c), one replaceable file.
+/* crazympc: the stage-wise QP of one real-time iteration and its solver's interface (one replaceable
+ * file behind the MCU's RTI glue, mcu_rti.c; the Riccati QP also behind the host's, ocp_sqp.c).
  *
  * The glue fills the stage-wise QP of one real-time iteration, in deviations (dx, du) from the
  * linearisation point (the shifted plan), dx_0 given at feedback time:
@@ -19,8 +20,8 @@
  * dense QP in the inputs with DAQP. Another file with the same functions (e.g. a Riccati-based or
  * stage-wise active-set solver) replaces it without touching the glue.
  */
-#ifndef CMPC_MCU_QP_H
-#define CMPC_MCU_QP_H
+#ifndef CMPC_QP_H
+#define CMPC_QP_H
 
 #include "cmpc_problem.h"
 

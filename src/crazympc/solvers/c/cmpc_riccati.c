@@ -1,8 +1,8 @@
-/* crazympc MCU: the Riccati recursion behind mcu_qp_riccati.c (mcu_riccati.h says what). */
+/* crazympc: the Riccati recursion behind cmpc_qp_riccati.c (cmpc_riccati.h says what). */
 #include <math.h>
 #include <string.h>
 
-#include "mcu_riccati.h"
+#include "cmpc_riccati.h"
 
 static int cmpc_ric_finite(const cmpc_real *v, int n) {
   for (int i = 0; i < n; ++i)

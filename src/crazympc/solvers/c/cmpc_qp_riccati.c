@@ -1,4 +1,4 @@
-/* crazympc MCU: the QP of mcu_qp.h solved on its stage structure: a Riccati recursion for the
+/* crazympc: the QP of cmpc_qp.h solved on its stage structure: a Riccati recursion for the
  * dynamics and a dual active-set method (Goldfarb and Idnani's) for the bounds.
  *
  * The QP without its bounds (cost and dynamics only) is solved by the Riccati recursion: the
@@ -31,7 +31,7 @@
 #include <math.h>
 #include <string.h>
 
-#include "mcu_riccati.h"
+#include "cmpc_riccati.h"
 
 #define CMPC_NVX (CMPC_N * CMPC_NBX)
 #define CMPC_NROWS (2 * (CMPC_NVU + CMPC_NVX))
@@ -42,14 +42,20 @@
 #define CMPC_QP_WMAX CMPC_NVU
 #endif
 #define CMPC_QP_LPACK (CMPC_QP_WMAX * (CMPC_QP_WMAX + 1) / 2)
-#define CMPC_QP_ABSENT ((cmpc_real)1e29) /* a bound beyond this is no bound (generate.C_INFINITY) */
+#ifndef CMPC_QP_ABSENT /* a bound beyond this is no bound (the MCU's: generate.C_INFINITY = 1e30) */
+#define CMPC_QP_ABSENT ((cmpc_real)1e29)
+#endif
 #ifndef CMPC_RQP_TOL /* a row counts as violated above this (the problem's units) */
 #define CMPC_RQP_TOL (CMPC_FLOAT32 ? 1e-5 : 1e-10)
 #endif
 #ifndef CMPC_RQP_DEP /* p depends on W when delta <= CMPC_RQP_DEP a_p'(-G)a_p */
 #define CMPC_RQP_DEP (CMPC_FLOAT32 ? 1e-5 : 1e-12)
 #endif
+#if CMPC_SOFT /* a slack row's extra diagonal in M, 1 / (2 L2) */
 #define CMPC_SLACK_C ((cmpc_real)(0.5 / CMPC_SOFT_L2))
+#else
+#define CMPC_SLACK_C ((cmpc_real)0)
+#endif
 #ifndef CMPC_RQP_WARM /* start from the last working set, shifted (1), or from none (0) */
 #define CMPC_RQP_WARM 1
 #endif
@@ -73,9 +79,11 @@ typedef struct {
   int soft;
 } cmpc_row;
 
-static struct {
+/* One solver's state (the MCU's interface functions use one static instance; the host's glue one
+   per handle). */
+typedef struct {
   int prepared;
-  cmpc_ric_t ric; /* the Riccati factorisation (mcu_riccati.h) */
+  cmpc_ric_t ric; /* the Riccati factorisation (cmpc_riccati.h) */
   /* Sweep work: the gradient (q = A_W' lam, and gN), one column G a. */
   cmpc_real q[CMPC_NZALL];
   cmpc_real col[CMPC_NZALL]; /* the pending row's (or a warm or switching row's) */
@@ -90,7 +98,7 @@ static struct {
   unsigned char inW[CMPC_NROWS];
   cmpc_real Lw[CMPC_QP_LPACK];
   cmpc_real m[CMPC_QP_WMAX + 1], y[CMPC_QP_WMAX + 1], r[CMPC_QP_WMAX + 1];
-} s;
+} cmpc_rqp_t;
 
 static int cmpc_off(int row) { return row * (row + 1) / 2; }
 
@@ -129,17 +137,17 @@ static int cmpc_finite(const cmpc_real *v, int n) {
   return 1;
 }
 
-int cmpc_qp_init(void) {
-  memset(&s, 0, sizeof(s));
+int cmpc_rqp_init(cmpc_rqp_t *w) {
+  memset(w, 0, sizeof(*w));
   cmpc_row_tables();
   return 0;
 }
 
-int cmpc_qp_prepare(const cmpc_ocp_qp *qp) {
+int cmpc_rqp_prepare(cmpc_rqp_t *w, const cmpc_ocp_qp *qp) {
   CMPC_TIC(t0);
-  s.prepared = cmpc_ric_factor(&s.ric, qp) == 0;
+  w->prepared = cmpc_ric_factor(&w->ric, qp) == 0;
   CMPC_TOC(2, t0);
-  return s.prepared ? 0 : -1;
+  return w->prepared ? 0 : -1;
 }
 
 static cmpc_real cmpc_zval(const cmpc_real *dX, const cmpc_real *dU, int var) {
@@ -148,77 +156,77 @@ static cmpc_real cmpc_zval(const cmpc_real *dX, const cmpc_real *dU, int var) {
 
 /* The gradient of the bounded QP at the multipliers: g's part comes from the stages; q = A_W' lam
  * (+ the pending row's). */
-static void cmpc_gradient(const cmpc_ocp_qp *qp, int pend, cmpc_real lamp) {
-  memset(s.q, 0, sizeof(s.q));
-  memcpy(s.q + CMPC_N * CMPC_NX, qp->gN, CMPC_NX * sizeof(cmpc_real));
+static void cmpc_gradient(cmpc_rqp_t *w, const cmpc_ocp_qp *qp, int pend, cmpc_real lamp) {
+  memset(w->q, 0, sizeof(w->q));
+  memcpy(w->q + CMPC_N * CMPC_NX, qp->gN, CMPC_NX * sizeof(cmpc_real));
   cmpc_row row;
-  for (int i = 0; i < s.nW; ++i) s.q[s.Wvar[i]] += (s.W[i] & 1 ? s.lam[i] : -s.lam[i]);
+  for (int i = 0; i < w->nW; ++i) w->q[w->Wvar[i]] += (w->W[i] & 1 ? w->lam[i] : -w->lam[i]);
   if (pend >= 0) {
     cmpc_row_of(qp, pend, &row);
-    s.q[row.var] += row.sigma * lamp;
+    w->q[row.var] += row.sigma * lamp;
   }
 }
 
-/* The largest stage of W's rows; m_i = -a_Wi' c for the rows of W (c = G a), into s.m. */
-static int cmpc_wmax_stage(void) {
+/* The largest stage of W's rows; m_i = -a_Wi' c for the rows of W (c = G a), into w->m. */
+static int cmpc_wmax_stage(cmpc_rqp_t *w) {
   int kmax = 0;
-  for (int i = 0; i < s.nW; ++i)
-    if (s.Wstage[i] > kmax) kmax = s.Wstage[i];
+  for (int i = 0; i < w->nW; ++i)
+    if (w->Wstage[i] > kmax) kmax = w->Wstage[i];
   return kmax;
 }
 
-static void cmpc_mvec(const cmpc_real *c) {
-  for (int i = 0; i < s.nW; ++i) s.m[i] = s.W[i] & 1 ? -c[s.Wvar[i]] : c[s.Wvar[i]];
+static void cmpc_mvec(cmpc_rqp_t *w, const cmpc_real *c) {
+  for (int i = 0; i < w->nW; ++i) w->m[i] = w->W[i] & 1 ? -c[w->Wvar[i]] : c[w->Wvar[i]];
 }
 
 /* y = Lw^-1 m (forward), r = -Lw'^-1 y (backward); returns y'y. */
-static cmpc_real cmpc_solve_w(void) {
-  int n = s.nW;
+static cmpc_real cmpc_solve_w(cmpc_rqp_t *w) {
+  int n = w->nW;
   cmpc_real yy = 0;
   for (int i = 0; i < n; ++i) {
-    const cmpc_real *Li = s.Lw + cmpc_off(i);
-    cmpc_real v = s.m[i];
-    for (int k = 0; k < i; ++k) v -= Li[k] * s.y[k];
-    s.y[i] = v / Li[i];
-    yy += s.y[i] * s.y[i];
+    const cmpc_real *Li = w->Lw + cmpc_off(i);
+    cmpc_real v = w->m[i];
+    for (int k = 0; k < i; ++k) v -= Li[k] * w->y[k];
+    w->y[i] = v / Li[i];
+    yy += w->y[i] * w->y[i];
   }
   for (int i = n - 1; i >= 0; --i) {
-    cmpc_real v = -s.y[i];
-    for (int k = i + 1; k < n; ++k) v -= s.Lw[cmpc_off(k) + i] * s.r[k];
-    s.r[i] = v / s.Lw[cmpc_off(i) + i];
+    cmpc_real v = -w->y[i];
+    for (int k = i + 1; k < n; ++k) v -= w->Lw[cmpc_off(k) + i] * w->r[k];
+    w->r[i] = v / w->Lw[cmpc_off(i) + i];
   }
   return yy;
 }
 
 /* Append a row to W (its multiplier, mode, and factor row y with diagonal sqrt(delta)). */
-static int cmpc_append(const cmpc_row *row, int id, cmpc_real lam, int slack, cmpc_real delta) {
-  int n = s.nW;
+static int cmpc_append(cmpc_rqp_t *w, const cmpc_row *row, int id, cmpc_real lam, int slack, cmpc_real delta) {
+  int n = w->nW;
   if (n >= CMPC_QP_WMAX || !(delta > 0)) return -1;
-  cmpc_real *Ln = s.Lw + cmpc_off(n);
-  for (int k = 0; k < n; ++k) Ln[k] = s.y[k];
+  cmpc_real *Ln = w->Lw + cmpc_off(n);
+  for (int k = 0; k < n; ++k) Ln[k] = w->y[k];
   Ln[n] = sqrt(delta);
-  s.W[n] = id;
-  s.Wvar[n] = (short)row->var;
-  s.Wstage[n] = (short)row->stage;
-  s.lam[n] = lam;
-  s.slack[n] = (unsigned char)slack;
-  s.inW[id] = 1;
-  s.nW = n + 1;
+  w->W[n] = id;
+  w->Wvar[n] = (short)row->var;
+  w->Wstage[n] = (short)row->stage;
+  w->lam[n] = lam;
+  w->slack[n] = (unsigned char)slack;
+  w->inW[id] = 1;
+  w->nW = n + 1;
   return 0;
 }
 
 /* Remove row j of W; the factor of M without it by Givens rotations on the rows below. */
-static void cmpc_remove(int j) {
-  int n = s.nW;
-  s.inW[s.W[j]] = 0;
+static void cmpc_remove(cmpc_rqp_t *w, int j) {
+  int n = w->nW;
+  w->inW[w->W[j]] = 0;
   for (int t = j; t < n - 1; ++t) {
     /* Row t of the reduced factor is old row t + 1: rotate its columns t and t + 1. */
-    cmpc_real *R = s.Lw + cmpc_off(t + 1);
+    cmpc_real *R = w->Lw + cmpc_off(t + 1);
     cmpc_real a = R[t], b = R[t + 1];
     cmpc_real h = sqrt(a * a + b * b);
     cmpc_real c = a / h, sn = b / h;
     for (int q = t + 1; q < n; ++q) {
-      cmpc_real *Rq = s.Lw + cmpc_off(q);
+      cmpc_real *Rq = w->Lw + cmpc_off(q);
       cmpc_real xa = Rq[t], xb = Rq[t + 1];
       Rq[t] = c * xa + sn * xb;
       Rq[t + 1] = -sn * xa + c * xb;
@@ -226,40 +234,40 @@ static void cmpc_remove(int j) {
   }
   /* Compact: new row t (t >= j) = old row t + 1's columns 0..t. */
   for (int t = j; t < n - 1; ++t) {
-    const cmpc_real *src = s.Lw + cmpc_off(t + 1);
-    cmpc_real *dst = s.Lw + cmpc_off(t);
+    const cmpc_real *src = w->Lw + cmpc_off(t + 1);
+    cmpc_real *dst = w->Lw + cmpc_off(t);
     memmove(dst, src, (size_t)(t + 1) * sizeof(cmpc_real));
-    s.W[t] = s.W[t + 1];
-    s.Wvar[t] = s.Wvar[t + 1];
-    s.Wstage[t] = s.Wstage[t + 1];
-    s.lam[t] = s.lam[t + 1];
-    s.slack[t] = s.slack[t + 1];
+    w->W[t] = w->W[t + 1];
+    w->Wvar[t] = w->Wvar[t + 1];
+    w->Wstage[t] = w->Wstage[t + 1];
+    w->lam[t] = w->lam[t + 1];
+    w->slack[t] = w->slack[t + 1];
   }
-  s.nW = n - 1;
+  w->nW = n - 1;
 }
 
 /* delta of a row against W (its column c): a'(-G)a (+ the slack mode's 1 / (2 L2)) - m'M^-1 m,
  * leaving y and r for it. */
-static cmpc_real cmpc_delta(const cmpc_row *row, const cmpc_real *c, int slack, cmpc_real *mpp) {
-  cmpc_mvec(c);
-  cmpc_real yy = cmpc_solve_w();
+static cmpc_real cmpc_delta(cmpc_rqp_t *w, const cmpc_row *row, const cmpc_real *c, int slack, cmpc_real *mpp) {
+  cmpc_mvec(w, c);
+  cmpc_real yy = cmpc_solve_w(w);
   *mpp = -row->sigma * c[row->var];
   return *mpp + (slack ? CMPC_SLACK_C : 0) - yy;
 }
 
 /* lam = (M + D)^-1 v through W's factor. */
-static void cmpc_solve_m(const cmpc_real *v, cmpc_real *lam) {
-  int n = s.nW;
+static void cmpc_solve_m(cmpc_rqp_t *w, const cmpc_real *v, cmpc_real *lam) {
+  int n = w->nW;
   for (int i = 0; i < n; ++i) {
-    const cmpc_real *Li = s.Lw + cmpc_off(i);
+    const cmpc_real *Li = w->Lw + cmpc_off(i);
     cmpc_real a = v[i];
-    for (int k = 0; k < i; ++k) a -= Li[k] * s.y[k];
-    s.y[i] = a / Li[i];
+    for (int k = 0; k < i; ++k) a -= Li[k] * w->y[k];
+    w->y[i] = a / Li[i];
   }
   for (int i = n - 1; i >= 0; --i) {
-    cmpc_real a = s.y[i];
-    for (int k = i + 1; k < n; ++k) a -= s.Lw[cmpc_off(k) + i] * lam[k];
-    lam[i] = a / s.Lw[cmpc_off(i) + i];
+    cmpc_real a = w->y[i];
+    for (int k = i + 1; k < n; ++k) a -= w->Lw[cmpc_off(k) + i] * lam[k];
+    lam[i] = a / w->Lw[cmpc_off(i) + i];
   }
 }
 
@@ -267,73 +275,73 @@ static void cmpc_solve_m(const cmpc_real *v, cmpc_real *lam) {
  * rows taken in order as far as they are independent, their multipliers solved for (the rows held
  * at z0 = the unbounded solution in dX, dU), and rows whose multiplier is out of its range removed,
  * the worst first, until every one is in range (a dual feasible start); z swept from them. */
-static void cmpc_warm(const cmpc_ocp_qp *qp, const cmpc_real *dx0, cmpc_real *dX, cmpc_real *dU) {
+static void cmpc_warm(cmpc_rqp_t *w, const cmpc_ocp_qp *qp, const cmpc_real *dx0, cmpc_real *dX, cmpc_real *dU) {
   int ids[CMPC_QP_WMAX], n = 0, kmax = 0;
   unsigned char slk[CMPC_QP_WMAX];
   cmpc_row row;
-  for (int i = 0; i < s.nWprev; ++i) {
-    int id = s.Wprev[i], q = id >> 1, k = cmpc_row_stage[q];
+  for (int i = 0; i < w->nWprev; ++i) {
+    int id = w->Wprev[i], q = id >> 1, k = cmpc_row_stage[q];
     if (q < CMPC_NVU ? k == 0 : k == 1) continue; /* shifted out of the horizon (or onto x_0) */
     int nid = 2 * (q - (q < CMPC_NVU ? CMPC_NU : CMPC_NBX)) + (id & 1);
     cmpc_row_of(qp, nid, &row);
     if (!(fabs(row.bound) < CMPC_QP_ABSENT)) continue;
     ids[n] = nid;
-    slk[n++] = s.slackprev[i];
+    slk[n++] = w->slackprev[i];
     if (row.stage > kmax) kmax = row.stage;
   }
   for (int i = 0; i < n; ++i) {
     cmpc_row_of(qp, ids[i], &row);
-    cmpc_ric_column(&s.ric, qp, row.var, row.stage, row.sigma, kmax, s.col);
-    cmpc_real mpp, d = cmpc_delta(&row, s.col, slk[i], &mpp);
-    if (d > (cmpc_real)CMPC_RQP_DEP * mpp) cmpc_append(&row, ids[i], 0, slk[i], d);
+    cmpc_ric_column(&w->ric, qp, row.var, row.stage, row.sigma, kmax, w->col);
+    cmpc_real mpp, d = cmpc_delta(w, &row, w->col, slk[i], &mpp);
+    if (d > (cmpc_real)CMPC_RQP_DEP * mpp) cmpc_append(w, &row, ids[i], 0, slk[i], d);
   }
   cmpc_real rhs[CMPC_QP_WMAX];
-  for (int round = 0; s.nW > 0 && round <= CMPC_QP_WMAX; ++round) {
-    for (int i = 0; i < s.nW; ++i) {
-      cmpc_row_of(qp, s.W[i], &row);
+  for (int round = 0; w->nW > 0 && round <= CMPC_QP_WMAX; ++round) {
+    for (int i = 0; i < w->nW; ++i) {
+      cmpc_row_of(qp, w->W[i], &row);
       rhs[i] = row.sigma * (cmpc_zval(dX, dU, row.var) - row.bound) +
-               (s.slack[i] ? (cmpc_real)CMPC_SOFT_L1 * CMPC_SLACK_C : 0);
+               (w->slack[i] ? (cmpc_real)CMPC_SOFT_L1 * CMPC_SLACK_C : 0);
     }
-    cmpc_solve_m(rhs, s.lam);
+    cmpc_solve_m(w, rhs, w->lam);
     int worst = -1;
     cmpc_real excess = 0;
-    for (int i = 0; i < s.nW; ++i) {
-      cmpc_real lo = s.slack[i] ? (cmpc_real)CMPC_SOFT_L1 : 0, e = lo - s.lam[i];
-      if (CMPC_SOFT && s.W[i] >= 2 * CMPC_NVU && !s.slack[i] && s.lam[i] - (cmpc_real)CMPC_SOFT_L1 > e) e = s.lam[i] - (cmpc_real)CMPC_SOFT_L1;
+    for (int i = 0; i < w->nW; ++i) {
+      cmpc_real lo = w->slack[i] ? (cmpc_real)CMPC_SOFT_L1 : 0, e = lo - w->lam[i];
+      if (CMPC_SOFT && w->W[i] >= 2 * CMPC_NVU && !w->slack[i] && w->lam[i] - (cmpc_real)CMPC_SOFT_L1 > e) e = w->lam[i] - (cmpc_real)CMPC_SOFT_L1;
       if (e > excess) {
         excess = e;
         worst = i;
       }
     }
     if (worst < 0) break;
-    cmpc_remove(worst);
+    cmpc_remove(w, worst);
   }
-  cmpc_gradient(qp, -1, 0);
-  cmpc_ric_sweep(&s.ric, qp, s.q, dx0, dX, dU);
+  cmpc_gradient(w, qp, -1, 0);
+  cmpc_ric_sweep(&w->ric, qp, w->q, dx0, dX, dU);
 }
 
-int cmpc_qp_solve(const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real *dX, cmpc_real *dU,
-                  cmpc_qp_info *info) {
+int cmpc_rqp_solve(cmpc_rqp_t *w, const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real *dX, cmpc_real *dU,
+                   cmpc_qp_info *info) {
   info->exitflag = 0;
   info->iterations = 0;
-  if (!s.prepared) {
+  if (!w->prepared) {
     info->exitflag = -1;
     return 0;
   }
   CMPC_TIC(t0);
-  s.nW = 0;
-  memset(s.inW, 0, sizeof(s.inW));
+  w->nW = 0;
+  memset(w->inW, 0, sizeof(w->inW));
   int pend = -1, pslack = 0, it = 0;
   cmpc_real lamp = 0;
   cmpc_row prow;
-  cmpc_gradient(qp, -1, 0);
-  cmpc_ric_sweep(&s.ric, qp, s.q, dx0, dX, dU);
-  int nwarm = s.nWprev;
-  s.nWprev = 0;
+  cmpc_gradient(w, qp, -1, 0);
+  cmpc_ric_sweep(&w->ric, qp, w->q, dx0, dX, dU);
+  int nwarm = w->nWprev;
+  w->nWprev = 0;
   if (CMPC_RQP_WARM && nwarm > 0) {
-    s.nWprev = nwarm;
-    cmpc_warm(qp, dx0, dX, dU);
-    s.nWprev = 0;
+    w->nWprev = nwarm;
+    cmpc_warm(w, qp, dx0, dX, dU);
+    w->nWprev = 0;
   }
   for (;;) {
     if (pend < 0) {
@@ -341,7 +349,7 @@ int cmpc_qp_solve(const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real
       cmpc_real worst = (cmpc_real)CMPC_RQP_TOL;
       cmpc_row row;
       for (int id = 0; id < CMPC_NROWS; ++id) {
-        if (s.inW[id]) continue;
+        if (w->inW[id]) continue;
         cmpc_row_of(qp, id, &row);
         if (!(fabs(row.bound) < CMPC_QP_ABSENT)) continue;
         cmpc_real v = row.sigma * (cmpc_zval(dX, dU, row.var) - row.bound);
@@ -358,8 +366,8 @@ int cmpc_qp_solve(const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real
       cmpc_row_of(qp, pend, &prow);
       lamp = 0;
       pslack = 0;
-      int kmax = cmpc_wmax_stage();
-      cmpc_ric_column(&s.ric, qp, prow.var, prow.stage, prow.sigma, kmax > prow.stage ? kmax : prow.stage, s.col);
+      int kmax = cmpc_wmax_stage(w);
+      cmpc_ric_column(&w->ric, qp, prow.var, prow.stage, prow.sigma, kmax > prow.stage ? kmax : prow.stage, w->col);
     }
     if (++it > CMPC_QP_ITER_MAX) {
       info->exitflag = -2; /* iteration limit */
@@ -367,7 +375,7 @@ int cmpc_qp_solve(const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real
       return 0;
     }
     cmpc_real mpp;
-    cmpc_real delta = cmpc_delta(&prow, s.col, pslack, &mpp);
+    cmpc_real delta = cmpc_delta(w, &prow, w->col, pslack, &mpp);
     cmpc_real rho = prow.sigma * (cmpc_zval(dX, dU, prow.var) - prow.bound);
     if (pslack) rho -= (lamp - (cmpc_real)CMPC_SOFT_L1) * CMPC_SLACK_C;
     const cmpc_real inf = (cmpc_real)1e38;
@@ -375,20 +383,20 @@ int cmpc_qp_solve(const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real
     if (t2 < 0) t2 = 0;
     cmpc_real t1 = inf;
     int blk = -1, kind = 0; /* kind 0: leaves W, 1: to slack, 2: to held */
-    for (int i = 0; i < s.nW; ++i) {
-      cmpc_real ri = s.r[i], t = inf;
+    for (int i = 0; i < w->nW; ++i) {
+      cmpc_real ri = w->r[i], t = inf;
       int kd = 0;
-      int soft = s.W[i] >= 2 * CMPC_NVU && CMPC_SOFT;
-      if (soft && s.slack[i]) {
+      int soft = w->W[i] >= 2 * CMPC_NVU && CMPC_SOFT;
+      if (soft && w->slack[i]) {
         if (ri < 0) {
-          t = (s.lam[i] - (cmpc_real)CMPC_SOFT_L1) / -ri;
+          t = (w->lam[i] - (cmpc_real)CMPC_SOFT_L1) / -ri;
           kd = 2;
         }
       } else if (ri < 0) {
-        t = s.lam[i] / -ri;
+        t = w->lam[i] / -ri;
         kd = 0;
       } else if (soft && ri > 0) {
-        t = ((cmpc_real)CMPC_SOFT_L1 - s.lam[i]) / ri;
+        t = ((cmpc_real)CMPC_SOFT_L1 - w->lam[i]) / ri;
         kd = 1;
       }
       if (t < 0) t = 0;
@@ -407,11 +415,11 @@ int cmpc_qp_solve(const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real
       info->iterations = it;
       return 0;
     }
-    for (int i = 0; i < s.nW; ++i) s.lam[i] += t * s.r[i];
+    for (int i = 0; i < w->nW; ++i) w->lam[i] += t * w->r[i];
     lamp += t;
     if (t == t2 && t2 <= t1 && t2 <= t3) {
       /* p holds: it joins W (y is still its factor row). */
-      if (cmpc_append(&prow, pend, lamp, pslack, delta) != 0) {
+      if (cmpc_append(w, &prow, pend, lamp, pslack, delta) != 0) {
         info->exitflag = -5; /* the working set is full */
         info->iterations = it;
         return 0;
@@ -420,36 +428,48 @@ int cmpc_qp_solve(const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real
     } else if (t == t3 && t3 <= t1) {
       pslack = 1;
     } else {
-      int id = s.W[blk];
-      int mode = s.slack[blk];
-      cmpc_remove(blk);
+      int id = w->W[blk];
+      int mode = w->slack[blk];
+      cmpc_remove(w, blk);
       if (kind != 0) {
         /* The row switches mode: it joins W again in the other one (z does not move). */
         cmpc_row row;
         cmpc_row_of(qp, id, &row);
-        int kmax = cmpc_wmax_stage();
-        cmpc_ric_column(&s.ric, qp, row.var, row.stage, row.sigma, kmax > row.stage ? kmax : row.stage, s.col);
+        int kmax = cmpc_wmax_stage(w);
+        cmpc_ric_column(&w->ric, qp, row.var, row.stage, row.sigma, kmax > row.stage ? kmax : row.stage, w->col);
         cmpc_real mii;
-        cmpc_real d = cmpc_delta(&row, s.col, !mode, &mii);
-        if (cmpc_append(&row, id, (cmpc_real)CMPC_SOFT_L1, !mode, d) != 0) {
+        cmpc_real d = cmpc_delta(w, &row, w->col, !mode, &mii);
+        if (cmpc_append(w, &row, id, (cmpc_real)CMPC_SOFT_L1, !mode, d) != 0) {
           info->exitflag = -5;
           info->iterations = it;
           return 0;
         }
-        kmax = cmpc_wmax_stage(); /* the pending row's column again (the buffer was the switching row's) */
-        cmpc_ric_column(&s.ric, qp, prow.var, prow.stage, prow.sigma, kmax > prow.stage ? kmax : prow.stage, s.col);
+        kmax = cmpc_wmax_stage(w); /* the pending row's column again (the buffer was the switching row's) */
+        cmpc_ric_column(&w->ric, qp, prow.var, prow.stage, prow.sigma, kmax > prow.stage ? kmax : prow.stage, w->col);
       }
     }
-    cmpc_gradient(qp, pend, lamp);
-    cmpc_ric_sweep(&s.ric, qp, s.q, dx0, dX, dU);
+    cmpc_gradient(w, qp, pend, lamp);
+    cmpc_ric_sweep(&w->ric, qp, w->q, dx0, dX, dU);
   }
   info->exitflag = 1;
   info->iterations = it;
-  memcpy(s.Wprev, s.W, (size_t)s.nW * sizeof(int));
-  memcpy(s.slackprev, s.slack, (size_t)s.nW);
-  s.nWprev = s.nW;
+  memcpy(w->Wprev, w->W, (size_t)w->nW * sizeof(int));
+  memcpy(w->slackprev, w->slack, (size_t)w->nW);
+  w->nWprev = w->nW;
   CMPC_TOC(4, t0);
   return cmpc_finite(dX, CMPC_NZX) && cmpc_finite(dU, CMPC_NVU);
+}
+
+#ifndef CMPC_RQP_NO_INTERFACE /* the cmpc_qp.h interface on one static instance (the MCU's) */
+static cmpc_rqp_t cmpc_rqp_static;
+
+int cmpc_qp_init(void) { return cmpc_rqp_init(&cmpc_rqp_static); }
+
+int cmpc_qp_prepare(const cmpc_ocp_qp *qp) { return cmpc_rqp_prepare(&cmpc_rqp_static, qp); }
+
+int cmpc_qp_solve(const cmpc_ocp_qp *qp, const cmpc_real dx0[CMPC_NX], cmpc_real *dX, cmpc_real *dU,
+                  cmpc_qp_info *info) {
+  return cmpc_rqp_solve(&cmpc_rqp_static, qp, dx0, dX, dU, info);
 }
 
 void cmpc_qp_memory(unsigned long *arena_used, unsigned long *arena_size, unsigned long *late_calls) {
@@ -459,3 +479,4 @@ void cmpc_qp_memory(unsigned long *arena_used, unsigned long *arena_size, unsign
 }
 
 unsigned long cmpc_qp_resolves(void) { return 0; }
+#endif
