@@ -1,10 +1,10 @@
 """``crazympc mcu``: the RTI step cross-compiled for the STM32F405 and run under QEMU.
 
-The builds (float32 with the default preset's soft bounds; float64 with hard bounds; float64 with soft
-bounds cheap enough to be violated, on both QP solvers) each run a short recorded closed loop under
-QEMU. They need Debian's gcc-arm-none-eabi, libnewlib-arm-none-eabi and qemu-system-arm and DAQP's
-sdist from PyPI: without them the tests skip with the reason, except with ``CRAZYMPC_REQUIRE_MCU=1``
-(CI), where they fail.
+The builds (float32 with the default preset's soft bounds; float64 with hard bounds; float64 with
+DAQP's QP) each run a short recorded closed loop under QEMU (the Riccati QP's C files on violated soft
+bounds: tests/integration/test_riccati_qp.py, on the host). They need Debian's gcc-arm-none-eabi,
+libnewlib-arm-none-eabi and qemu-system-arm and DAQP's sdist from PyPI: without them the tests skip
+with the reason, except with ``CRAZYMPC_REQUIRE_MCU=1`` (CI), where they fail.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from crazympc.mcu.harness import parse, real_of
 from crazympc.mcu.options import McuOptions
 from crazympc.mcu.run import run
 from crazympc.mcu.toolchain import ToolchainError, Tools, find_tools
-from crazympc.runner import build_dynamics, build_ocp
 
 REQUIRED = os.environ.get("CRAZYMPC_REQUIRE_MCU") == "1"
 
@@ -96,22 +95,6 @@ def test_float64_step_on_qemu_equals_the_host_and_a_failed_qp_is_not_applied(tmp
     assert record["faults"]["infeasible"] == {"status": 1, "source": 1, "applied_expected": True}
     assert record["faults"]["nonfinite"] == {"status": 2, "source": 1, "applied_expected": True}
     assert record["allocations_after_init"] == 0
-
-
-def test_violated_soft_bounds_give_the_python_step(tmp_path):
-    """N = 5, float64, soft bounds with L1 = 1: cheap enough that the plans leave the box, so the
-    Riccati QP's dual method holds rows in their slack mode; 8 recorded steps."""
-    options = dict(N=5, precision="float64", steps=8, fly_N=5, overrides=("ocp.soft_l1=1.0",))
-    record, out = _build_and_run(tmp_path, **options)
-    cfg = McuOptions(**options).config()
-    ocp = build_ocp(cfg, build_dynamics(cfg))
-    plans = np.load(out / "sequence.npz")["plans_x"]
-    assert np.any((plans < ocp.x_min - 1e-3) | (plans > ocp.x_max + 1e-3)), "no soft bound was violated"
-    assert record["qp"] == "riccati" and record["statuses"] == [0]
-    # The soft QP solved exactly: the host's double step is the Python RTI's (HPIPM) to 1e-8
-    # (measured: 2.8e-10 krpm), and the MCU's software double is the host's.
-    assert record["host_float64"]["max_abs_du_vs_python_krpm"] <= 1e-8
-    assert record["max_abs_du_krpm"] <= 1e-9
 
 
 def test_the_daqp_qp_gives_the_python_step(tmp_path):

@@ -7,14 +7,17 @@ reach the set-point as HPIPM's does.
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
 
 from crazympc.config import load_config
-from crazympc.controller import ControllerOptions, NmpcController
+from crazympc.controller import NmpcController
 from crazympc.dynamics import hover_state
 from crazympc.errors import ConfigError
+from crazympc.ocp import SoftConstraints
 from crazympc.runner import simulate
 from crazympc.solvers import CompileOptions, RtiSolver, SqpOptions
 from crazympc.solvers.hpipm_qp import HpipmOcpQp
@@ -34,100 +37,117 @@ def cache():
 
 def _dense_solution(nlp, qp) -> tuple[np.ndarray, np.ndarray]:
     """The QP that ``qp`` (an :class:`HpipmOcpQp` with X, U, P, PN, x0 loaded) holds, assembled in
-    numpy from the stage functions and solved by qpOASES (a dense active-set method: exact): dX, dU."""
+    numpy from the stage functions: its active set found by qpOASES (a dense active-set method) on the
+    QP with the states eliminated, in the inputs and, with soft bounds, one slack per bounded state
+    and stage (the NLP's); then that active set's KKT system solved in all the variables (the states,
+    the inputs, the slacks; no condensing's rounding) by numpy's LU: dX, dU."""
     ocp, N, nx, nu = nlp.ocp, nlp.N, nlp.ocp.nx, nlp.ocp.nu
     stage, term = stage_functions(nlp)[:2]
     idx, soft = ocp.bounded_states, ocp.soft
-    nb = len(idx)
-    nz = N * (nx + nu) + (2 * N * nb if soft else 0)  # [dx_1..dx_N, du_0..du_N-1, s_lo, s_up]
-    iu = lambda k: N * nx + k * nu  # noqa: E731
-    ix = lambda k: (k - 1) * nx  # noqa: E731  (k >= 1)
-    Hd, gd = np.zeros((nz, nz)), np.zeros(nz)
-    Aeq, beq = np.zeros((N * nx, nz)), np.zeros(N * nx)
-    lbz, ubz = np.full(nz, -np.inf), np.full(nz, np.inf)
-    dx0 = qp.x0 - qp.X[0]
+    nb, nX, nU = len(idx), (N + 1) * nx, N * nu
+    nS = N * nb if soft is not None else 0
+    n, nz = nU + nS, nX + nU + nS  # condensed [dU, s]; whole z = [dX, dU, s]
+    Hz, gz = np.zeros((nz, nz)), np.zeros(nz)
+    E, e = [np.eye(nx, nz)], [qp.x0 - qp.X[0]]  # equalities of z: dx_0, then the dynamics
+    T, t = np.zeros((nX, nU)), np.zeros(nX)  # dX = T dU + t
+    t[:nx] = e[0]
     for k in range(N):
-        A, B, b, H, g = (np.asarray(v) for v in stage(qp.X[k], qp.U[k], qp.X[k + 1], qp.P[k], np.zeros(nx))[:5])
-        cols = list(range(iu(k), iu(k) + nu)) if k == 0 else [*range(ix(k), ix(k) + nx), *range(iu(k), iu(k) + nu)]
-        Hk, gk = (H[nx:, nx:], g[nx:, 0]) if k == 0 else (H, g[:, 0])
-        Hd[np.ix_(cols, cols)] += Hk
-        gd[cols] += gk
-        if k == 0:  # the fixed dx_0's terms
-            gd[cols] += H[nx:, :nx] @ dx0
-        rows = slice(k * nx, (k + 1) * nx)
-        Aeq[rows, ix(k + 1) : ix(k + 1) + nx] = np.eye(nx)
-        Aeq[rows, iu(k) : iu(k) + nu] = -B
-        if k > 0:
-            Aeq[rows, ix(k) : ix(k) + nx] = -A
-        beq[rows] = b[:, 0] + (A @ dx0 if k == 0 else 0)
-        lbz[iu(k) : iu(k) + nu] = ocp.u_min - qp.U[k]
-        ubz[iu(k) : iu(k) + nu] = ocp.u_max - qp.U[k]
+        A, B, b, Hk, gk = (np.asarray(v) for v in stage(qp.X[k], qp.U[k], qp.X[k + 1], qp.P[k], np.zeros(nx))[:5])
+        xs, xn = slice(k * nx, (k + 1) * nx), slice((k + 1) * nx, (k + 2) * nx)
+        us = slice(nX + k * nu, nX + (k + 1) * nu)
+        T[xn], t[xn] = A @ T[xs], A @ t[xs] + b[:, 0]
+        T[xn, k * nu : (k + 1) * nu] += B
+        cols = np.r_[np.arange(xs.start, xs.stop), np.arange(us.start, us.stop)]
+        Hz[np.ix_(cols, cols)] += Hk
+        gz[cols] += gk[:, 0]
+        row = np.zeros((nx, nz))
+        row[:, xn], row[:, xs], row[:, us] = np.eye(nx), -A, -B
+        E.append(row), e.append(b[:, 0])
     HN, gN = (np.asarray(v) for v in term(qp.X[N], qp.PN))
-    Hd[ix(N) : ix(N) + nx, ix(N) : ix(N) + nx] += HN
-    gd[ix(N) : ix(N) + nx] += gN[:, 0]
-    rows_lo, rows_up = [], []
+    Hz[N * nx : nX, N * nx : nX] += HN
+    gz[N * nx : nX] += gN[:, 0]
+    lbz, ubz = np.full(nz, -np.inf), np.full(nz, np.inf)
+    lbz[nX : nX + nU], ubz[nX : nX + nU] = np.tile(ocp.u_min, N) - qp.U.ravel(), np.tile(ocp.u_max, N) - qp.U.ravel()
+    rows, lo_r, up_r = [], [], []  # the state rows as rows of z, with their bounds
     for k in range(1, N + 1):
         for j, i in enumerate(idx):
             lo, up = ocp.x_min[i] - qp.X[k, i], ocp.x_max[i] - qp.X[k, i]
+            r = np.zeros(nz)
+            r[k * nx + i] = 1.0
             if soft is None:
-                lbz[ix(k) + i], ubz[ix(k) + i] = lo, up
+                rows.append(r), lo_r.append(lo), up_r.append(up)
                 continue
-            s = N * (nx + nu) + 2 * ((k - 1) * nb + j)  # this row's lower and upper slacks
-            for side, bound in ((0, lo), (1, up)):
-                Hd[s + side, s + side] = 2 * soft.l2
-                gd[s + side] = soft.l1
-                lbz[s + side] = 0.0
-                r = np.zeros(nz)
-                r[ix(k) + i] = 1.0
-                r[s + side] = 1.0 if side == 0 else -1.0  # x + s_lo >= lo, x - s_up <= up
-                (rows_lo if side == 0 else rows_up).append((r, bound))
-    ineq = [(r, b, np.inf) for r, b in rows_lo] + [(r, -np.inf, b) for r, b in rows_up]
-    Aall = np.vstack([Aeq, *([np.array([r for r, _, _ in ineq])] if ineq else [])])
-    lba = np.concatenate([beq, [lo for _, lo, _ in ineq]])
-    uba = np.concatenate([beq, [up for _, _, up in ineq]])
-    solver = ca.conic("exact", "qpoases", {"h": ca.DM(Hd).sparsity(), "a": ca.DM(Aall).sparsity()},
+            s = nX + nU + (k - 1) * nb + j
+            Hz[s, s], gz[s], lbz[s] = 2 * soft.l2, soft.l1, 0.0
+            r_lo, r_up = r.copy(), r.copy()
+            r_lo[s], r_up[s] = 1.0, -1.0  # x + s >= lo, x - s <= up
+            rows += [r_lo, r_up]
+            lo_r += [lo, -np.inf]
+            up_r += [np.inf, up]
+    R = np.array(rows)
+    # condensed: z = M v + m, v = [dU, s]
+    M = np.zeros((nz, n))
+    M[:nX, :nU], M[nX:, :] = T, np.eye(n)
+    m = np.r_[t, np.zeros(n)]
+    Hv, gv, Av = M.T @ Hz @ M, M.T @ (Hz @ m + gz), R @ M
+    shift = R @ m
+    solver = ca.conic("exact", "qpoases", {"h": ca.DM(Hv).sparsity(), "a": ca.DM(Av).sparsity()},
                       {"printLevel": "none", "error_on_fail": True, "nWSR": 100000})  # fmt: skip
-    z = np.asarray(solver(h=Hd, g=gd, a=Aall, lba=lba, uba=uba, lbx=lbz, ubx=ubz)["x"]).ravel()
-    dX = np.vstack([dx0, z[: N * nx].reshape(N, nx)])
-    return dX, z[N * nx : N * (nx + nu)].reshape(N, nu)
+    sol = solver(h=Hv, g=gv, a=Av, lba=np.array(lo_r) - shift, uba=np.array(up_r) - shift,
+                 lbx=lbz[nX:], ubx=ubz[nX:])  # fmt: skip
+    lam_x, lam_a = np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_a"]).ravel()
+    for j in np.flatnonzero(lam_x):  # an input or a slack on its bound (lam < 0: the lower one)
+        E.append(np.eye(1, nz, nX + j)), e.append([lbz[nX + j] if lam_x[j] < 0 else ubz[nX + j]])
+    for r, lam, lo, up in zip(R, lam_a, lo_r, up_r, strict=True):  # a state row on its bound
+        if lam:
+            E.append(r[None]), e.append([lo if lam < 0 else up])
+    Ez, ez = np.vstack(E), np.concatenate(e)
+    kkt = np.block([[Hz, Ez.T], [Ez, np.zeros((len(ez), len(ez)))]])
+    z = np.linalg.solve(kkt, np.r_[-gz, ez])[:nz]
+    return z[:nX].reshape(N + 1, nx), z[nX : nX + nU].reshape(N, nu)
 
 
-@pytest.mark.parametrize("soft", [False, True], ids=["hard", "soft"])
+@pytest.mark.parametrize("soft", [None, SoftConstraints(l1=1.0)], ids=["hard", "soft-violated"])
 def test_the_riccati_qp_solves_every_qp_of_a_closed_loop_as_hpipm_does(seed_dynamics, cache, soft, tmp_path):
     """Every QP of a 30-step closed loop (a set-point, a second one, then references that change every
-    step): the RTI, flown with HPIPM, hands each prepared QP to the Riccati QP as well."""
-    nlp = MultipleShooting(N=20, h=0.05).transcribe(seed_ocp(seed_dynamics, soft=soft))
-    ref = NmpcController(nlp, RtiSolver(nlp, SqpOptions(compile=cache, rti_core=False, **TIGHT)), ControllerOptions())
-    riccati = HpipmOcpQp(nlp, SqpOptions(compile=cache, qp_method="riccati"))
-    hpipm = ref.solver.qp
-    diffs, exact, active = [], [], 0
-    step = hpipm.step
+    step): the RTI, flown with the Riccati QP, hands each prepared QP to HPIPM as well. The soft bounds
+    cost L1 = 1 per unit of violation: cheap enough that the QPs' solutions leave the box (the slack
+    mode of the Riccati QP's rows)."""
+    ocp = dataclasses.replace(seed_ocp(seed_dynamics), soft=soft)
+    nlp = MultipleShooting(N=20, h=0.05).transcribe(ocp)
+    flown = NmpcController(nlp, RtiSolver(nlp, SqpOptions(compile=cache, rti_core=False, qp_method="riccati")))
+    riccati = flown.solver.qp
+    hpipm = HpipmOcpQp(nlp, SqpOptions(compile=cache, **TIGHT))
+    diffs, exact, active, outside = [], [], 0, 0
+    step = riccati.step
 
     def compare_then_step(correction: float = 0.0) -> int:
-        nonlocal active
+        nonlocal active, outside
         for name in ("X", "U", "P", "PN", "x0"):
-            getattr(riccati, name)[:] = getattr(hpipm, name)
-        solved = riccati.prepare() and riccati.feedback() == 0
-        if hpipm.feedback() == 0:  # else HPIPM's iteration limit or minimum step: no reference
+            getattr(hpipm, name)[:] = getattr(riccati, name)
+        solved = riccati.feedback() == 0
+        if hpipm.prepare() and hpipm.feedback() == 0:  # else HPIPM's iteration limit or minimum step
             assert solved, f"QP {len(diffs)}: HPIPM solved it, the Riccati QP's status {riccati.stats[0]}"
             diffs.append(max(np.abs(riccati.dU - hpipm.dU).max(), np.abs(riccati.dX - hpipm.dX).max()))
-            if len(diffs) % 6 == 1:  # every sixth QP also against the dense active-set solution
+            if len(diffs) % 3 == 1:  # every third QP also against the dense active-set solution
                 dX, dU = _dense_solution(nlp, hpipm)
                 exact.append(max(np.abs(riccati.dU - dU).max(), np.abs(riccati.dX - dX).max()))
-            u = hpipm.U + riccati.dU  # an input the solution holds on its bound
+            u, x = riccati.U + riccati.dU, riccati.X + riccati.dX  # an input held on its bound, a state outside
             active += int(np.any(np.isclose(u, nlp.ocp.u_min, atol=1e-8) | np.isclose(u, nlp.ocp.u_max, atol=1e-8)))
+            outside += int(np.any((x[1:] < nlp.ocp.x_min - 1e-6) | (x[1:] > nlp.ocp.x_max + 1e-6)))
         return step(correction)
 
-    hpipm.step = compare_then_step
+    riccati.step = compare_then_step
     plant_cfg = load_config("dms", "setpoint", "fair", overrides=[f"solver.cache_dir='{tmp_path}'"])
-    _recorded_sequence(nlp, ref, plant_cfg, 30)
-    # Measured: 27 (hard) and 29 (soft) of 30 QPs compared; HPIPM failed 2 and 4 at this tolerance, the
-    # Riccati QP one of them (hard: infeasible for both); 5e-11 / 1e-10 from qpOASES, 1e-8 / 3e-9 from HPIPM.
+    _recorded_sequence(nlp, flown, plant_cfg, 30)
+    # Measured: 27 (hard) and 29 (soft) of the 30 QPs compared (HPIPM stopped without a solution at
+    # the others, at this tolerance); from the dense reference 6e-11 / 6e-13, from HPIPM 1e-8 / 4e-8.
     assert len(diffs) >= 25
-    # the same solution as qpOASES to 1e-9, and as HPIPM to its tolerance's effect (1e-10: ~1e-8)
-    assert len(exact) >= 4 and max(exact) <= 1e-9, exact
+    # the dense reference's solution to 1e-9, and HPIPM's to its tolerance's effect (1e-10: ~1e-8)
+    assert len(exact) >= 8 and max(exact) <= 1e-9, exact
     assert max(diffs) <= 1e-7, max(diffs)
     assert active >= 5  # QPs whose solution holds bounds: the active-set method was exercised
+    assert (outside >= 5) if soft else outside == 0  # soft: QPs whose solution violates a state bound
 
 
 def test_the_riccati_qp_reports_an_infeasible_qp_and_refuses_what_it_cannot_solve(seed_dynamics, cache):

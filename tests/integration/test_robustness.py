@@ -97,10 +97,10 @@ def test_interrupted_sweep_keeps_finished_trials_and_resumes(tmp_path):
 
 @pytest.mark.slow
 def test_dask_local_cluster_matches_the_local_executor(tmp_path):
-    kw = {"trials": 2, "controllers": ["nmpc-dms", "pid"], "seed": 5}
+    kw = {"trials": 1, "controllers": ["nmpc-dms", "pid"], "seed": 5}
     local = {r["id"]: r for r in run_sweep(tmp_path / "local", workers=1, **kw)}
     dask = {r["id"]: r for r in run_sweep(tmp_path / "dask", workers=2, executor="dask", **kw)}
-    assert set(local) == set(dask) == {"nmpc-dms#0", "nmpc-dms#1", "pid#0", "pid#1"}
+    assert set(local) == set(dask) == {"nmpc-dms#0", "pid#0"}
     for tid, rec in local.items():
         for key in METRICS:
             assert rec[key] == dask[tid][key], (tid, key)

@@ -100,22 +100,13 @@ def _check_figure8(res: FlightResult, snap: dict) -> None:
     assert summary["tracking_rmse_m"] == res.tracking_rmse_m and summary["succeeded"]
 
 
-@pytest.mark.timeout(180)
-def test_figure8_through_cflib_tracks_within_2_cm(tmp_path: Path) -> None:
-    cfg = load_config("dms", "figure8", "default")  # the RTI backend at 50 Hz
-    with VirtualCrazyflieProcess(VehicleConfig()) as vcf:
-        res = fly(
-            vcf.uri, cfg, FlightOptions(rate_hz=50.0), log_path=tmp_path / "figure8.jsonl", cache_dir=tmp_path / "cache"
-        )
-        snap = vcf.snapshot()
-    _check_figure8(res, snap)
-    assert "tracking.png" in [p.name for p in report_flight(res.log_path, tmp_path / "report")]
-
-
 @pytest.mark.timeout(240)
 def test_figure8_on_a_heavier_vehicle_with_another_thrust_map_after_calibration(tmp_path: Path) -> None:
-    # 15 % heavier and a thrust map 20 % stronger than fw_2025_09 assumes (the other direction, 20 %
-    # weaker, cannot hover at all: it would need a command of 63,600, above the firmware's 60,000)
+    """The default preset's figure-8 through cflib at 50 Hz, within 2 cm, on a vehicle 15 % heavier with a
+    thrust map 20 % stronger than fw_2025_09 assumes, after calibrating it (the other direction, 20 %
+    weaker, cannot hover at all: it would need a command of 63,600, above the firmware's 60,000); the
+    flight's report. (The nominal vehicle's figure-8 is this flight without the mismatch: its checks
+    are these, on the harder vehicle.)"""
     vehicle = VehicleConfig(mass=0.033 * 1.15, thrust_max=0.12 * 1.2)
     true_hover = ThrustMap(thrust_max=0.144).hover_command_for(0.033 * 1.15)  # 42,360
     profiles = tmp_path / "profiles"
@@ -142,6 +133,7 @@ def test_figure8_on_a_heavier_vehicle_with_another_thrust_map_after_calibration(
     assert res.thrust_correction == pytest.approx(1.0, abs=0.05)  # the calibration left little to correct
     _check_figure8(res, snap)
     check_log(tmp_path / "calibration.jsonl")
+    assert "tracking.png" in [p.name for p in report_flight(res.log_path, tmp_path / "report")]
 
 
 @pytest.mark.timeout(120)

@@ -111,8 +111,11 @@ class HpipmLibrary:
 
 def build_label(controller: object) -> str | None:
     """The HPIPM build a controller's compiled QP is linked against (:attr:`HpipmLibrary.label`), or
-    None when it solves no QP through HPIPM (IPOPT, FATROP, the report's method)."""
+    None when it solves no QP through HPIPM (IPOPT, FATROP, the report's method); ``"none (Riccati
+    QP)"`` when its QPs go to the project's Riccati QP (``solver.qp_method = 'riccati'``)."""
     qp = getattr(getattr(controller, "solver", None), "qp", None)
+    if getattr(getattr(qp, "options", None), "qp_method", None) == "riccati":
+        return "none (Riccati QP)"
     lib = getattr(qp, "hpipm", None)
     return lib.label if isinstance(lib, HpipmLibrary) else None
 

@@ -318,9 +318,9 @@ class StudyPlan:
             tasks=("setpoint", "hover-perturbed"),
             hover_backends=("ipopt",),
             paper_dms_max_time=1.06,
-            hover_max_time=1.5,
+            hover_max_time=1.0,
             baseline_max_time=0.6,
-            speedup_repeats=2,
+            speedup_repeats=1,
             speedup_steps=10,
         )
 
