@@ -37,25 +37,32 @@ def test_second_build_is_served_from_the_cache_without_compiling(tmp_path):
 
 
 def test_the_cache_key_covers_every_glue_source(tmp_path, seed_dynamics):
-    # The glue is four C files appended to the generated code: the key hashes the whole source, so
-    # a change in any one of them is a new entry.
+    # The glue is five C files appended to the generated code, and with solver.qp_method = 'riccati'
+    # the Riccati QP's four before them: the key hashes the whole source, so a change in any one of
+    # them is a new entry.
+    import re
     from importlib import resources
 
     from crazympc.solvers.hpipm_qp import GLUE_SOURCES, HpipmOcpQp
+    from crazympc.solvers.riccati_qp import QP_SOURCES
     from crazympc.solvers.sqp_options import SqpOptions
     from crazympc.transcription import MultipleShooting
     from tests.conftest import seed_ocp
 
-    assert GLUE_SOURCES == ("ocp_sqp.h", "ocp_irk.c", "ocp_sqp.c", "ocp_rti.c")
-    qp = HpipmOcpQp(
-        MultipleShooting(N=5, h=0.05).transcribe(seed_ocp(seed_dynamics)),
-        SqpOptions(compile=CompileOptions(cache_dir=tmp_path)),
-    )
-    glue = qp._glue()
+    assert GLUE_SOURCES == ("ocp_sqp.h", "ocp_irk.c", "ocp_rqp.c", "ocp_sqp.c", "ocp_rti.c")
+    assert QP_SOURCES == ("cmpc_qp.h", "cmpc_riccati.h", "cmpc_riccati.c", "cmpc_qp_riccati.c")
+    nlp = MultipleShooting(N=5, h=0.05).transcribe(seed_ocp(seed_dynamics))
+    glues = {
+        method: HpipmOcpQp(nlp, SqpOptions(compile=CompileOptions(cache_dir=tmp_path), qp_method=method))._glue()
+        for method in ("hpipm", "riccati")
+    }
     folder = resources.files("crazympc") / "solvers" / "c"
-    assert sorted(p.name for p in folder.iterdir() if p.suffix in (".c", ".h")) == sorted(GLUE_SOURCES)
+    assert sorted(p.name for p in folder.iterdir() if p.suffix in (".c", ".h")) == sorted(GLUE_SOURCES + QP_SOURCES)
     for name in GLUE_SOURCES:
-        assert (folder / name).read_text() in glue
+        assert all((folder / name).read_text() in glue for glue in glues.values()), name
+    for name in QP_SOURCES:  # concatenated without their local #include lines
+        text = re.sub(r'^#include "[^"]+"$', "", (folder / name).read_text(), flags=re.M)
+        assert text in glues["riccati"] and text not in glues["hpipm"], name
     opts = CompileOptions(cache_dir=tmp_path)
     a, b = build("t7", _functions(), opts, extra_c="/* one */"), build("t7", _functions(), opts, extra_c="/* two */")
     assert a.key != b.key and not b.from_cache

@@ -39,16 +39,6 @@
 #define CMPC_ARENA_BYTES (1 << 22)
 #endif
 
-#ifdef CMPC_PROFILE
-extern unsigned long cmpc_clock(void);
-extern unsigned long cmpc_profile[];
-#define CMPC_TIC(t) unsigned long t = cmpc_clock()
-#define CMPC_TOC(slot, t) (cmpc_profile[slot] += cmpc_clock() - (t))
-#else
-#define CMPC_TIC(t)
-#define CMPC_TOC(slot, t)
-#endif
-
 typedef char cmpc_same_precision[sizeof(c_float) == sizeof(cmpc_real) ? 1 : -1];
 
 /* ---- The static arena DAQP's allocations go to. ---- */

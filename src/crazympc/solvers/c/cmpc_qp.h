@@ -69,4 +69,16 @@ void cmpc_qp_memory(unsigned long *arena_used, unsigned long *arena_size, unsign
 /* QPs solved again within a solve (solver-specific: DAQP's soft rows made soft afterwards). */
 unsigned long cmpc_qp_resolves(void);
 
+/* A solver's phases timed in cmpc_profile[] slots (the harness's clock, mcu_harness.c), with
+ * CMPC_PROFILE: 1 condensing, 2 factorisation, 3 condensing dx_0, 4 solve (harness.PHASES). */
+#ifdef CMPC_PROFILE
+extern unsigned long cmpc_clock(void);
+extern unsigned long cmpc_profile[];
+#define CMPC_TIC(t) unsigned long t = cmpc_clock()
+#define CMPC_TOC(slot, t) (cmpc_profile[slot] += cmpc_clock() - (t))
+#else
+#define CMPC_TIC(t)
+#define CMPC_TOC(slot, t)
+#endif
+
 #endif

@@ -60,16 +60,6 @@
 #define CMPC_RQP_WARM 1
 #endif
 
-#ifdef CMPC_PROFILE
-extern unsigned long cmpc_clock(void);
-extern unsigned long cmpc_profile[];
-#define CMPC_TIC(t) unsigned long t = cmpc_clock()
-#define CMPC_TOC(slot, t) (cmpc_profile[slot] += cmpc_clock() - (t))
-#else
-#define CMPC_TIC(t)
-#define CMPC_TOC(slot, t)
-#endif
-
 /* A bound row: which variable (its index into z = [dX; dU]), side and bound. */
 typedef struct {
   int var;         /* < (N+1) NX: dX[var]; else dU[var - (N+1) NX] */
