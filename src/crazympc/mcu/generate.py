@@ -20,12 +20,14 @@ import numpy as np
 from crazympc.errors import ConfigError
 from crazympc.mcu.options import Precision, qp_sources
 from crazympc.mcu.sequence import Sequence
-from crazympc.solvers.riccati_qp import a_products
+from crazympc.solvers.riccati_qp import QP_SOURCES, a_products
 from crazympc.solvers.sqp_options import QpMethod
 from crazympc.solvers.stage_functions import stage_functions
 from crazympc.transcription import Nlp
 
-#: The project's own C files of an MCU build (the package's ``mcu/c`` folder), besides :data:`QP_FILES`.
+#: The project's own C files of an MCU build (the package's ``mcu/c`` folder), besides the QP's
+#: interface and the Riccati QP (``solvers/c/``, :data:`crazympc.solvers.riccati_qp.QP_SOURCES`,
+#: shared with the host's glue).
 GLUE_FILES = (
     "cmpc_mcu.h",
     "mcu_rti.h",
@@ -41,10 +43,6 @@ GLUE_FILES = (
     "stm32f405.ld",
     "mps2_an386.ld",
 )
-
-#: The QP's interface and the project's Riccati QP, shared with the host's compiled glue
-#: (``solvers/c/``).
-QP_FILES = ("cmpc_qp.h", "cmpc_riccati.h", "cmpc_riccati.c", "cmpc_qp_riccati.c")
 
 #: A bound beyond which the QP treats a side as absent (DAQP's own infinity is 1e30).
 C_INFINITY = 1e30
@@ -104,7 +102,7 @@ def write_sources(
     for name in GLUE_FILES:
         (folder / name).write_text((glue / name).read_text())
     shared = resources.files("crazympc") / "solvers" / "c"
-    for name in QP_FILES:
+    for name in QP_SOURCES:
         (folder / name).write_text((shared / name).read_text())
     return ["cmpc_stage.c", "cmpc_problem.c", "cmpc_sequence.c", "mcu_rti.c", *qp_sources(qp), "mcu_harness.c"]
 

@@ -34,6 +34,9 @@ from crazympc.transcription.base import Nlp, ShootingStructure
 LINEARISATION_FAILED = 4
 #: Status of a C-core step without a prepared QP (``c/ocp_rti.c``; the controller never asks for one).
 NOT_PREPARED = 5
+#: Statuses of the Riccati QP's failures (``c/ocp_sqp.h``, ``CMPC_RQP_*``; its iteration limit and a
+#: non-finite value are HPIPM's 1 and 3).
+RQP_INFEASIBLE, RQP_WORKING_SET_FULL, RQP_FACTOR_FAILED = 6, 7, 8
 
 #: The glue's C files, in the order they are appended to the generated code.
 GLUE_SOURCES = ("ocp_sqp.h", "ocp_irk.c", "ocp_rqp.c", "ocp_sqp.c", "ocp_rti.c")

@@ -31,7 +31,15 @@ import time
 import numpy as np
 
 from crazympc.solvers.base import NlpSolution
-from crazympc.solvers.hpipm_qp import LINEARISATION_FAILED, NOT_PREPARED, GlueTimes, HpipmOcpQp
+from crazympc.solvers.hpipm_qp import (
+    LINEARISATION_FAILED,
+    NOT_PREPARED,
+    RQP_FACTOR_FAILED,
+    RQP_INFEASIBLE,
+    RQP_WORKING_SET_FULL,
+    GlueTimes,
+    HpipmOcpQp,
+)
 from crazympc.solvers.ipopt import IpoptSolver
 from crazympc.solvers.rti_core import RtiCore
 from crazympc.solvers.rti_shift import path_rows
@@ -61,9 +69,9 @@ _STATUS = {
     2: "QP_Min_Step",
     3: "QP_NaN",
     LINEARISATION_FAILED: "Linearisation_Failed",
-    6: "QP_Infeasible",  # the Riccati QP's exits (c/ocp_sqp.h)
-    7: "QP_Working_Set_Full",
-    8: "QP_Factorisation_Failed",
+    RQP_INFEASIBLE: "QP_Infeasible",
+    RQP_WORKING_SET_FULL: "QP_Working_Set_Full",
+    RQP_FACTOR_FAILED: "QP_Factorisation_Failed",
     NOT_PREPARED: "Not_Prepared",
 }
 

@@ -42,12 +42,6 @@ static struct {
   cmpc_mcu_info info;
 } g;
 
-static int cmpc_finite(const cmpc_real *v, int n) {
-  for (int i = 0; i < n; ++i)
-    if (!(v[i] - v[i] == 0)) return 0; /* NaN and inf give NaN */
-  return 1;
-}
-
 int cmpc_mcu_init(void) {
   memset(&g, 0, sizeof(g));
   if (cmpc_qp_init() != 0) return -1;

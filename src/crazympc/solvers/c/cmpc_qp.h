@@ -27,6 +27,13 @@
 
 #define CMPC_NZ (CMPC_NX + CMPC_NU)
 
+/* 1 when every entry of v[0..n) is finite (NaN and inf give NaN in v - v). */
+static inline int cmpc_finite(const cmpc_real *v, int n) {
+  for (int i = 0; i < n; ++i)
+    if (!(v[i] - v[i] == 0)) return 0;
+  return 1;
+}
+
 /* One stage's linearisation, as stage_qp writes it (column-major). H is symmetric (the Gauss-Newton
  * Hessian) and points to the glue's storage: one per stage, or one constant matrix for every stage
  * when the cost's residuals are affine with a constant Jacobian (CMPC_H_CONST). */

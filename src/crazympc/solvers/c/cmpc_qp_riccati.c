@@ -45,8 +45,8 @@
 #ifndef CMPC_QP_ABSENT /* a bound beyond this is no bound (the MCU's: generate.C_INFINITY = 1e30) */
 #define CMPC_QP_ABSENT ((cmpc_real)1e29)
 #endif
-#ifndef CMPC_RQP_TOL /* a row counts as violated above this (the problem's units) */
-#define CMPC_RQP_TOL (CMPC_FLOAT32 ? 1e-5 : 1e-10)
+#ifndef CMPC_RQP_TOL /* a row counts as violated above this, in the problem's units: set by the build */
+#error "CMPC_RQP_TOL: the violation tolerance (crazympc.mcu.generate, crazympc.solvers.riccati_qp)"
 #endif
 #ifndef CMPC_RQP_DEP /* p depends on W when delta <= CMPC_RQP_DEP a_p'(-G)a_p */
 #define CMPC_RQP_DEP (CMPC_FLOAT32 ? 1e-5 : 1e-12)
@@ -121,12 +121,6 @@ static void cmpc_row_of(const cmpc_ocp_qp *qp, int id, cmpc_row *row) {
   }
 }
 
-static int cmpc_finite(const cmpc_real *v, int n) {
-  for (int i = 0; i < n; ++i)
-    if (!(v[i] - v[i] == 0)) return 0;
-  return 1;
-}
-
 int cmpc_rqp_init(cmpc_rqp_t *w) {
   memset(w, 0, sizeof(*w));
   cmpc_row_tables();
@@ -169,23 +163,26 @@ static void cmpc_mvec(cmpc_rqp_t *w, const cmpc_real *c) {
   for (int i = 0; i < w->nW; ++i) w->m[i] = w->W[i] & 1 ? -c[w->Wvar[i]] : c[w->Wvar[i]];
 }
 
-/* y = Lw^-1 m (forward), r = -Lw'^-1 y (backward); returns y'y. */
-static cmpc_real cmpc_solve_w(cmpc_rqp_t *w) {
-  int n = w->nW;
+/* y = Lw^-1 v (forward substitution); returns y'y. */
+static cmpc_real cmpc_forward(cmpc_rqp_t *w, const cmpc_real *v) {
   cmpc_real yy = 0;
-  for (int i = 0; i < n; ++i) {
+  for (int i = 0; i < w->nW; ++i) {
     const cmpc_real *Li = w->Lw + cmpc_off(i);
-    cmpc_real v = w->m[i];
-    for (int k = 0; k < i; ++k) v -= Li[k] * w->y[k];
-    w->y[i] = v / Li[i];
+    cmpc_real a = v[i];
+    for (int k = 0; k < i; ++k) a -= Li[k] * w->y[k];
+    w->y[i] = a / Li[i];
     yy += w->y[i] * w->y[i];
   }
-  for (int i = n - 1; i >= 0; --i) {
-    cmpc_real v = -w->y[i];
-    for (int k = i + 1; k < n; ++k) v -= w->Lw[cmpc_off(k) + i] * w->r[k];
-    w->r[i] = v / w->Lw[cmpc_off(i) + i];
-  }
   return yy;
+}
+
+/* out = sign Lw'^-1 y (backward substitution). */
+static void cmpc_backward(cmpc_rqp_t *w, cmpc_real sign, cmpc_real *out) {
+  for (int i = w->nW - 1; i >= 0; --i) {
+    cmpc_real a = sign * w->y[i];
+    for (int k = i + 1; k < w->nW; ++k) a -= w->Lw[cmpc_off(k) + i] * out[k];
+    out[i] = a / w->Lw[cmpc_off(i) + i];
+  }
 }
 
 /* Append a row to W (its multiplier, mode, and factor row y with diagonal sqrt(delta)). */
@@ -240,25 +237,19 @@ static void cmpc_remove(cmpc_rqp_t *w, int j) {
  * leaving y and r for it. */
 static cmpc_real cmpc_delta(cmpc_rqp_t *w, const cmpc_row *row, const cmpc_real *c, int slack, cmpc_real *mpp) {
   cmpc_mvec(w, c);
-  cmpc_real yy = cmpc_solve_w(w);
+  cmpc_real yy = cmpc_forward(w, w->m);
+  cmpc_backward(w, -1, w->r); /* r = -M^-1 m */
   *mpp = -row->sigma * c[row->var];
   return *mpp + (slack ? CMPC_SLACK_C : 0) - yy;
 }
 
-/* lam = (M + D)^-1 v through W's factor. */
-static void cmpc_solve_m(cmpc_rqp_t *w, const cmpc_real *v, cmpc_real *lam) {
-  int n = w->nW;
-  for (int i = 0; i < n; ++i) {
-    const cmpc_real *Li = w->Lw + cmpc_off(i);
-    cmpc_real a = v[i];
-    for (int k = 0; k < i; ++k) a -= Li[k] * w->y[k];
-    w->y[i] = a / Li[i];
-  }
-  for (int i = n - 1; i >= 0; --i) {
-    cmpc_real a = w->y[i];
-    for (int k = i + 1; k < n; ++k) a -= w->Lw[cmpc_off(k) + i] * lam[k];
-    lam[i] = a / w->Lw[cmpc_off(i) + i];
-  }
+/* The range of row i's multiplier in its mode: a hard row [0, inf), a held soft row [0, L1], a
+ * slack row [L1, inf) (the upper end inf: none). */
+static void cmpc_range(const cmpc_rqp_t *w, int i, cmpc_real *lo, cmpc_real *hi) {
+  const cmpc_real inf = (cmpc_real)1e38, l1 = (cmpc_real)CMPC_SOFT_L1;
+  int soft = CMPC_SOFT && w->W[i] >= 2 * CMPC_NVU;
+  *lo = soft && w->slack[i] ? l1 : 0;
+  *hi = soft && !w->slack[i] ? l1 : inf;
 }
 
 /* The warm start: the last solution's working set shifted by one stage (the plan was shifted), its
@@ -292,12 +283,14 @@ static void cmpc_warm(cmpc_rqp_t *w, const cmpc_ocp_qp *qp, const cmpc_real *dx0
       rhs[i] = row.sigma * (cmpc_zval(dX, dU, row.var) - row.bound) +
                (w->slack[i] ? (cmpc_real)CMPC_SOFT_L1 * CMPC_SLACK_C : 0);
     }
-    cmpc_solve_m(w, rhs, w->lam);
+    cmpc_forward(w, rhs);
+    cmpc_backward(w, 1, w->lam); /* lam = (M + D)^-1 rhs */
     int worst = -1;
     cmpc_real excess = 0;
     for (int i = 0; i < w->nW; ++i) {
-      cmpc_real lo = w->slack[i] ? (cmpc_real)CMPC_SOFT_L1 : 0, e = lo - w->lam[i];
-      if (CMPC_SOFT && w->W[i] >= 2 * CMPC_NVU && !w->slack[i] && w->lam[i] - (cmpc_real)CMPC_SOFT_L1 > e) e = w->lam[i] - (cmpc_real)CMPC_SOFT_L1;
+      cmpc_real lo, hi;
+      cmpc_range(w, i, &lo, &hi);
+      cmpc_real e = lo - w->lam[i] > w->lam[i] - hi ? lo - w->lam[i] : w->lam[i] - hi;
       if (e > excess) {
         excess = e;
         worst = i;
@@ -306,6 +299,7 @@ static void cmpc_warm(cmpc_rqp_t *w, const cmpc_ocp_qp *qp, const cmpc_real *dx0
     if (worst < 0) break;
     cmpc_remove(w, worst);
   }
+  if (w->nW == 0) return; /* z is still the unbounded solution */
   cmpc_gradient(w, qp, -1, 0);
   cmpc_ric_sweep(&w->ric, qp, w->q, dx0, dX, dU);
 }
@@ -326,13 +320,8 @@ int cmpc_rqp_solve(cmpc_rqp_t *w, const cmpc_ocp_qp *qp, const cmpc_real dx0[CMP
   cmpc_row prow;
   cmpc_gradient(w, qp, -1, 0);
   cmpc_ric_sweep(&w->ric, qp, w->q, dx0, dX, dU);
-  int nwarm = w->nWprev;
-  w->nWprev = 0;
-  if (CMPC_RQP_WARM && nwarm > 0) {
-    w->nWprev = nwarm;
-    cmpc_warm(w, qp, dx0, dX, dU);
-    w->nWprev = 0;
-  }
+  if (CMPC_RQP_WARM && w->nWprev > 0) cmpc_warm(w, qp, dx0, dX, dU);
+  w->nWprev = 0; /* until this solve succeeds: a failed one leaves no working set to start from */
   for (;;) {
     if (pend < 0) {
       /* The most violated row outside W. */
@@ -373,20 +362,15 @@ int cmpc_rqp_solve(cmpc_rqp_t *w, const cmpc_ocp_qp *qp, const cmpc_real dx0[CMP
     if (t2 < 0) t2 = 0;
     cmpc_real t1 = inf;
     int blk = -1, kind = 0; /* kind 0: leaves W, 1: to slack, 2: to held */
-    for (int i = 0; i < w->nW; ++i) {
-      cmpc_real ri = w->r[i], t = inf;
+    for (int i = 0; i < w->nW; ++i) { /* the first multiplier of W to reach an end of its range */
+      cmpc_real ri = w->r[i], lo, hi, t = inf;
+      cmpc_range(w, i, &lo, &hi);
       int kd = 0;
-      int soft = w->W[i] >= 2 * CMPC_NVU && CMPC_SOFT;
-      if (soft && w->slack[i]) {
-        if (ri < 0) {
-          t = (w->lam[i] - (cmpc_real)CMPC_SOFT_L1) / -ri;
-          kd = 2;
-        }
-      } else if (ri < 0) {
-        t = w->lam[i] / -ri;
-        kd = 0;
-      } else if (soft && ri > 0) {
-        t = ((cmpc_real)CMPC_SOFT_L1 - w->lam[i]) / ri;
+      if (ri < 0) {
+        t = (w->lam[i] - lo) / -ri;
+        kd = w->slack[i] ? 2 : 0;
+      } else if (ri > 0 && hi < inf) {
+        t = (hi - w->lam[i]) / ri;
         kd = 1;
       }
       if (t < 0) t = 0;

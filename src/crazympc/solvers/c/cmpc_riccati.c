@@ -4,12 +4,6 @@
 
 #include "cmpc_riccati.h"
 
-static int cmpc_ric_finite(const cmpc_real *v, int n) {
-  for (int i = 0; i < n; ++i)
-    if (!(v[i] - v[i] == 0)) return 0;
-  return 1;
-}
-
 /* y += A x and y += A' x: the problem header's straight-line products over A's structural nonzeros
    (generate.a_products; the RK4 step's A has 100 of 169), or dense ones. */
 #ifndef CMPC_A_NNZ
@@ -123,109 +117,85 @@ int cmpc_ric_factor(cmpc_ric_t *r, const cmpc_ocp_qp *qp) {
       }
     }
   }
-  if (!cmpc_ric_finite(&r->K[0][0], (int)(sizeof(r->K) / sizeof(cmpc_real))) ||
-      !cmpc_ric_finite(&r->Pb[0][0], (int)(sizeof(r->Pb) / sizeof(cmpc_real))))
+  if (!cmpc_finite(&r->K[0][0], (int)(sizeof(r->K) / sizeof(cmpc_real))) ||
+      !cmpc_finite(&r->Pb[0][0], (int)(sizeof(r->Pb) / sizeof(cmpc_real))))
     return -1;
   return 0;
 }
 
+/* One stage of a backward sweep: the value function's gradient s at stage k + 1 (with P_{k+1} b_k when
+ * b is in play) and the stage's gradient (gx, gu; NULL: zero) give the feedforward term
+ * kk_k = -Rbar_k^-1 (gu + B's) and, for k > 0, the gradient at stage k, p = gx + A's + K_k'(gu + B's). */
+static void cmpc_back_stage(cmpc_ric_t *r, const cmpc_qp_stage *st, int k, const cmpc_real *s, const cmpc_real *gx,
+                            const cmpc_real *gu, cmpc_real *p) {
+  cmpc_real rb[CMPC_NU];
+  for (int i = 0; i < CMPC_NU; ++i) {
+    cmpc_real v = gu ? gu[i] : 0;
+    for (int l = 0; l < CMPC_NX; ++l) v += st->B[l + i * CMPC_NX] * s[l];
+    rb[i] = v;
+    r->kk[k][i] = -v;
+  }
+  cmpc_chol_solve_nu(r->L[k], r->kk[k]);
+  if (k == 0) return;
+  cmpc_real as[CMPC_NX] = {0};
+  cmpc_at_mul(st->A, s, as);
+  for (int j = 0; j < CMPC_NX; ++j) {
+    cmpc_real v = (gx ? gx[j] : 0) + as[j];
+    for (int l = 0; l < CMPC_NU; ++l) v += r->K[k][l + j * CMPC_NU] * rb[l];
+    p[j] = v;
+  }
+}
+
+/* One stage of a forward sweep: u = K_k x + ff (ff NULL: zero) and, with xn, xn = A x + B u + b (b NULL:
+ * zero). */
+static void cmpc_fwd_stage(const cmpc_ric_t *r, const cmpc_qp_stage *st, int k, const cmpc_real *x,
+                           const cmpc_real *ff, const cmpc_real *b, cmpc_real *u, cmpc_real *xn) {
+  for (int i = 0; i < CMPC_NU; ++i) {
+    cmpc_real v = ff ? ff[i] : 0;
+    for (int l = 0; l < CMPC_NX; ++l) v += r->K[k][i + l * CMPC_NU] * x[l];
+    u[i] = v;
+  }
+  if (xn) cmpc_ax_bu(st->A, st->B, x, u, b, xn);
+}
+
 void cmpc_ric_sweep(cmpc_ric_t *r, const cmpc_ocp_qp *qp, const cmpc_real *q, const cmpc_real *dx0, cmpc_real *dX,
                     cmpc_real *dU) {
-  cmpc_real p[CMPC_NX], sv[CMPC_NX], rb[CMPC_NU];
+  cmpc_real p[CMPC_NX], sv[CMPC_NX], gz[CMPC_NZ];
   memcpy(p, q + CMPC_N * CMPC_NX, sizeof(p));
   for (int k = CMPC_N - 1; k >= 0; --k) {
     const cmpc_qp_stage *st = &qp->stage[k];
-    for (int i = 0; i < CMPC_NX; ++i) sv[i] = r->Pb[k][i] + p[i];
-    const cmpc_real *qu = q + CMPC_NZX + k * CMPC_NU, *qx = q + k * CMPC_NX;
-    for (int i = 0; i < CMPC_NU; ++i) {
-      cmpc_real v = qu[i] + st->g[CMPC_NX + i];
-      for (int l = 0; l < CMPC_NX; ++l) v += st->B[l + i * CMPC_NX] * sv[l];
-      rb[i] = v;
-      r->kk[k][i] = -v;
+    for (int i = 0; i < CMPC_NX; ++i) {
+      sv[i] = r->Pb[k][i] + p[i];
+      gz[i] = q[k * CMPC_NX + i] + st->g[i];
     }
-    cmpc_chol_solve_nu(r->L[k], r->kk[k]);
-    if (k == 0) break;
-    cmpc_real as[CMPC_NX] = {0};
-    cmpc_at_mul(st->A, sv, as);
-    for (int j = 0; j < CMPC_NX; ++j) {
-      cmpc_real v = qx[j] + st->g[j] + as[j];
-      for (int l = 0; l < CMPC_NU; ++l) v += r->K[k][l + j * CMPC_NU] * rb[l];
-      p[j] = v;
-    }
+    for (int i = 0; i < CMPC_NU; ++i) gz[CMPC_NX + i] = q[CMPC_NZX + k * CMPC_NU + i] + st->g[CMPC_NX + i];
+    cmpc_back_stage(r, st, k, sv, gz, gz + CMPC_NX, p);
   }
   memcpy(dX, dx0, CMPC_NX * sizeof(cmpc_real));
-  for (int k = 0; k < CMPC_N; ++k) {
-    const cmpc_qp_stage *st = &qp->stage[k];
-    const cmpc_real *x = dX + k * CMPC_NX;
-    cmpc_real *u = dU + k * CMPC_NU, *xn = dX + (k + 1) * CMPC_NX;
-    for (int i = 0; i < CMPC_NU; ++i) {
-      cmpc_real v = r->kk[k][i];
-      for (int l = 0; l < CMPC_NX; ++l) v += r->K[k][i + l * CMPC_NU] * x[l];
-      u[i] = v;
-    }
-    cmpc_ax_bu(st->A, st->B, x, u, st->b, xn);
-  }
+  for (int k = 0; k < CMPC_N; ++k)
+    cmpc_fwd_stage(r, &qp->stage[k], k, dX + k * CMPC_NX, r->kk[k], qp->stage[k].b, dU + k * CMPC_NU,
+                   dX + (k + 1) * CMPC_NX);
 }
 
 void cmpc_ric_column(cmpc_ric_t *r, const cmpc_ocp_qp *qp, int var, int k0, cmpc_real sigma, int kmax, cmpc_real *c) {
-  cmpc_real p[CMPC_NX], rb[CMPC_NU];
+  cmpc_real p[CMPC_NX] = {0}, pn[CMPC_NX];
   int is_u = var >= CMPC_NZX;
   int klast = is_u ? k0 : k0 - 1; /* the last stage with a feedforward term */
-  memset(p, 0, sizeof(p));
-  int kstart;
-  if (is_u) {
-    int i = (var - CMPC_NZX) % CMPC_NU;
-    for (int l = 0; l < CMPC_NU; ++l) rb[l] = 0;
-    rb[i] = sigma;
-    for (int l = 0; l < CMPC_NU; ++l) r->kk[k0][l] = -rb[l];
-    cmpc_chol_solve_nu(r->L[k0], r->kk[k0]);
-    for (int j = 0; j < CMPC_NX; ++j) p[j] = r->K[k0][i + j * CMPC_NU] * sigma;
-    kstart = k0 - 1;
+  if (is_u) { /* the unit gradient on u_k0: stage k0 with nothing after it */
+    cmpc_real gu[CMPC_NU] = {0}, zero[CMPC_NX] = {0};
+    gu[(var - CMPC_NZX) % CMPC_NU] = sigma;
+    cmpc_back_stage(r, &qp->stage[k0], k0, zero, NULL, gu, p);
   } else {
     p[var - k0 * CMPC_NX] = sigma;
-    kstart = k0 - 1;
   }
-  for (int k = kstart; k >= 0; --k) {
-    const cmpc_qp_stage *st = &qp->stage[k];
-    for (int i = 0; i < CMPC_NU; ++i) {
-      cmpc_real v = 0;
-      for (int l = 0; l < CMPC_NX; ++l) v += st->B[l + i * CMPC_NX] * p[l];
-      rb[i] = v;
-      r->kk[k][i] = -v;
-    }
-    cmpc_chol_solve_nu(r->L[k], r->kk[k]);
-    if (k == 0) break;
-    cmpc_real pn[CMPC_NX];
-    cmpc_real ap[CMPC_NX] = {0};
-    cmpc_at_mul(st->A, p, ap);
-    for (int j = 0; j < CMPC_NX; ++j) {
-      cmpc_real v = ap[j];
-      for (int l = 0; l < CMPC_NU; ++l) v += r->K[k][l + j * CMPC_NU] * rb[l];
-      pn[j] = v;
-    }
-    memcpy(p, pn, sizeof(p));
+  for (int k = k0 - 1; k >= 0; --k) {
+    cmpc_back_stage(r, &qp->stage[k], k, p, NULL, NULL, pn);
+    if (k > 0) memcpy(p, pn, sizeof(p));
   }
   cmpc_real *X = c, *U = c + CMPC_NZX;
   memset(X, 0, CMPC_NX * sizeof(cmpc_real));
-  for (int k = 0; k < kmax && k < CMPC_N; ++k) {
-    const cmpc_qp_stage *st = &qp->stage[k];
-    const cmpc_real *x = X + k * CMPC_NX;
-    cmpc_real *u = U + k * CMPC_NU, *xn = X + (k + 1) * CMPC_NX;
-    for (int i = 0; i < CMPC_NU; ++i) {
-      cmpc_real v = k <= klast ? r->kk[k][i] : 0;
-      for (int l = 0; l < CMPC_NX; ++l) v += r->K[k][i + l * CMPC_NU] * x[l];
-      u[i] = v;
-    }
-    cmpc_ax_bu(st->A, st->B, x, u, NULL, xn);
-  }
-  /* An input row of stage kmax reads U[kmax]: its feedback term too. */
-  if (kmax < CMPC_N) {
-    const cmpc_real *x = X + kmax * CMPC_NX;
-    for (int i = 0; i < CMPC_NU; ++i) {
-      cmpc_real v = kmax <= klast ? r->kk[kmax][i] : 0;
-      for (int l = 0; l < CMPC_NX; ++l) v += r->K[kmax][i + l * CMPC_NU] * x[l];
-      U[kmax * CMPC_NU + i] = v;
-    }
-  }
+  /* up to stage kmax's states, and its inputs (an input row of stage kmax reads them) */
+  for (int k = 0; k <= kmax && k < CMPC_N; ++k)
+    cmpc_fwd_stage(r, &qp->stage[k], k, X + k * CMPC_NX, k <= klast ? r->kk[k] : NULL, NULL, U + k * CMPC_NU,
+                   k < kmax ? X + (k + 1) * CMPC_NX : NULL);
 }
-

@@ -274,6 +274,42 @@ static int cmpc_successor(cmpc_t *m, const double *x, const double *u) {
  * gap multipliers LAM (CMPC_N x CMPC_NX) and path-constraint multipliers LAMC (CMPC_N x CMPC_NC): the exact
  * Hessian's; a Gauss-Newton stage_qp ignores LAM, and only a CMPC_PATH_MULTIPLIERS build reads LAMC.
  * Returns 0, or 1 when a generated function fails (non-finite data is caught by HPIPM). */
+/* The prepared QP into HPIPM's structure: the stages, the terminal cost (term_qp's, in m->Q and m->g,
+ * loaded first: the stages' Hessians reuse m->Q), the bounds as deviations from X, U. */
+static void cmpc_load_hpipm(cmpc_t *m, const double *X, const double *U) {
+  const double *xN = X + CMPC_N * CMPC_NX;
+  d_ocp_qp_set_Q(CMPC_N, m->Q, &m->qp);
+  d_ocp_qp_set_q(CMPC_N, m->g, &m->qp);
+  for (int i = 0; i < CMPC_NBX; ++i) { m->lo[i] = CMPC_XMIN[i] - xN[CMPC_IDXBX[i]]; m->hi[i] = CMPC_XMAX[i] - xN[CMPC_IDXBX[i]]; }
+  d_ocp_qp_set_lbx(CMPC_N, m->lo, &m->qp);
+  d_ocp_qp_set_ubx(CMPC_N, m->hi, &m->qp);
+  for (int k = 0; k < CMPC_N; ++k) {
+    const double *x = X + k * CMPC_NX, *u = U + k * CMPC_NU;
+    cmpc_stage_t *st = &m->stage[k];
+    cmpc_load_hessian(m, k);
+    d_ocp_qp_set_A(k, st->A, &m->qp);
+    d_ocp_qp_set_B(k, st->B, &m->qp);
+    d_ocp_qp_set_b(k, st->b, &m->qp);
+    d_ocp_qp_set_q(k, st->g, &m->qp);
+    d_ocp_qp_set_r(k, st->g + CMPC_NX, &m->qp);
+    for (int i = 0; i < CMPC_NU; ++i) { m->lo[i] = CMPC_UMIN[i] - u[i]; m->hi[i] = CMPC_UMAX[i] - u[i]; }
+    d_ocp_qp_set_lbu(k, m->lo, &m->qp);
+    d_ocp_qp_set_ubu(k, m->hi, &m->qp);
+    if (k > 0) {
+      for (int i = 0; i < CMPC_NBX; ++i) { m->lo[i] = CMPC_XMIN[i] - x[CMPC_IDXBX[i]]; m->hi[i] = CMPC_XMAX[i] - x[CMPC_IDXBX[i]]; }
+      d_ocp_qp_set_lbx(k, m->lo, &m->qp);
+      d_ocp_qp_set_ubx(k, m->hi, &m->qp);
+    }
+    if (CMPC_NC > 0) {
+      d_ocp_qp_set_C(k, st->C, &m->qp);
+      d_ocp_qp_set_D(k, st->D, &m->qp);
+      for (int i = 0; i < CMPC_NC; ++i) { m->lo[i] = CMPC_CMIN[i] - st->c[i]; m->hi[i] = CMPC_CMAX[i] - st->c[i]; }
+      d_ocp_qp_set_lg(k, m->lo, &m->qp);
+      d_ocp_qp_set_ug(k, m->hi, &m->qp);
+    }
+  }
+}
+
 int cmpc_prepare(void *handle, const double *X, const double *U, const double *P, const double *PN, const double *LAM,
                  const double *LAMC) {
   cmpc_t *m = (cmpc_t *)handle;
@@ -294,46 +330,21 @@ int cmpc_prepare(void *handle, const double *X, const double *U, const double *P
   }
   if (fail) return 1;
   for (int k = 0; k < CMPC_N; ++k) {
-    const double *x = X + k * CMPC_NX, *u = U + k * CMPC_NU;
-    cmpc_stage_t *st = &m->stage[k];
-    cmpc_load_hessian(m, k);
-    d_ocp_qp_set_A(k, st->A, &m->qp);
-    d_ocp_qp_set_B(k, st->B, &m->qp);
+    const cmpc_stage_t *st = &m->stage[k];
     if (k == 0) memcpy(m->B0, st->B, sizeof(m->B0));
-    d_ocp_qp_set_b(k, st->b, &m->qp);
     for (int i = 0; i < CMPC_NX; ++i) {
       double a = st->b[i] < 0 ? -st->b[i] : st->b[i];
       if (!(a <= m->gapmax)) m->gapmax = a; /* also catches NaN */
-    }
-    d_ocp_qp_set_q(k, st->g, &m->qp);
-    d_ocp_qp_set_r(k, st->g + CMPC_NX, &m->qp);
-    for (int i = 0; i < CMPC_NU; ++i) { m->lo[i] = CMPC_UMIN[i] - u[i]; m->hi[i] = CMPC_UMAX[i] - u[i]; }
-    d_ocp_qp_set_lbu(k, m->lo, &m->qp);
-    d_ocp_qp_set_ubu(k, m->hi, &m->qp);
-    if (k > 0) {
-      for (int i = 0; i < CMPC_NBX; ++i) { m->lo[i] = CMPC_XMIN[i] - x[CMPC_IDXBX[i]]; m->hi[i] = CMPC_XMAX[i] - x[CMPC_IDXBX[i]]; }
-      d_ocp_qp_set_lbx(k, m->lo, &m->qp);
-      d_ocp_qp_set_ubx(k, m->hi, &m->qp);
-    }
-    if (CMPC_NC > 0) {
-      d_ocp_qp_set_C(k, st->C, &m->qp);
-      d_ocp_qp_set_D(k, st->D, &m->qp);
-      for (int i = 0; i < CMPC_NC; ++i) { m->lo[i] = CMPC_CMIN[i] - st->c[i]; m->hi[i] = CMPC_CMAX[i] - st->c[i]; }
-      d_ocp_qp_set_lg(k, m->lo, &m->qp);
-      d_ocp_qp_set_ug(k, m->hi, &m->qp);
     }
   }
   const double *xN = X + CMPC_N * CMPC_NX;
   m->sarg[0] = xN; m->sarg[1] = PN;
   m->sres[0] = m->Q; m->sres[1] = m->g;
   if (term_qp(m->sarg, m->sres, m->iw, m->w, 0)) return 1;
-  d_ocp_qp_set_Q(CMPC_N, m->Q, &m->qp);
-  d_ocp_qp_set_q(CMPC_N, m->g, &m->qp);
-  for (int i = 0; i < CMPC_NBX; ++i) { m->lo[i] = CMPC_XMIN[i] - xN[CMPC_IDXBX[i]]; m->hi[i] = CMPC_XMAX[i] - xN[CMPC_IDXBX[i]]; }
-  d_ocp_qp_set_lbx(CMPC_N, m->lo, &m->qp);
-  d_ocp_qp_set_ubx(CMPC_N, m->hi, &m->qp);
-#if CMPC_QP_RICCATI
+#if CMPC_QP_RICCATI /* the QP goes to the Riccati QP only: HPIPM's is not loaded */
   cmpc_load_rqp(m, X, U);
+#else
+  cmpc_load_hpipm(m, X, U);
 #endif
   return 0;
 }
