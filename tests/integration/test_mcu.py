@@ -3,7 +3,7 @@
 The builds (float32 with the default preset's soft bounds; float64 with hard bounds; float64 with
 DAQP's QP) each run a short recorded closed loop under QEMU (the Riccati QP's C files on violated soft
 bounds: tests/integration/test_riccati_qp.py, on the host). They need Debian's gcc-arm-none-eabi,
-libnewlib-arm-none-eabi and qemu-system-arm and DAQP's sdist from PyPI: without them the tests skip
+libnewlib-arm-none-eabi and qemu-system-arm, and DAQP's build its sdist from PyPI: without them the tests skip
 with the reason, except with ``CRAZYMPC_REQUIRE_MCU=1`` (CI), where they fail.
 """
 
@@ -34,13 +34,15 @@ FIELDS = ("target", "precision", "N", "h", "flash_bytes", "ram_bytes", "steps", 
           "instructions_per_step_max", "max_abs_du_krpm", "provenance")  # fmt: skip
 
 
-def _toolchain() -> Tools:
-    """The tools, or a skip (a failure with CRAZYMPC_REQUIRE_MCU=1) naming what is missing."""
+def _toolchain(daqp: bool = False) -> Tools:
+    """The tools (and with ``daqp`` DAQP's sources), or a skip (a failure with CRAZYMPC_REQUIRE_MCU=1)
+    naming what is missing."""
     tools = find_tools()
     try:
         tools.need_cross()
         tools.need_qemu()
-        daqp_dir()
+        if daqp:
+            daqp_dir()
     except (ToolchainError, DaqpSourceError) as exc:
         if REQUIRED:
             pytest.fail(f"CRAZYMPC_REQUIRE_MCU=1 but {exc}")
@@ -49,7 +51,7 @@ def _toolchain() -> Tools:
 
 
 def _build_and_run(tmp_path: Path, **options) -> tuple[dict, Path]:
-    tools = _toolchain()
+    tools = _toolchain(daqp=options.get("qp") == "daqp")
     out = tmp_path / "mcu"
     build(McuOptions(**options), out, tools=tools, progress=lambda m: None)
     return run(out, tools=tools, progress=lambda m: None), out

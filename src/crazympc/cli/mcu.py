@@ -90,8 +90,9 @@ def build_cmd(
     from crazympc.mcu.build import build
     from crazympc.mcu.options import McuOptions
 
-    given = {"N": N, "h": h, "precision": precision, "preset": preset, "steps": steps, "opt": opt, "fly_N": fly_N}
-    given["qp"] = qp
+    given = {
+        "N": N, "h": h, "precision": precision, "preset": preset, "steps": steps, "opt": opt, "fly_N": fly_N, "qp": qp
+    }  # fmt: skip
     try:
         options = McuOptions(**given, overrides=tuple(set_ or []))
     except CrazyMpcError as exc:

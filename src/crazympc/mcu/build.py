@@ -19,7 +19,7 @@ from crazympc.mcu.compile import compile_objects
 from crazympc.mcu.daqp_source import DAQP_SDIST_SHA256, DAQP_VERSION, c_sources, daqp_dir
 from crazympc.mcu.generate import SolverConstants, solver_constants, write_sources
 from crazympc.mcu.harness import HarnessRun, parse
-from crazympc.mcu.options import McuOptions, Precision
+from crazympc.mcu.options import McuOptions, Precision, qp_sources
 from crazympc.mcu.report import host_comparison, write_report
 from crazympc.mcu.sequence import Sequence, record
 from crazympc.mcu.toolchain import (
@@ -37,7 +37,8 @@ from crazympc.runner import build_dynamics, build_ocp, build_transcription
 from crazympc.solvers.codegen import default_flags
 from crazympc.solvers.sqp_options import QpMethod
 
-#: The controller's own objects (not the harness, the platform or the recorded sequence), but its QP's.
+#: The controller's own objects (not the harness, the platform or the recorded sequence), besides its
+#: QP's (:func:`~crazympc.mcu.options.qp_sources`).
 CONTROLLER_OBJECTS = ("cmpc_stage", "cmpc_problem", "mcu_rti")
 #: DAQP's allocations, routed to the static arena of ``mcu_qp_daqp.c``.
 ARENA_DEFINES = ("-Dmalloc=cmpc_arena_malloc", "-Dcalloc=cmpc_arena_calloc", "-Drealloc=cmpc_arena_realloc",
@@ -101,7 +102,7 @@ def build(options: McuOptions, out: Path, tools: Tools | None = None, progress=p
         "board": board,
         "firmware": elf.name,
         "fits_stm32f405_ram": fits,
-        **target_sizes(tools, elf, out / "obj-target"),
+        **target_sizes(tools, elf, out / "obj-target", options.qp),
     }
     record_ = {
         "target": "STM32F405 (Cortex-M4F, 168 MHz)",
@@ -205,15 +206,17 @@ def target_build(
     return elf
 
 
-def target_sizes(tools: Tools, elf: Path, obj: Path) -> dict:
+def target_sizes(tools: Tools, elf: Path, obj: Path, qp: QpMethod) -> dict:
     """Flash and RAM of ``firmware.elf`` (``arm-none-eabi-size``, Berkeley format: flash = text +
     data, RAM = data + bss; the stack region is not counted there, its measured peak is added by
-    the run), the controller's own RAM (its objects' data + bss) and whether it calls malloc."""
+    the run), the controller's own RAM (its objects' data + bss, with ``qp``'s) and whether it calls
+    malloc."""
     text, data, bss = (
         int(v) for v in run([tools.size, str(elf)], obj, "arm-none-eabi-size").splitlines()[1].split()[:3]
     )
-    qp = [o for o in (obj / "cmpc_qp_riccati.o", obj / "cmpc_riccati.o", obj / "mcu_qp_daqp.o") if o.exists()]
-    controller = [obj / f"{name}.o" for name in CONTROLLER_OBJECTS] + qp + sorted(obj.glob("daqp_*.o"))
+    names = [*CONTROLLER_OBJECTS, *(Path(f).stem for f in qp_sources(qp))]
+    daqp = sorted(obj.glob("daqp_*.o")) if qp is QpMethod.DAQP else []
+    controller = [obj / f"{name}.o" for name in names] + daqp
     rows = run([tools.size, *map(str, controller)], obj, "arm-none-eabi-size").splitlines()[1:]
     ctrl_ram = sum(int(r.split()[1]) + int(r.split()[2]) for r in rows)
     undefined = run([tools.nm, "-u", *map(str, controller)], obj, "arm-none-eabi-nm").split()

@@ -1,6 +1,6 @@
 /* crazympc: the host glue's adapter to the project's Riccati QP (cmpc_qp.h, cmpc_qp_riccati.c), with
- * CMPC_QP_RICCATI (solver.qp_solver = riccati): cmpc_prepare also loads the QP it built for HPIPM into
- * the Riccati QP's structure and factorises it; cmpc_feedback solves it there instead of with HPIPM.
+ * CMPC_QP_RICCATI (solver.qp_method = riccati): cmpc_prepare loads the stage linearisations into the
+ * Riccati QP's structure instead of HPIPM's and factorises it; cmpc_feedback solves it there.
  * Appended after ocp_irk.c, before ocp_sqp.c. */
 #if CMPC_QP_RICCATI
 /* The prepared QP for the Riccati QP (the stage linearisations, the terminal cost in m->Q and m->g,
