@@ -69,8 +69,9 @@ _KINDS = {"unit": "unit", "integration": "integration", "realtime": "realtime"}
 def pytest_configure(config):
     """Unless only the real-time flights run: build generated code at -O0. The suite builds every
     configuration from a cold cache (CI); gcc builds it faster at -O0, the numbers bit for bit the
-    same (crazympc.solvers.codegen.default_flags). The real-time flights keep -O2:
-    their solves must fit the flight's period."""
+    same as at -O2 (test_generated_code_gives_the_same_numbers_at_o0_and_o2). The real-time flights
+    keep the default flags (crazympc.solvers.codegen.default_flags): their solves must fit the
+    flight's period."""
     if (config.getoption("markexpr") or "").strip() != "realtime":
         os.environ.setdefault("CRAZYMPC_CFLAGS", "-O0")
 

@@ -37,7 +37,7 @@ def test_second_build_is_served_from_the_cache_without_compiling(tmp_path):
 
 
 def test_the_cache_key_covers_every_glue_source(tmp_path, seed_dynamics):
-    # The glue is five C files appended to the generated code, and with solver.qp_method = 'riccati'
+    # The glue is six C files appended to the generated code, and with solver.qp_method = 'riccati'
     # the Riccati QP's four before them: the key hashes the whole source, so a change in any one of
     # them is a new entry.
     import re
@@ -49,7 +49,7 @@ def test_the_cache_key_covers_every_glue_source(tmp_path, seed_dynamics):
     from crazympc.transcription import MultipleShooting
     from tests.conftest import seed_ocp
 
-    assert GLUE_SOURCES == ("ocp_sqp.h", "ocp_irk.c", "ocp_rqp.c", "ocp_sqp.c", "ocp_rti.c")
+    assert GLUE_SOURCES == ("cmpc_project.h", "ocp_sqp.h", "ocp_irk.c", "ocp_rqp.c", "ocp_sqp.c", "ocp_rti.c")
     assert QP_SOURCES == ("cmpc_qp.h", "cmpc_riccati.h", "cmpc_riccati.c", "cmpc_qp_riccati.c")
     nlp = MultipleShooting(N=5, h=0.05).transcribe(seed_ocp(seed_dynamics))
     glues = {
@@ -131,13 +131,67 @@ def test_without_a_compiler_the_compiled_backends_fall_back_to_ipopt(tmp_path, s
     assert step.success
 
 
-def test_the_default_flags_are_crazympc_cflags_else_o2(tmp_path, monkeypatch):
+def test_the_default_flags_are_crazympc_cflags_else_native_where_the_compiler_builds_for_this_cpu(
+    tmp_path, monkeypatch
+):
     monkeypatch.delenv("CRAZYMPC_CFLAGS", raising=False)
-    assert CompileOptions().flags == ("-O2",)
+    monkeypatch.delenv("CC", raising=False)
+    assert CompileOptions().flags == ("-O3", "-march=native")  # gcc on this x86-64 machine
+    refusing = tmp_path / "cc-without-native"  # a compiler that cannot build for the host's CPU
+    refusing.write_text('#!/bin/sh\nfor a in "$@"; do [ "$a" = -march=native ] && exit 1; done\nexec gcc "$@"\n')
+    refusing.chmod(0o755)
+    assert codegen.native_flags(str(refusing)) == ("-O3",)  # the portable fallback
+    assert codegen.native_flags("no-such-cc") == ("-O3",)
+    monkeypatch.setenv("CC", str(refusing))
+    lib = build("t_portable", _functions(), CompileOptions(cache_dir=tmp_path))
+    assert lib is not None and '"-O3"' in lib.path.parent.joinpath("meta.json").read_text()
     monkeypatch.setenv("CRAZYMPC_CFLAGS", " -O0  -g ")
     assert CompileOptions().flags == ("-O0", "-g")
     lib = build("t_flags", _functions(), CompileOptions(cache_dir=tmp_path))
     assert lib is not None and "-g" in lib.path.parent.joinpath("meta.json").read_text()  # the key covers them
+
+
+def test_a_native_build_is_keyed_by_what_native_means_on_this_cpu(tmp_path, monkeypatch):
+    native = ("-O3", "-march=native")
+    target = codegen.target_fingerprint("gcc", native)
+    assert "-march=" in target and "-march=native" not in target  # gcc's expansion for this CPU
+    assert codegen.target_fingerprint("gcc", ("-O3",)) == ""
+    opts = CompileOptions(cache_dir=tmp_path, flags=native)
+    first = build("t_native", _functions(), opts)
+    assert build("t_native", _functions(), opts).from_cache
+    monkeypatch.setattr(codegen, "target_fingerprint", lambda cc, flags: "-march=another-cpu")
+    other = build("t_native", _functions(), opts)  # the same cache seen from another machine
+    assert not other.from_cache and other.key != first.key
+
+
+@pytest.mark.parametrize("qp_method", ["hpipm", "riccati"])
+def test_the_native_build_flies_the_same_steps_as_the_portable_one(seed_dynamics, tmp_path, qp_method):
+    """-march=native lets gcc fuse multiplies and adds (the last bits change): the RTI's closed loop
+    built at -O3 -march=native and at -O0, fed the same states, gives the same statuses and QP
+    iterations and inputs within 1e-6 krpm."""
+    from crazympc.config import load_config
+    from crazympc.controller import NmpcController
+    from crazympc.dynamics import hover_state
+    from crazympc.runner import build_plant
+    from crazympc.solvers import RtiSolver, SqpOptions
+    from crazympc.transcription import MultipleShooting
+    from tests.conftest import seed_ocp
+
+    nlp = MultipleShooting(N=20, h=0.05).transcribe(seed_ocp(seed_dynamics))
+    ctrls = [
+        NmpcController(nlp, RtiSolver(nlp, SqpOptions(qp_method=qp_method, compile=CompileOptions(flags=flags))))
+        for flags in (("-O0",), ("-O3", "-march=native"))
+    ]
+    plant = build_plant(load_config("dms", "setpoint", "fair", overrides=[f"solver.cache_dir='{tmp_path}'"]))
+    x, target, du = hover_state((0.0, 0.0, 0.0)), hover_state((-0.5, 0.5, 0.5)), []
+    for k in range(25):
+        a, b = (c.step(x, target) for c in ctrls)
+        assert a.success and (a.solution.status, a.solves) == (b.solution.status, b.solves), k
+        assert a.solution.qp_iterations == b.solution.qp_iterations, k
+        du.append(np.abs(a.u - b.u).max())
+        x = plant.simulate(x, a.u, nlp.h)
+    assert max(du) < 1e-6
+    assert np.linalg.norm(x[:3] - target[:3]) < 0.05  # it flew to the set-point
 
 
 def test_generated_code_gives_the_same_numbers_at_o0_and_o2(tmp_path):

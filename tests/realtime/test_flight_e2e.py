@@ -50,7 +50,9 @@ def _check_landed_at_rest(snap: dict) -> None:
 
 
 @pytest.mark.timeout(150)
-def test_dc_flies_the_setpoint_task_through_the_command_function(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_dc_flies_the_setpoint_task_through_the_command_function(
+    tmp_path: Path, capsys: pytest.CaptureFixture, flight_cache: Path
+) -> None:
     with VirtualCrazyflieProcess(VehicleConfig()) as vcf:
         code = fly_command(
             vcf.uri,
@@ -61,7 +63,7 @@ def test_dc_flies_the_setpoint_task_through_the_command_function(tmp_path: Path,
             rate_hz=RATE_HZ["dc"],
             log_dir=tmp_path,
             profile_dir=tmp_path / "profiles",
-            cache_dir=tmp_path / "cache",
+            cache_dir=flight_cache,
         )
         snap = vcf.snapshot()
     out = capsys.readouterr()
@@ -101,7 +103,9 @@ def _check_figure8(res: FlightResult, snap: dict) -> None:
 
 
 @pytest.mark.timeout(240)
-def test_figure8_on_a_heavier_vehicle_with_another_thrust_map_after_calibration(tmp_path: Path) -> None:
+def test_figure8_on_a_heavier_vehicle_with_another_thrust_map_after_calibration(
+    tmp_path: Path, flight_cache: Path
+) -> None:
     """The default preset's figure-8 through cflib at 50 Hz, within 2 cm, on a vehicle 15 % heavier with a
     thrust map 20 % stronger than fw_2025_09 assumes, after calibrating it (the other direction, 20 %
     weaker, cannot hover at all: it would need a command of 63,600, above the firmware's 60,000); the
@@ -111,9 +115,7 @@ def test_figure8_on_a_heavier_vehicle_with_another_thrust_map_after_calibration(
     true_hover = ThrustMap(thrust_max=0.144).hover_command_for(0.033 * 1.15)  # 42,360
     profiles = tmp_path / "profiles"
     with VirtualCrazyflieProcess(vehicle) as vcf:
-        cal = calibrate(
-            vcf.uri, profile_dir=profiles, log_path=tmp_path / "calibration.jsonl", cache_dir=tmp_path / "cache"
-        )
+        cal = calibrate(vcf.uri, profile_dir=profiles, log_path=tmp_path / "calibration.jsonl", cache_dir=flight_cache)
         assert cal.path == profiles / f"udp-127.0.0.1-{vcf.port}.toml"
         assert cal.profile.hover_command == pytest.approx(true_hover, rel=0.02)
         assert cal.guess_command == pytest.approx(44200, rel=0.01)  # what fw_2025_09 predicts for 33 g
@@ -126,7 +128,7 @@ def test_figure8_on_a_heavier_vehicle_with_another_thrust_map_after_calibration(
             FlightOptions(rate_hz=50.0),
             profile=profile,
             log_path=tmp_path / "heavy_figure8.jsonl",
-            cache_dir=tmp_path / "cache",
+            cache_dir=flight_cache,
         )
         snap = vcf.snapshot()
     assert res.thrust_map.startswith("calibrated")
@@ -137,7 +139,7 @@ def test_figure8_on_a_heavier_vehicle_with_another_thrust_map_after_calibration(
 
 
 @pytest.mark.timeout(120)
-def test_link_loss_when_the_server_dies_mid_flight(tmp_path: Path) -> None:
+def test_link_loss_when_the_server_dies_mid_flight(tmp_path: Path, flight_cache: Path) -> None:
     cfg = load_config("dms", "setpoint", "fair", overrides=RTI)
     log_path = tmp_path / "lost.jsonl"
     killed: dict[str, float] = {}
@@ -156,7 +158,7 @@ def test_link_loss_when_the_server_dies_mid_flight(tmp_path: Path) -> None:
     watcher.start()
     options = FlightOptions(rate_hz=RATE_HZ["dms"])
     try:
-        res = fly(vcf.uri, cfg, options, log_path=log_path, cache_dir=tmp_path / "cache")
+        res = fly(vcf.uri, cfg, options, log_path=log_path, cache_dir=flight_cache)
     finally:
         vcf.stop()
     assert "t" in killed

@@ -172,7 +172,9 @@ def _fuzz_when_airborne(port: int, log_path: Path, seed: int, out: dict[str, Any
     return thread
 
 
-def _flight(tmp_path: Path, name: str, fuzz_seed: int | None) -> tuple[FlightResult, dict[str, Any], dict[str, Any]]:
+def _flight(
+    tmp_path: Path, flight_cache: Path, name: str, fuzz_seed: int | None
+) -> tuple[FlightResult, dict[str, Any], dict[str, Any]]:
     """Fly to TARGET, hold, land; with ``fuzz_seed``, flooded from another socket while airborne."""
     cfg = load_config("dms", "setpoint", "fair", overrides=RTI)
     log_path = tmp_path / f"{name}.jsonl"
@@ -180,7 +182,7 @@ def _flight(tmp_path: Path, name: str, fuzz_seed: int | None) -> tuple[FlightRes
     server = _Server()
     try:
         fuzzer = None if fuzz_seed is None else _fuzz_when_airborne(server.port, log_path, fuzz_seed, fuzz)
-        res = fly(server.uri, cfg, FlightOptions(rate_hz=50.0), log_path=log_path, cache_dir=tmp_path / "cache")
+        res = fly(server.uri, cfg, FlightOptions(rate_hz=50.0), log_path=log_path, cache_dir=flight_cache)
         if fuzzer is not None:
             fuzzer.join(FUZZ_SECONDS + 40)
             assert not fuzzer.is_alive(), "the fuzz did not end"
@@ -206,13 +208,13 @@ def _check_flight(res: FlightResult, report: dict[str, Any]) -> None:
 
 
 @pytest.mark.timeout(400)
-def test_a_flood_from_another_socket_does_not_change_the_flight(tmp_path: Path) -> None:
-    control, quiet, _ = _flight(tmp_path, "control", fuzz_seed=None)
+def test_a_flood_from_another_socket_does_not_change_the_flight(tmp_path: Path, flight_cache: Path) -> None:
+    control, quiet, _ = _flight(tmp_path, flight_cache, "control", fuzz_seed=None)
     _check_flight(control, quiet)  # multiple shooting's set-point flight through cflib, as flown without fuzz
     check_log(control.log_path, control)
     assert quiet["stats"]["foreign"] == 0 and quiet["stats"]["probes"] == 0
 
-    fuzzed, loud, fuzz = _flight(tmp_path, "fuzzed", fuzz_seed=20261217)
+    fuzzed, loud, fuzz = _flight(tmp_path, flight_cache, "fuzzed", fuzz_seed=20261217)
     assert "error" not in fuzz, fuzz.get("error")
     assert fuzz["sent"] >= 20_000, fuzz  # tens of thousands of datagrams while the client flew
     _check_flight(fuzzed, loud)  # the flight ends as the control flight does: same hover point, same tolerance

@@ -22,14 +22,14 @@ pytestmark = pytest.mark.realtime
 
 
 @pytest.fixture(scope="module")
-def estimates(tmp_path_factory: pytest.TempPathFactory):
+def estimates(tmp_path_factory: pytest.TempPathFactory, flight_cache):
     """One calibration with thrust and attitude steps through cflib, identified."""
     tmp_path = tmp_path_factory.mktemp("identify")
     vehicle = VehicleConfig(params=scaled_inertia_set(tmp_path, 1.3), mass=0.033 * 1.15, motor_time_constant=0.05)
     log = tmp_path / "calibration.jsonl"
     with VirtualCrazyflieProcess(vehicle) as vcf:
         steps = {"steps": ThrustSteps(), "attitude_steps": AttitudeSteps()}
-        calibrate(vcf.uri, log_path=log, save=False, cache_dir=tmp_path / "cache", **steps)
+        calibrate(vcf.uri, log_path=log, save=False, cache_dir=flight_cache, **steps)
     return identify([log]).estimates
 
 

@@ -30,7 +30,9 @@ MODEL_MASS = 0.033  # kg, the seed_corrected set the default preset's model uses
     [(0.15, 0.75, 0.85), (0.02, 1.25, 1.15)],
     ids=["slow-weak-light", "fast-strong-heavy"],
 )
-def test_the_shipped_default_flies_a_vehicle_it_does_not_know(tmp_path: Path, tau, thrust, mass) -> None:
+def test_the_shipped_default_flies_a_vehicle_it_does_not_know(
+    tmp_path: Path, flight_cache: Path, tau, thrust, mass
+) -> None:
     vehicle = VehicleConfig(mass=MODEL_MASS * mass, thrust_max=FW_2025_09_THRUST_MAX * thrust, motor_time_constant=tau)
     cfg = load_config("dms", "setpoint", "default")  # nothing told about the vehicle
     with VirtualCrazyflieProcess(vehicle) as vcf:
@@ -39,7 +41,7 @@ def test_the_shipped_default_flies_a_vehicle_it_does_not_know(tmp_path: Path, ta
             cfg,
             FlightOptions(supervisor=SupervisorConfig(hold_time=3.0)),
             log_path=tmp_path / "flight.jsonl",
-            cache_dir=tmp_path / "cache",
+            cache_dir=flight_cache,
         )
     reasons = [tr.reason for tr in res.transitions]
     assert res.succeeded and res.reached and res.held and res.landed, reasons

@@ -46,7 +46,8 @@ ARENA_DEFINES = ("-Dmalloc=cmpc_arena_malloc", "-Dcalloc=cmpc_arena_calloc", "-D
 
 
 def host_flags() -> tuple[str, ...]:
-    """The host builds' flags: the generated code's (``$CRAZYMPC_CFLAGS`` or ``-O2``) and GNU C11."""
+    """The host builds' flags: the generated code's (:func:`~crazympc.solvers.codegen.default_flags`)
+    and GNU C11."""
     return (*default_flags(), "-std=gnu11")
 
 

@@ -1,7 +1,8 @@
 """Compiling an MCU build's C files: in parallel, each object cached by what determines it.
 
 An object's key is the SHA-256 of the compiler (path and ``--version``), its flags, the source and
-every header of the include folders (the build's generated folder and DAQP's): the same file
+every header of the include folders (the build's generated folder and DAQP's), and for a host
+build at ``-march=native`` what that means on this CPU: the same file
 compiled the same way is taken from ``$CRAZYMPC_CACHE/mcu-objects`` (DAQP's sources, and the stage
 functions of a configuration built before), never compiled twice.
 """
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from crazympc.mcu.toolchain import run, version
 from crazympc.solvers.cache import default_cache_dir
+from crazympc.solvers.codegen import target_fingerprint
 
 
 @cache
@@ -35,7 +37,8 @@ def _headers(include_dirs: tuple[Path, ...]) -> bytes:
 
 def object_key(cc: str, flags: list[str], source: Path, headers: bytes) -> str:
     h = hashlib.sha256()
-    for part in (_compiler_id(cc).encode(), "\0".join(flags).encode(), source.read_bytes(), headers):
+    target = target_fingerprint(cc, tuple(flags))  # -march=native: this CPU's instruction set
+    for part in (_compiler_id(cc).encode(), "\0".join(flags).encode(), target.encode(), source.read_bytes(), headers):
         h.update(part)
         h.update(b"\0\0")
     return h.hexdigest()[:24]

@@ -25,6 +25,8 @@ from crazympc.solvers.sqp_options import QpMethod
 from crazympc.solvers.stage_functions import stage_functions
 from crazympc.transcription import Nlp
 
+#: The RTI correction's Gauss-Newton step, shared with the host's glue (``solvers/c``).
+PROJECT_SOURCE = "cmpc_project.h"
 #: The project's own C files of an MCU build (the package's ``mcu/c`` folder), besides the QP's
 #: interface and the Riccati QP (``solvers/c/``, :data:`crazympc.solvers.riccati_qp.QP_SOURCES`,
 #: shared with the host's glue).
@@ -102,7 +104,7 @@ def write_sources(
     for name in GLUE_FILES:
         (folder / name).write_text((glue / name).read_text())
     shared = resources.files("crazympc") / "solvers" / "c"
-    for name in QP_SOURCES:
+    for name in (*QP_SOURCES, PROJECT_SOURCE):
         (folder / name).write_text((shared / name).read_text())
     return ["cmpc_stage.c", "cmpc_problem.c", "cmpc_sequence.c", "mcu_rti.c", *qp_sources(qp), "mcu_harness.c"]
 

@@ -3,7 +3,8 @@
 CasADi functions (and, optionally, hand-written glue C) are generated into one C file, compiled into a
 shared library and loaded back. Libraries live in one cache folder, one entry per key, the key being a
 hash of everything that determines the binary: the generated source, the extra sources, the compiler,
-its flags and the CasADi version. So:
+its flags (with ``-march=native``: the instruction set the compiler picks for this CPU) and the CasADi
+version. So:
 
 * a second build of the same problem loads the cached library without calling the compiler;
 * two processes building the same entry at once each compile in a private temporary folder and
@@ -14,11 +15,13 @@ its flags and the CasADi version. So:
   uncompiled CasADi functions.
 
 Cache folder: ``$CRAZYMPC_CACHE`` or ``~/.cache/crazympc``. Compiler: ``$CC`` or ``gcc``; flags: ``$CRAZYMPC_CFLAGS`` or
-``-O2`` (:func:`default_flags`).
+``-O3 -march=native`` where the compiler builds for this CPU, else the portable ``-O3``
+(:func:`default_flags`).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -38,12 +41,65 @@ from crazympc.solvers.hpipm_lib import HpipmLibrary
 
 
 def default_flags() -> tuple[str, ...]:
-    """``$CRAZYMPC_CFLAGS`` split on spaces when set, else ``-O2``. (``-O0`` builds the generated code
-    faster and runs it slower: what the test suite, which builds every configuration from a cold
-    cache, uses. On x86-64's baseline instruction set no multiply-add is fused at any level: the
-    numbers are bit for bit the same, ``test_generated_code_gives_the_same_numbers_at_o0_and_o2``.)"""
+    """``$CRAZYMPC_CFLAGS`` split on spaces when set, else :func:`native_flags` of ``$CC`` (or gcc).
+    (``-O0`` builds the generated code faster and runs it slower: what the test suite, which builds
+    every configuration from a cold cache, uses.)"""
     env = os.environ.get("CRAZYMPC_CFLAGS", "").split()
-    return tuple(env) if env else ("-O2",)
+    return tuple(env) if env else native_flags(os.environ.get("CC", "gcc"))
+
+
+#: The portable optimisation flags, and those added where the compiler can build for this CPU.
+PORTABLE_FLAGS = ("-O3",)
+NATIVE_FLAGS = ("-march=native",)
+
+
+@functools.lru_cache(maxsize=8)
+def native_flags(compiler: str) -> tuple[str, ...]:
+    """``-O3 -march=native`` when ``compiler`` builds a C file for this machine's CPU with them (gcc
+    and clang on x86-64 and most ARM hosts), else the portable ``-O3``. Probed once per process.
+
+    ``-march=native`` lets the compiler use the CPU's vector and fused multiply-add instructions: the
+    generated code's last bits change with FMA contraction (not bit for bit the ``-O0`` numbers; the
+    same steps to a tolerance, ``test_the_native_build_flies_the_same_steps_as_the_portable_one``),
+    and its libraries run only on CPUs like this one (the cache key holds :func:`target_fingerprint`).
+    """
+    flags = (*PORTABLE_FLAGS, *NATIVE_FLAGS)
+    return flags if _compiles(compiler, flags) else PORTABLE_FLAGS
+
+
+def _compiles(compiler: str, flags: tuple[str, ...]) -> bool:
+    """Whether ``compiler`` compiles a one-line C file to an object with ``flags``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "probe.c"
+        src.write_text("int crazympc_probe(int x) { return 2 * x; }\n")
+        try:
+            proc = subprocess.run(
+                [compiler, *flags, "-c", str(src), "-o", str(Path(tmp) / "probe.o")],
+                capture_output=True, timeout=60, check=False,
+            )  # fmt: skip
+        except (OSError, subprocess.TimeoutExpired):
+            return False
+        return proc.returncode == 0
+
+
+@functools.lru_cache(maxsize=8)
+def target_fingerprint(compiler: str, flags: tuple[str, ...]) -> str:
+    """What ``-march=native`` (or ``-mcpu``/``-mtune=native``) means for ``compiler`` on this CPU: the
+    compiler's verbose preprocessing output (gcc's expanded ``-march=znver3 -mavx2 ...``, clang's
+    ``-target-cpu``), so that a cache shared between machines never loads a library built for another
+    CPU. Empty when no flag asks for the native target."""
+    native = [f for f in flags if f.endswith("=native")]
+    if not native:
+        return ""
+    try:
+        proc = subprocess.run(
+            [compiler, *native, "-E", "-v", "-x", "c", os.devnull],
+            capture_output=True, text=True, timeout=60, check=False,
+        )  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown-native-target"
+    lines = [ln for ln in proc.stderr.splitlines() if "cc1" in ln or "-target-cpu" in ln]
+    return "\n".join(lines) or proc.stderr
 
 
 @dataclass(frozen=True)
@@ -120,7 +176,8 @@ def build(
     t0 = time.perf_counter()
     source = _generate(name, functions) + ("\n" + extra_c if extra_c else "")
     cmd_tail = _flags(opts, hpipm)
-    key = _key(name, source, opts.compiler, cmd_tail, "" if hpipm is None else hpipm.fingerprint)
+    libraries = "" if hpipm is None else hpipm.fingerprint
+    key = _key(name, source, opts.compiler, cmd_tail, libraries + target_fingerprint(opts.compiler, opts.flags))
     folder = opts.folder()
     entry = folder / f"{name}-{key}"
     lib = entry / f"lib{name}.so"

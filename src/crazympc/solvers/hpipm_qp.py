@@ -39,7 +39,7 @@ NOT_PREPARED = 5
 RQP_INFEASIBLE, RQP_WORKING_SET_FULL, RQP_FACTOR_FAILED = 6, 7, 8
 
 #: The glue's C files, in the order they are appended to the generated code.
-GLUE_SOURCES = ("ocp_sqp.h", "ocp_irk.c", "ocp_rqp.c", "ocp_sqp.c", "ocp_rti.c")
+GLUE_SOURCES = ("cmpc_project.h", "ocp_sqp.h", "ocp_irk.c", "ocp_rqp.c", "ocp_sqp.c", "ocp_rti.c")
 #: The Riccati QP's iteration limit and violation tolerance on the host (the problem's units; its exits
 #: and statuses: ``c/ocp_rqp.c``).
 RICCATI_ITER_MAX = 1000

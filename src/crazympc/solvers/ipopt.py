@@ -1,9 +1,9 @@
 """IPOPT through CasADi: the reference backend.
 
 The NLP is SX (every dynamics call inlined and expanded), the solver is created once, and each call
-passes the parameters, a primal guess and, when given, multipliers. Two instances share the NLP:
-a cold one (IPOPT's default initialisation) and a warm one (``warm_start_init_point``), so that a
-shifted primal-dual guess is used as such.
+passes the parameters, a primal guess and, when given, multipliers. Two instances share the NLP and
+its derivative functions: a cold one (IPOPT's default initialisation) and a warm one
+(``warm_start_init_point``), so that a shifted primal-dual guess is used as such.
 """
 
 from __future__ import annotations
@@ -66,6 +66,11 @@ class IpoptSolver:
             }
         )
         self._cold = ca.nlpsol("ipopt_cold", "ipopt", problem, base)
+        # The warm instance takes the cold one's derivative functions rather than deriving them again
+        # (the Hessian of the Lagrangian is most of an instance's construction: 0.6 s of 0.7 s for the
+        # N = 20 shooting NLP); the same functions, so the same iterates bit for bit.
+        derivatives = {k: self._cold.get_function(f"nlp_{k}") for k in ("hess_l", "jac_g", "grad_f")}
+        warm.update({"hess_lag": derivatives["hess_l"], "jac_g": derivatives["jac_g"], "grad_f": derivatives["grad_f"]})
         self._warm = ca.nlpsol("ipopt_warm", "ipopt", problem, warm)
         self._violation = ViolationMeter(nlp)
 

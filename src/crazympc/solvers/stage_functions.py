@@ -2,11 +2,11 @@
 
 For a shooting NLP each stage is linearised by one generated function, ``stage_qp`` (the dynamics'
 Jacobians and gap, the Gauss-Newton Hessian and gradient of the cost residuals, the path constraints
-and, with the exact Hessian, the curvature apart), plus ``term_qp`` (the terminal cost),
-``first_check`` (the nonlinear successor the RTI correction checks) and ``project_step`` (that
-correction's Gauss-Newton step). Condensed collocation with the Gauss-Newton Hessian gives instead the
-pieces of an implicit interval (``irk_*``, ``stage_post``) around which the glue runs its own Newton
-solve (``c/ocp_irk.c``).
+and, with the exact Hessian, the curvature apart), plus ``term_qp`` (the terminal cost) and
+``first_check`` (the nonlinear successor the RTI correction checks; that correction's Gauss-Newton
+step is the glue's own C, ``c/cmpc_project.h``). Condensed collocation with the Gauss-Newton Hessian
+gives instead the pieces of an implicit interval (``irk_*``, ``stage_post``) around which the glue
+runs its own Newton solve (``c/ocp_irk.c``).
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def stage_functions(nlp: Nlp, hessian: Hessian = Hessian.GAUSS_NEWTON) -> list[c
     WN = ca.DM(st.terminal_weights)
     term = ca.Function("term_qp", [xs, xrs], [ca.densify(ca.diag(2 * WN)), ca.densify(2 * WN * (xs - xrs))])
     if uses_implicit(st, hessian):
-        return [*implicit_functions(nlp), term, project_step(nx, nu)]
+        return [*implicit_functions(nlp), term]
     expands = all(f.is_a("SXFunction") for f in (st.F, st.residual))
     exact = hessian == Hessian.EXACT
     if exact and (st.exact_linearization is None if st.linearization is not None else not expands):
@@ -136,22 +136,7 @@ def stage_functions(nlp: Nlp, hessian: Hessian = Hessian.GAUSS_NEWTON) -> list[c
     else:
         x_next, c_next = st.F(x, u), st.path(x, u) if st.path is not None else sym(0, 1)
     check = ca.Function("first_check", [x, u], [ca.densify(x_next), ca.densify(c_next)])
-    return [stage, term, check, project_step(nx, nu)]
-
-
-def project_step(nx: int, nu: int) -> ca.Function:
-    """``project_step(B, r, rows, frozen) -> du``: the least-norm ``du`` with the inputs marked
-    ``frozen`` held and ``B[rows] du = r[rows]`` (the RTI correction's Gauss-Newton step), as
-    ``du = Bf' M y`` with ``(M Bf Bf' M + diag(1 - rows) + 1e-10 I) y = M r``, ``M = diag(rows)``,
-    ``Bf = B diag(1 - frozen)``: unselected rows give ``y_i = 0``; with more rows than free inputs
-    it is the Tikhonov-regularised least-squares step."""
-    B = ca.SX.sym("B", nx, nu)
-    r, rows, frozen = ca.SX.sym("r", nx), ca.SX.sym("rows", nx), ca.SX.sym("frozen", nu)
-    M = ca.diag(rows)
-    Bf = ca.mtimes(B, ca.diag(1 - frozen))
-    K = ca.mtimes([M, Bf, Bf.T, M]) + ca.diag(1 - rows) + 1e-10 * ca.SX.eye(nx)
-    y = ca.solve(K, ca.mtimes(M, r))
-    return ca.Function("project_step", [B, r, rows, frozen], [ca.mtimes([Bf.T, M, y])])
+    return [stage, term, check]
 
 
 def library_name(nlp: Nlp) -> str:

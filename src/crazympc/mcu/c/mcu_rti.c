@@ -4,15 +4,21 @@
  *   stage_qp(x, u, x_next, p, pi) -> A, B, b, H, g (and the empty path-constraint blocks)
  *   term_qp(x, x_ref)             -> HN, gN
  *   first_check(x, u)             -> the nonlinear successor F(x, u)
- *   project_step(B, r, rows, frozen) -> du (the RTI correction's Gauss-Newton step)
  * (crazympc.solvers.stage_functions; the Gauss-Newton stage_qp ignores its multiplier input pi),
- * and cmpc_problem.h/.c the dimensions, bounds and references. This file keeps the plan (the nodes
+ * and cmpc_problem.h/.c the dimensions, bounds and references; the RTI correction's Gauss-Newton step
+ * is cmpc_project.h's (shared with the host's glue). This file keeps the plan (the nodes
  * X and inputs U the QP is linearised at), writes the stage-wise QP of cmpc_qp.h and calls the QP
  * solver: cmpc_qp_prepare in the preparation, cmpc_qp_solve in the feedback. No allocation.
  */
 #include <string.h>
 
 #include "mcu_rti.h"
+
+#define CMPC_PROJECT_REAL cmpc_real
+#if CMPC_FLOAT32
+#define CMPC_PROJECT_SQRT sqrtf
+#endif
+#include "cmpc_project.h"
 
 #ifdef CMPC_PROFILE /* the harness's clock and per-phase counters (mcu_harness.c) */
 extern unsigned long cmpc_clock(void);
@@ -140,9 +146,7 @@ static void cmpc_project_first(const cmpc_real *x0, cmpc_real *u0, cmpc_real v) 
       if (t != x) rows[j] = 1;
       if (rows[j] != 0) r[j] = t - x;
     }
-    g.arg[0] = g.qp.stage[0].B; g.arg[1] = r; g.arg[2] = rows; g.arg[3] = frozen;
-    g.res[0] = du;
-    if (project_step(g.arg, g.res, g.iw, g.w, 0)) break;
+    if (cmpc_project_step(g.qp.stage[0].B, r, rows, frozen, du)) break;
     int any_free = 0;
     for (int i = 0; i < CMPC_NU; ++i) {
       cmpc_real ui = u0[i] + du[i];

@@ -127,7 +127,6 @@ static void cmpc_create_work(cmpc_t *m, int threads) {
   cmpc_grow_work(sz, first_check_work);
 #endif
   cmpc_grow_work(sz, term_qp_work);
-  cmpc_grow_work(sz, project_step_work);
   casadi_int sz_arg = sz[0], sz_res = sz[1], sz_iw = sz[2], sz_w = sz[3];
   m->sarg = (const casadi_real **)malloc(sizeof(casadi_real *) * (sz_arg + 1));
   m->sres = (casadi_real **)malloc(sizeof(casadi_real *) * (sz_res + 1));
@@ -389,9 +388,7 @@ static double cmpc_project_first(cmpc_t *m, const double *x0, double *u0, double
       if (rows[j] != 0.0) { r[j] = t - x; any = 1; }
     }
     if (!any) break; /* only path constraints (collocation points) violated: not corrected here */
-    m->sarg[0] = m->B0; m->sarg[1] = r; m->sarg[2] = rows; m->sarg[3] = frozen;
-    m->sres[0] = du;
-    if (project_step(m->sarg, m->sres, m->iw, m->w, 0)) break;
+    if (cmpc_project_step(m->B0, r, rows, frozen, du)) break;
     int any_free = 0;
     for (int i = 0; i < CMPC_NU; ++i) {
       double u = u0[i] + du[i];

@@ -7,12 +7,11 @@
  *       (Hc with CMPC_EXACT_HESSIAN; the path multipliers nu with CMPC_PATH_MULTIPLIERS)
  *   term_qp(x[CMPC_NX], pN[CMPC_NPN])                   -> HN[CMPC_NX*CMPC_NX], gN[CMPC_NX]
  *   first_check(x[CMPC_NX], u[CMPC_NU])                 -> x_next[CMPC_NX], c[CMPC_NC]    (the nonlinear successor)
- *   project_step(B[CMPC_NX*CMPC_NU], r[CMPC_NX], rows[CMPC_NX], frozen[CMPC_NU]) -> du[CMPC_NU]
- *       (the least du, frozen inputs held, with B[rows] du = r[rows]: a regularised normal-equation solve)
  * and is preceded by #defines of the dimensions and bound data (see crazympc/solvers/hpipm_qp.py).
- * The glue is four files, concatenated in this order after the generated code: ocp_sqp.h (this
- * header: the types), ocp_irk.c (the implicit interval of condensed collocation), ocp_sqp.c (the QP),
- * ocp_rti.c (the whole real-time iteration step in one call).
+ * The glue is six files, concatenated in this order after the generated code: cmpc_project.h (the
+ * RTI correction's Gauss-Newton step), ocp_sqp.h (this header: the types), ocp_irk.c (the implicit
+ * interval of condensed collocation), ocp_rqp.c (the adapter to the Riccati QP), ocp_sqp.c (the
+ * QP), ocp_rti.c (the whole real-time iteration step in one call).
  * Builds with CMPC_IRK (condensed collocation) define instead of stage_qp and first_check the
  * pieces of an implicit interval, z = the CMPC_NZC collocation unknowns:
  *   irk_guess(x, u) -> z0;  irk_newton(x, z, u) -> G[CMPC_NZC], Gz[CMPC_NZC*CMPC_NZC];  irk_sens(x, z, u) -> Gw[CMPC_NZC*CMPC_NZ]
