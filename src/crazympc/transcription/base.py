@@ -8,6 +8,7 @@ to its successor stage by name.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -222,6 +223,8 @@ class Nlp:
     p_layout: VectorLayout
     node_times: dict[str, np.ndarray]
     shooting: ShootingStructure | None = None
+    #: The OCP's input reference, checked (filled by the first :meth:`parameters` without one).
+    _u_ref_default: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def equality(self) -> np.ndarray:
@@ -240,8 +243,13 @@ class Nlp:
         x0 = _checked(x0, (nx,), "x0")
         xr = np.asarray(x_ref, dtype=float)
         xr = _checked(xr, (nx,) if xr.ndim == 1 else (self.N + 1, nx), "x_ref")
-        ur = self.ocp.input_reference() if u_ref is None else np.asarray(u_ref, dtype=float)
-        ur = _checked(ur, (nu,) if ur.ndim == 1 else (self.N, nu), "u_ref")
+        if u_ref is None:  # the OCP's, checked once (it does not change)
+            if self._u_ref_default is None:
+                self._u_ref_default = _checked(self.ocp.input_reference(), (nu,), "u_ref")
+            ur = self._u_ref_default
+        else:
+            ur = np.asarray(u_ref, dtype=float)
+            ur = _checked(ur, (nu,) if ur.ndim == 1 else (self.N, nu), "u_ref")
         lay = self.p_layout
         p = np.zeros(lay.size)
         p[lay.index("x0")] = x0  # one scatter each; a single block broadcasts over the stages
@@ -294,7 +302,9 @@ def _checked(arr: np.ndarray, shape: tuple[int, ...], name: str) -> np.ndarray:
     arr = np.asarray(arr, dtype=float)
     if arr.shape != shape:
         raise ConfigError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.isfinite(arr).all():
+    # A finite sum is the fast proof (every control step passes here); an infinite or NaN one is
+    # looked at element by element (huge finite entries may overflow the sum).
+    if not math.isfinite(float(arr.sum())) and not np.isfinite(arr).all():
         raise ConfigError(f"{name} must be finite, got {arr.tolist()}")
     return arr
 
