@@ -143,6 +143,36 @@ def test_warm_start_saves_iterations(seed_dynamics):
     assert iters[True] < iters[False]
 
 
+def test_ipopt_built_again_for_the_same_nlp_takes_its_derivatives_and_iterates_the_same(seed_dynamics):
+    """IPOPT's derivative functions are derived once per NLP in a process (crazympc.solvers.ipopt):
+    an NLP transcribed again (another object, the same expression graph) takes the kept ones; the
+    cold and the warm solves of both are the same bit for bit; another NLP gets its own."""
+    from crazympc.solvers import ipopt
+
+    ipopt.clear_derivatives()
+    nlps = [MultipleShooting(N=10, h=0.05).transcribe(seed_ocp(seed_dynamics)) for _ in range(2)]
+    solvers = [IpoptSolver(nlp) for nlp in nlps]
+    assert len(ipopt._DERIVATIVES) == 1
+    kept = next(iter(ipopt._DERIVATIVES.values()))["hess_lag"]
+    assert solvers[1]._cold.get_function("nlp_hess_l").n_instructions() == kept.n_instructions()
+    x0, x_ref = hover_state((0.0, 0.0, 0.2)), hover_state((0.5, -0.5, 0.5))
+    runs = []
+    for nlp, solver in zip(nlps, solvers, strict=True):
+        p = nlp.parameters(x0, x_ref)
+        cold = solver.solve(p, nlp.initial_guess(x0))
+        warm = solver.solve(
+            p, nlp.w_layout.shift(cold.w), nlp.w_layout.shift(cold.lam_w), nlp.g_layout.shift(cold.lam_g)
+        )
+        assert cold.success and warm.success
+        runs.append((cold, warm))
+    for a, b in zip(runs[0], runs[1], strict=True):
+        assert a.iterations == b.iterations
+        np.testing.assert_array_equal(a.w, b.w)
+        np.testing.assert_array_equal(a.lam_g, b.lam_g)
+    IpoptSolver(MultipleShooting(N=5, h=0.05).transcribe(seed_ocp(seed_dynamics)))
+    assert len(ipopt._DERIVATIVES) == 2
+
+
 @pytest.mark.slow
 def test_paper_dms_is_run_as_it_is_and_its_failures_reported():
     # docs/model.md, measured: with h = 0.01 s (a 0.2 s horizon) and the 0.5 rad/s rate bound the

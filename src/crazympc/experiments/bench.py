@@ -51,6 +51,7 @@ from crazympc.errors import ConfigError, CrazyMpcError
 from crazympc.sim.closed_loop import ClosedLoopResult, LoopOptions, run_closed_loop
 from crazympc.solvers.codegen import COMPILER_CALLS
 from crazympc.solvers.hpipm_lib import build_label
+from crazympc.solvers.ipopt import clear_derivatives
 from crazympc.transcription.base import Nlp
 
 
@@ -398,8 +399,10 @@ def _run_step_median(run: ClosedLoopResult) -> float | None:
 
 
 def _builds(cfg, backend: str) -> tuple[dict[str, Any], Nlp, Any]:
-    """Build twice (cold cache, then cached); the build facts of the row and the second build."""
+    """Build twice (cold cache, then cached); the build facts of the row and the second build. The
+    cold build also derives IPOPT's functions afresh (none kept from an earlier build in this run)."""
     calls = COMPILER_CALLS["count"]
+    clear_derivatives()
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

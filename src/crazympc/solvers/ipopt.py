@@ -3,11 +3,15 @@
 The NLP is SX (every dynamics call inlined and expanded), the solver is created once, and each call
 passes the parameters, a primal guess and, when given, multipliers. Two instances share the NLP and
 its derivative functions: a cold one (IPOPT's default initialisation) and a warm one
-(``warm_start_init_point``), so that a shifted primal-dual guess is used as such.
+(``warm_start_init_point``), so that a shifted primal-dual guess is used as such. The derivative
+functions are derived once per NLP in a process (:data:`_DERIVATIVES`).
 """
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import casadi as ca
@@ -38,6 +42,29 @@ class IpoptOptions:
     mu_init_warm: float = 1e-4
 
 
+#: The derivative functions IPOPT builds for an NLP (the Hessian of the Lagrangian, the constraint
+#: Jacobian, the cost gradient), by the NLP: the SHA-256 of its serialised expression graph (f and g
+#: of w and p: about 25 ms for the N = 20 shooting NLP, whose derivatives take 0.4 s). An NLP built
+#: again in this process (a study's experiments, a benchmark's controllers, the RTI's cold start)
+#: takes them instead of deriving them again; they are the same functions, so the iterates are the
+#: same bit for bit. The last few NLPs are kept.
+_DERIVATIVES: OrderedDict[str, dict[str, ca.Function]] = OrderedDict()
+_DERIVATIVES_KEPT = 8
+_DERIVATIVE_NAMES = {"hess_lag": "nlp_hess_l", "jac_g": "nlp_jac_g", "grad_f": "nlp_grad_f"}
+_DERIVATIVES_LOCK = threading.Lock()  # solvers are built in worker threads too (the flight's)
+
+
+def clear_derivatives() -> None:
+    """Forget the derivative functions kept for NLPs built before (a cold build measures their cost)."""
+    with _DERIVATIVES_LOCK:
+        _DERIVATIVES.clear()
+
+
+def _nlp_key(problem: dict[str, ca.SX]) -> str:
+    graph = ca.Function("nlp", [problem["x"], problem["p"]], [problem["f"], problem["g"]])
+    return hashlib.sha256(graph.serialize().encode()).hexdigest()
+
+
 class IpoptSolver:
     """IPOPT for one transcribed NLP."""
 
@@ -65,13 +92,23 @@ class IpoptSolver:
                 "ipopt.mu_init": opts.mu_init_warm,
             }
         )
-        self._cold = ca.nlpsol("ipopt_cold", "ipopt", problem, base)
-        # The warm instance takes the cold one's derivative functions rather than deriving them again
-        # (the Hessian of the Lagrangian is most of an instance's construction: 0.6 s of 0.7 s for the
-        # N = 20 shooting NLP); the same functions, so the same iterates bit for bit.
-        derivatives = {k: self._cold.get_function(f"nlp_{k}") for k in ("hess_l", "jac_g", "grad_f")}
-        warm.update({"hess_lag": derivatives["hess_l"], "jac_g": derivatives["jac_g"], "grad_f": derivatives["grad_f"]})
-        self._warm = ca.nlpsol("ipopt_warm", "ipopt", problem, warm)
+        # Both instances take one set of derivative functions (_DERIVATIVES): the cold one derives
+        # them unless this NLP was built before in this process, the warm one never does.
+        key = _nlp_key(problem)
+        with _DERIVATIVES_LOCK:
+            derivatives = _DERIVATIVES.get(key)
+            if derivatives is not None:
+                _DERIVATIVES.move_to_end(key)
+        if derivatives is None:
+            self._cold = ca.nlpsol("ipopt_cold", "ipopt", problem, base)
+            derivatives = {opt: self._cold.get_function(name) for opt, name in _DERIVATIVE_NAMES.items()}
+            with _DERIVATIVES_LOCK:
+                _DERIVATIVES[key] = derivatives
+                while len(_DERIVATIVES) > _DERIVATIVES_KEPT:
+                    _DERIVATIVES.popitem(last=False)
+        else:
+            self._cold = ca.nlpsol("ipopt_cold", "ipopt", problem, {**base, **derivatives})
+        self._warm = ca.nlpsol("ipopt_warm", "ipopt", problem, {**warm, **derivatives})
         self._violation = ViolationMeter(nlp)
 
     def solve(
