@@ -194,10 +194,13 @@ def test_a_measured_state_just_outside_the_box_is_clipped_and_a_failed_solve_nev
     clipped = ctrl.step(outside, x_ref)
     assert clipped.success and ctrl.x0_projections == 1
     np.testing.assert_allclose(clipped.solution.x[0][10], rate, rtol=0, atol=1e-9)
-    literal = AuthorsMethod(nlp, project_x0=False)
+    # Unclipped, X0 in its box and X0 = x0_hat cannot both hold: IPOPT runs to its iteration limit
+    # (the authors' 3000 take 20 s here; 200 end the same way).
+    literal = AuthorsMethod(nlp, project_x0=False, max_iter=200)
     good = literal.step(x0, x_ref)
-    failed = literal.step(outside, x_ref)  # X0 in its box and X0 = x0_hat: infeasible
+    failed = literal.step(outside, x_ref)
     assert not failed.solution.success and failed.source is InputSource.PREVIOUS_PLAN
+    assert failed.solution.status == "Maximum_Iterations_Exceeded" and failed.solution.iterations == 200
     np.testing.assert_allclose(failed.u, good.solution.u[1])
     assert literal.x0_projections == 0
 

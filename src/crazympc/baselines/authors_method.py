@@ -125,6 +125,8 @@ class AuthorsMethod:
     Args:
         nlp: The project's NLP of the configured problem (uncondensed, hard bounds).
         project_x0: Clip a measured state outside the (relaxed) box onto it (see the module docstring).
+        max_iter: IPOPT's iteration limit (the authors': 3000; a test of what a failed solve does
+            needs not wait 3000 iterations for it).
 
     Attributes:
         authors_times: ``time.time()`` around each solve since the last :meth:`reset`, s (how the
@@ -137,7 +139,7 @@ class AuthorsMethod:
     #: One constant reference state (13,) per solve, as the report: no node-by-node reference.
     takes_reference_horizon = False
 
-    def __init__(self, nlp: Nlp, project_x0: bool = True):
+    def __init__(self, nlp: Nlp, project_x0: bool = True, max_iter: int = AUTHORS_IPOPT["max_iter"]):
         self.nlp = nlp
         self.project_x0 = project_x0
         self.x0_projections = 0
@@ -145,7 +147,8 @@ class AuthorsMethod:
         relax = _BOUND_RELAX * np.maximum(1.0, np.abs(np.nan_to_num(np.r_[ocp.x_min, ocp.x_max], posinf=0, neginf=0)))
         self._relaxed = (ocp.x_min - relax[: ocp.nx], ocp.x_max + relax[ocp.nx :])
         self.form = authors_nlp(nlp)
-        opts = {"print_time": False, "record_time": True, **{f"ipopt.{k}": v for k, v in AUTHORS_IPOPT.items()}}
+        ipopt = {**AUTHORS_IPOPT, "max_iter": int(max_iter)}
+        opts = {"print_time": False, "record_time": True, **{f"ipopt.{k}": v for k, v in ipopt.items()}}
         opts["ipopt.sb"] = "yes"  # no banner (output only)
         self.solver = ca.nlpsol("report_method", "ipopt", self.form.problem(), opts)
         self._violation = ViolationMeter(nlp)
