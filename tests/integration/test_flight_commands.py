@@ -143,3 +143,36 @@ def test_the_command_defaults_are_the_option_classes_defaults() -> None:
     assert cfg.flight == FlightOptions(
         rate_hz=25.0, supervisor=SupervisorConfig(hold_time=2.0)
     )  # [flight] from TOML/--set
+
+
+@pytest.mark.timeout(60)
+def test_a_send_to_a_vanished_vehicle_returns_and_reports_the_link_lost(tmp_path: Path) -> None:
+    """cflib's link statistics would ping from a thread of their own, and a failed send would join that
+    thread while holding the lock it waits for (crazympc.crazyflie.link.CflibLink.connect): the link
+    never starts it, so a send after the vehicle is gone returns and the loss is reported."""
+    import threading
+
+    from crazympc.setpoint import RpytSetpoint
+    from crazympc.virtual_cf.server import VirtualCrazyflie
+
+    vcf = VirtualCrazyflie(VehicleConfig(), port=0).start()
+    link = CflibLink(vcf.uri, cache_dir=tmp_path / "toc")
+    try:
+        link.connect(timeout=10.0)
+        assert not [t for t in threading.enumerate() if t.name == "ping_thread"]
+        vcf.stop()
+        done = threading.Event()
+
+        def send() -> None:
+            for _ in range(50):  # the first datagrams may go out; a later one is refused
+                link.send_setpoint(RpytSetpoint(0.0, 0.0, 0.0, 0))
+                if link.lost is not None:
+                    break
+            done.set()
+
+        threading.Thread(target=send, name="test-sender", daemon=True).start()
+        assert done.wait(20.0), "the send never returned"
+        assert link.lost is not None
+    finally:
+        link.close(timeout=3.0)
+        vcf.stop()

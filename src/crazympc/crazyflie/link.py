@@ -246,6 +246,10 @@ def send_zero_setpoints(link: Link, duration: float, period: float = 0.1) -> Non
             continue
 
 
+def _no_link_statistics() -> None:
+    """What cflib's link statistics start on connect here: nothing (see :meth:`CflibLink.connect`)."""
+
+
 class CflibLink:
     """A Crazyflie reached through cflib 0.1.34 (radio or UDP URIs).
 
@@ -305,6 +309,12 @@ class CflibLink:
         if self.cache_dir is not None:
             self.cache_dir.mkdir(parents=True, exist_ok=True)
         cf = Crazyflie(rw_cache=None if self.cache_dir is None else str(self.cache_dir))
+        # cflib 0.1.34 starts link statistics on connect: a thread that pings the vehicle every 0.1 s
+        # through cf.send_packet. A send that fails (the vehicle gone) runs the disconnect callbacks
+        # inside the sender's cf._send_lock, and one of them joins that ping thread, which waits for
+        # the same lock: the flight loop's send never returns. The project uses none of cflib's
+        # latency figures, so the thread is never started (docs/crazyflie.md).
+        cf.link_statistics.start = _no_link_statistics
         scf = SyncCrazyflie(self.uri, cf=cf)
         self._cf, self._scf = cf, scf
 
