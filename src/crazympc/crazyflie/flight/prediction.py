@@ -6,6 +6,7 @@ the project's dynamics over the inputs already sent and those of the plan being 
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -105,6 +106,8 @@ class DelayPredictor:
         self._speed = dynamics.input_model.value == "motor_speed_krpm"
         self._ct = dynamics.params.thrust_coefficient
         self.history: deque[tuple[float, np.ndarray]] = deque(maxlen=400)  # (t sent, rotor forces N)
+        #: The rotor forces (N) at each entry's send time, through the lag of every command before it.
+        self._lagged: deque[np.ndarray] = deque(maxlen=400)
 
     def _forces(self, u: np.ndarray) -> np.ndarray:
         u = np.maximum(np.asarray(u, dtype=float), 0.0)
@@ -124,8 +127,16 @@ class DelayPredictor:
         return flown_input(plan, tau, self.dynamics, self.setpoint_options)
 
     def record(self, t: float, u: np.ndarray) -> None:
-        """The input ``u`` (model units) was sent at ``t``."""
-        self.history.append((t, self._forces(u)))
+        """The input ``u`` (model units) was sent at ``t`` (not before the last one recorded)."""
+        target = self._forces(u)
+        if self.history:  # the forces at t: the last command's target, through the lag since it
+            t_last, f_last = self.history[-1]
+            lagged = self._lagged[-1]
+            lagged = self._lag(lagged, f_last, t - t_last) if t > t_last else lagged
+        else:
+            lagged = target.copy()  # the first command: the rotors taken as settled on it
+        self.history.append((t, target))
+        self._lagged.append(lagged)
 
     def predict(self, x: np.ndarray, t_from: float, t_to: float, plan: Plan | None = None) -> np.ndarray:
         """The state ``x`` measured at ``t_from`` carried to ``t_to``: with the inputs sent (each held
@@ -134,7 +145,7 @@ class DelayPredictor:
         if t_to <= t_from or not self.history:
             return x.copy()
         hist = list(self.history)
-        f = self._forces_at(hist, t_from)
+        f = self._forces_at(t_from)
         pieces = self._pieces(hist, t_from, t_to, plan)
         xk = np.asarray(x, dtype=float).copy()
         if self._model is not self.dynamics:
@@ -153,16 +164,16 @@ class DelayPredictor:
             xk[STATE.q] = q / np.linalg.norm(q)
         return on_the_ground(xk[: STATE.size])
 
-    def _forces_at(self, hist: list[tuple[float, np.ndarray]], t_from: float) -> np.ndarray:
-        """The rotor forces at ``t_from``: the commands so far through the motor lag."""
-        f = hist[0][1].copy()
-        for (ta, fa), (tb, _) in zip(hist, [*hist[1:], (t_from, None)], strict=True):
-            a, b = ta, min(tb, t_from)
-            if b > a:
-                f = self._lag(f, fa, b - a)
-            if tb >= t_from:
-                break
-        return f
+    def _forces_at(self, t_from: float) -> np.ndarray:
+        """The rotor forces at ``t_from``: every command sent before it through the motor lag (the
+        forces at the last send time before ``t_from``, kept by :meth:`record`, lagged on to it; before
+        the oldest entry kept, that entry's command)."""
+        times = [h[0] for h in self.history]
+        i = bisect.bisect_left(times, t_from) - 1  # the last command sent strictly before t_from
+        if i < 0:
+            return self.history[0][1].copy()
+        t_i, f_i = self.history[i]
+        return self._lag(self._lagged[i], f_i, t_from - t_i)
 
     def _pieces(
         self, hist: list[tuple[float, np.ndarray]], t_from: float, t_to: float, plan: Plan | None
