@@ -344,10 +344,18 @@ def total_thrust(u: np.ndarray, dynamics: Dynamics) -> float:
     return float(np.sum(arr))
 
 
+def _total_thrusts(u: np.ndarray, dynamics: Dynamics) -> np.ndarray:
+    """:func:`total_thrust` of every row of ``u`` (n, 4) at once (the same sums, row by row)."""
+    arr = np.maximum(u, 0.0)
+    if dynamics.input_model is InputModel.MOTOR_SPEED_KRPM:
+        return dynamics.params.thrust_coefficient * np.sum(arr**2, axis=1)
+    return np.sum(arr, axis=1)
+
+
 def mean_thrust(u_nodes: np.ndarray, h: float, t: float, window: float, dynamics: Dynamics) -> float:
     """Time average of the plan's total rotor force over [t, t + window], N (inputs piecewise constant)."""
     u = np.asarray(u_nodes, dtype=float)
-    forces = np.array([total_thrust(uk, dynamics) for uk in u])
+    forces = _total_thrusts(u, dynamics)
     edges = h * np.arange(len(u) + 1)
     edges[-1] = math.inf  # the last input continues
     a, b = float(t), float(t) + float(window)

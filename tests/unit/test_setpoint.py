@@ -363,3 +363,20 @@ def test_signs_through_cflib_and_the_virtual_firmware() -> None:
     sim = _fly_setpoint(RpytSetpoint(0.0, 0.0, -math.degrees(psi_dot), round(tmap.command(0.033 * 9.81))), 1.0)
     yaw = math.radians(sim.vehicle.attitude_deg()[2])
     assert yaw > 0.25 and sim.vehicle.state[12] > 0.3  # the nose turned left
+
+
+@pytest.mark.parametrize("model", list(InputModel))
+def test_the_plan_s_mean_thrust_is_the_time_average_of_each_input_s_total_force(model) -> None:
+    from crazympc.setpoint import mean_thrust, total_thrust
+
+    dyn = Dynamics(load_params("seed_corrected"), model)
+    rng = np.random.default_rng(11)
+    hi = 25.0 if model is InputModel.MOTOR_SPEED_KRPM else 0.2
+    u = rng.uniform(-0.1 * hi, hi, size=(20, 4))  # negative inputs count as no force
+    h, t, window = 0.05, 0.12, 0.2
+    forces = [total_thrust(uk, dyn) for uk in u]
+    # [0.12, 0.32]: 0.03 s of node 2, 0.05 s each of nodes 3-5, 0.02 s of node 6
+    want = (0.03 * forces[2] + 0.05 * (forces[3] + forces[4] + forces[5]) + 0.02 * forces[6]) / window
+    assert mean_thrust(u, h, t, window, dyn) == pytest.approx(want, rel=1e-12)
+    beyond = mean_thrust(u, h, 20 * h + 1.0, window, dyn)  # after the plan: its last input continues
+    assert beyond == pytest.approx(forces[-1], rel=1e-12)
