@@ -26,6 +26,10 @@ def _chain(sent: list[tuple[float, np.ndarray]], t: float) -> np.ndarray:
     return f
 
 
+def _forces_at(predictor: DelayPredictor, t: float) -> np.ndarray:
+    return predictor._forces_at([h[0] for h in predictor.history], t)
+
+
 @pytest.fixture
 def predictor() -> DelayPredictor:
     return DelayPredictor(Dynamics(load_params("seed_corrected")), motor_time_constant=TAU)
@@ -40,8 +44,8 @@ def test_the_forces_at_any_time_are_every_command_before_it_through_the_lag(pred
         predictor.record(t, u)
         sent.append((t, predictor.history[-1][1]))
         for q in (t - 0.031, t - 0.02, t, t + 0.013):  # between, at and after send times
-            np.testing.assert_allclose(predictor._forces_at(q), _chain(sent, q), rtol=1e-13, atol=0)
-    np.testing.assert_array_equal(predictor._forces_at(-1.0), sent[0][1])  # before the first: settled on it
+            np.testing.assert_allclose(_forces_at(predictor, q), _chain(sent, q), rtol=1e-13, atol=0)
+    np.testing.assert_array_equal(_forces_at(predictor, -1.0), sent[0][1])  # before the first: settled on it
 
 
 def test_the_forces_are_carried_past_the_commands_no_longer_kept(predictor) -> None:
@@ -52,4 +56,4 @@ def test_the_forces_are_carried_past_the_commands_no_longer_kept(predictor) -> N
         predictor.record(0.02 * k, u)
         sent.append((0.02 * k, predictor.history[-1][1]))
     assert len(predictor.history) == 400  # the oldest dropped, their lag carried on
-    np.testing.assert_allclose(predictor._forces_at(0.02 * 999 + 0.01), _chain(sent, 0.02 * 999 + 0.01), rtol=1e-13)
+    np.testing.assert_allclose(_forces_at(predictor, 0.02 * 999 + 0.01), _chain(sent, 0.02 * 999 + 0.01), rtol=1e-13)

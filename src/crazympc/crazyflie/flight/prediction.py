@@ -145,8 +145,9 @@ class DelayPredictor:
         if t_to <= t_from or not self.history:
             return x.copy()
         hist = list(self.history)
-        f = self._forces_at(t_from)
-        pieces = self._pieces(hist, t_from, t_to, plan)
+        times = [h[0] for h in hist]
+        f = self._forces_at(times, t_from)
+        pieces = self._pieces(hist, times, t_from, t_to, plan)
         xk = np.asarray(x, dtype=float).copy()
         if self._model is not self.dynamics:
             xk = self._model.augment(xk, d=self.disturbance)
@@ -164,11 +165,10 @@ class DelayPredictor:
             xk[STATE.q] = q / np.linalg.norm(q)
         return on_the_ground(xk[: STATE.size])
 
-    def _forces_at(self, t_from: float) -> np.ndarray:
+    def _forces_at(self, times: list[float], t_from: float) -> np.ndarray:
         """The rotor forces at ``t_from``: every command sent before it through the motor lag (the
         forces at the last send time before ``t_from``, kept by :meth:`record`, lagged on to it; before
-        the oldest entry kept, that entry's command)."""
-        times = [h[0] for h in self.history]
+        the oldest entry kept, that entry's command). ``times``: the history's send times."""
         i = bisect.bisect_left(times, t_from) - 1  # the last command sent strictly before t_from
         if i < 0:
             return self.history[0][1].copy()
@@ -176,11 +176,15 @@ class DelayPredictor:
         return self._lag(self._lagged[i], f_i, t_from - t_i)
 
     def _pieces(
-        self, hist: list[tuple[float, np.ndarray]], t_from: float, t_to: float, plan: Plan | None
+        self,
+        hist: list[tuple[float, np.ndarray]],
+        times: list[float],
+        t_from: float,
+        t_to: float,
+        plan: Plan | None,
     ) -> list[tuple[float, float, np.ndarray]]:
-        """``[t_from, t_to]`` cut into spans of constant commanded rotor forces."""
+        """``[t_from, t_to]`` cut into spans of constant commanded rotor forces (``times``: ``hist``'s)."""
         pieces: list[tuple[float, float, np.ndarray]] = []
-        times = [h[0] for h in hist]
         idx = int(np.searchsorted(times, t_from, side="right")) - 1
         t = t_from
         fc = hist[max(idx, 0)][1]
